@@ -1,0 +1,334 @@
+"""The triangulated surface every stage works on.
+
+A :class:`Mesh` is a thin, immutable facade over numpy arrays: vertices are data points (metres, world
+frame: z up), faces index them, and everything the grasp search needs per vertex (outward unit normals,
+1-ring adjacency, local concavity) is computed once, vectorised, when the mesh is built.
+
+Frames and units: world frame, z up, metres, right-handed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = [
+    "Mesh",
+    "vertex_adjacency",
+    "vertex_normals",
+    "vertex_concavity",
+    "estimate_cog",
+    "edge_counts",
+]
+
+
+def _check_arrays(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (n, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must have shape (m, 3), got {f.shape}")
+    if len(v) < 3:
+        raise ValueError(f"mesh is empty: {len(v)} vertices (need at least 3)")
+    if len(f) == 0:
+        raise ValueError("mesh is empty: 0 faces")
+    if not np.issubdtype(v.dtype, np.number):
+        raise ValueError(f"vertices must be numeric, got dtype {v.dtype}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"faces must be integer indices, got dtype {f.dtype}")
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        raise ValueError(
+            f"vertices contain non-finite values (NaN or inf) at {int(bad.sum())} vertices, "
+            f"first at index {int(np.flatnonzero(bad)[0])}"
+        )
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"faces index vertices out of range [0, {len(v)}): min {f.min()}, max {f.max()}")
+    return v, f
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unnormalised face normals and face areas.
+
+    Returns
+    -------
+    cross : (m, 3) float64, twice the area times the unit normal (right-hand rule on the face winding)
+    area : (m,) float64, square metres
+    """
+    tri = vertices[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return cross, 0.5 * np.linalg.norm(cross, axis=1)
+
+
+def _scatter_add(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Sum rows of ``values`` (k, d) into ``n`` bins by ``index`` (k,), with bincount (fast, no add.at)."""
+    return np.stack([np.bincount(index, weights=values[:, d], minlength=n) for d in range(values.shape[1])], 1)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals, oriented by the face winding.
+
+    Returns ``(n, 3) float64``; a vertex that no face with non-zero area touches gets a zero row (callers
+    treat that as a degenerate normal).
+    """
+    cross, _ = face_normals(vertices, faces)
+    n = len(vertices)
+    acc = _scatter_add(faces.ravel(), np.repeat(cross, 3, axis=0), n)
+    norm = np.linalg.norm(acc, axis=1)
+    out = np.zeros_like(acc)
+    ok = norm > 0
+    out[ok] = acc[ok] / norm[ok, None]
+    return out
+
+
+def vertex_adjacency(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """1-ring adjacency of the triangulation as CSR arrays.
+
+    Returns
+    -------
+    indptr : (n + 1,) int64
+    indices : (nnz,) int64, the neighbours of vertex i are ``indices[indptr[i]:indptr[i + 1]]``,
+        sorted ascending, without i itself and without repeats.
+    """
+    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    rows = np.concatenate([e[:, 0], e[:, 1]])
+    cols = np.concatenate([e[:, 1], e[:, 0]])
+    a = sp.csr_array((np.ones(len(rows), dtype=np.int32), (rows, cols)), shape=(n_vertices, n_vertices))
+    a.sum_duplicates()
+    a.sort_indices()
+    return a.indptr.astype(np.int64), a.indices.astype(np.int64)
+
+
+def edge_counts(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """How many faces share each undirected edge; ``(k,) int`` over the distinct edges."""
+    e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    key = np.sort(e[:, 0] * np.int64(n_vertices) + e[:, 1])
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    return np.diff(np.r_[starts, len(key)])
+
+
+def vertex_concavity(
+    vertices: np.ndarray, normals: np.ndarray, indptr: np.ndarray, indices: np.ndarray
+) -> np.ndarray:
+    """Local concavity per vertex: a discrete mean-curvature estimate, positive where concave.
+
+    For each vertex i with unit outward normal n_i and 1-ring neighbours j, the curvature of the normal
+    section through j is ``2 n_i . (v_j - v_i) / |v_j - v_i|^2``; it is negative on convex surfaces
+    (neighbours fall below the tangent plane) and positive in hollows. The value is its mean over the
+    ring.
+
+    Returns ``(n,) float64``, 1/metre (a sphere of radius r gives -1/r, a plane 0, a hollow +1/r).
+    """
+    n = len(vertices)
+    counts = np.diff(indptr)
+    rows = np.repeat(np.arange(n), counts)
+    d = vertices[indices] - vertices[rows]
+    d2 = np.einsum("ij,ij->i", d, d)
+    h = np.einsum("ij,ij->i", d, normals[rows])
+    kappa = np.where(d2 > 0, 2.0 * h / np.where(d2 > 0, d2, 1.0), 0.0)
+    s = np.bincount(rows, weights=kappa, minlength=n)
+    return s / np.maximum(counts, 1)
+
+
+def estimate_cog(vertices: np.ndarray, faces: np.ndarray, base_z: float) -> np.ndarray:
+    """Centre of gravity of the solid the surface bounds, assuming uniform density.
+
+    A closed surface (every edge shared by two faces) gives the exact centroid of its volume. An open
+    surface, as range data gives, is taken to bound the solid between it and the base plane ``z = base_z``:
+    each face seen from above contributes the prism below it, which is the paper's estimate from the
+    visible surface. Falls back to the area-weighted surface centroid when neither has volume.
+
+    Returns ``(3,) float64``, metres, world frame.
+    """
+    tri = vertices[faces]
+    counts = edge_counts(faces, len(vertices))
+    if counts.size and np.all(counts == 2):
+        # signed tetrahedra against the origin (shifted to the mesh's mean for precision)
+        o = vertices.mean(axis=0)
+        a, b, c = tri[:, 0] - o, tri[:, 1] - o, tri[:, 2] - o
+        vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+        total = vol.sum()
+        if abs(total) > 1e-15:
+            return o + (vol[:, None] * (a + b + c) / 4.0).sum(axis=0) / total
+    cross, area = face_normals(vertices, faces)
+    up = cross[:, 2] > 0
+    if up.any():
+        # prism under an up-facing triangle: projected area * mean height above the base
+        proj = 0.5 * cross[up, 2]
+        zc = tri[up, :, 2].mean(axis=1)
+        h = np.maximum(zc - base_z, 0.0)
+        vol = proj * h
+        if vol.sum() > 1e-15:
+            xy = tri[up, :, :2].mean(axis=1)
+            z = base_z + 0.5 * h
+            c = np.column_stack([xy, z])
+            return (vol[:, None] * c).sum(axis=0) / vol.sum()
+    if area.sum() > 0:
+        return (area[:, None] * tri.mean(axis=1)).sum(axis=0) / area.sum()
+    return vertices.mean(axis=0)
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A triangulated surface with what the grasp search needs per vertex.
+
+    Attributes
+    ----------
+    vertices : (n, 3) float64, metres, world frame
+    faces : (m, 3) int64, counter-clockwise seen from outside
+    normals : (n, 3) float64, outward unit vertex normals
+    adj_indptr, adj_indices : CSR arrays of the 1-ring adjacency (see :func:`vertex_adjacency`)
+    concavity : (n,) float64, 1/metre, positive where concave (see :func:`vertex_concavity`)
+    cog : (3,) float64, estimated centre of gravity, metres, world frame
+    base_z : float, height of the base plane the object rests on, metres
+    mean_edge : float, mean edge length, metres
+
+    Build it with :meth:`from_arrays` or :meth:`from_trimesh`; the constructor trusts its inputs.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    adj_indptr: np.ndarray
+    adj_indices: np.ndarray
+    concavity: np.ndarray
+    cog: np.ndarray
+    base_z: float
+    mean_edge: float
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("vertices", "faces", "normals", "adj_indptr", "adj_indices", "concavity", "cog"):
+            getattr(self, name).flags.writeable = False
+
+    # -- construction -------------------------------------------------------------------------------
+    @classmethod
+    def from_arrays(
+        cls,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        normals: np.ndarray | None = None,
+        *,
+        base_z: float | None = None,
+        cog: np.ndarray | None = None,
+    ) -> Mesh:
+        """Validate arrays and build the mesh.
+
+        Parameters
+        ----------
+        vertices : (n, 3) float, metres
+        faces : (m, 3) int, consistently wound (outward normals by the right-hand rule)
+        normals : (n, 3) float, optional outward vertex normals; computed from the faces when omitted
+        base_z : height of the base plane; the lowest vertex when omitted
+        cog : (3,) centre of gravity; estimated from the surface (:func:`estimate_cog`) when omitted
+
+        Raises
+        ------
+        ValueError
+            naming the problem: wrong shapes, an empty mesh, non-finite vertices, face indices out of
+            range, degenerate (zero or non-finite) normals.
+        """
+        v, f = _check_arrays(vertices, faces)
+        if normals is None:
+            nrm = vertex_normals(v, f)
+        else:
+            nrm = np.asarray(normals, dtype=np.float64)
+            if nrm.shape != v.shape:
+                raise ValueError(f"normals must have shape {v.shape}, got {nrm.shape}")
+            if not np.isfinite(nrm).all():
+                raise ValueError("normals contain non-finite values")
+            length = np.linalg.norm(nrm, axis=1)
+            nrm = nrm / np.where(length > 0, length, 1.0)[:, None]
+        bad = np.linalg.norm(nrm, axis=1) < 0.5
+        if bad.any():
+            raise ValueError(
+                f"degenerate normals at {int(bad.sum())} vertices (first {int(np.flatnonzero(bad)[0])}): "
+                "each vertex needs a face of non-zero area, or a non-zero normal"
+            )
+        indptr, indices = vertex_adjacency(f, len(v))
+        bz = float(v[:, 2].min()) if base_z is None else float(base_z)
+        if not np.isfinite(bz):
+            raise ValueError(f"base_z must be finite, got {base_z}")
+        if cog is None:
+            c = estimate_cog(v, f, bz)
+        else:
+            c = np.asarray(cog, dtype=np.float64).reshape(-1)
+            if c.shape != (3,) or not np.isfinite(c).all():
+                raise ValueError(f"cog must be 3 finite numbers, got {cog!r}")
+        rows = np.repeat(np.arange(len(v)), np.diff(indptr))
+        edge = np.linalg.norm(v[indices] - v[rows], axis=1)
+        return cls(
+            vertices=v,
+            faces=f,
+            normals=nrm,
+            adj_indptr=indptr,
+            adj_indices=indices,
+            concavity=vertex_concavity(v, nrm, indptr, indices),
+            cog=c,
+            base_z=bz,
+            mean_edge=float(edge.mean()) if edge.size else 0.0,
+        )
+
+    @classmethod
+    def from_trimesh(cls, mesh, *, base_z: float | None = None, cog: np.ndarray | None = None) -> Mesh:
+        """Build from a ``trimesh.Trimesh`` (its vertices, faces and winding; normals are recomputed)."""
+        return cls.from_arrays(np.asarray(mesh.vertices), np.asarray(mesh.faces), base_z=base_z, cog=cog)
+
+    # -- facade -------------------------------------------------------------------------------------
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.faces)
+
+    def neighbours(self, i: int) -> np.ndarray:
+        """The 1-ring neighbours of vertex ``i``, ``(k,) int64``."""
+        return self.adj_indices[self.adj_indptr[i] : self.adj_indptr[i + 1]]
+
+    def degree(self) -> np.ndarray:
+        """Number of 1-ring neighbours per vertex, ``(n,) int64``."""
+        return np.diff(self.adj_indptr)
+
+    def adjacency(self) -> sp.csr_array:
+        """The 1-ring adjacency as a boolean ``scipy.sparse.csr_array`` (n, n), cached."""
+        if "adj" not in self._cache:
+            n = self.n_vertices
+            self._cache["adj"] = sp.csr_array(
+                (np.ones(len(self.adj_indices), dtype=bool), self.adj_indices, self.adj_indptr), shape=(n, n)
+            )
+        return self._cache["adj"]
+
+    def submesh(self, face_index: np.ndarray, *, cog: np.ndarray | None = None) -> Mesh:
+        """The mesh made of the faces ``face_index`` (bool mask or indices), vertices re-indexed.
+
+        The base plane is kept; the centre of gravity is re-estimated unless given. The mapping back to
+        this mesh's vertex ids is ``result.source_vertices``.
+        """
+        fi = np.asarray(face_index)
+        f = self.faces[fi]
+        used = np.zeros(self.n_vertices, dtype=bool)
+        used[f.ravel()] = True
+        keep = np.flatnonzero(used)
+        remap = np.full(self.n_vertices, -1, dtype=np.int64)
+        remap[keep] = np.arange(len(keep))
+        sub = Mesh.from_arrays(self.vertices[keep], remap[f], self.normals[keep], base_z=self.base_z, cog=cog)
+        sub._cache["source_vertices"] = keep
+        return sub
+
+    @property
+    def source_vertices(self) -> np.ndarray:
+        """For a :meth:`submesh`, the vertex ids in the mesh it was cut from; else ``arange(n)``."""
+        return self._cache.get("source_vertices", np.arange(self.n_vertices))
+
+    def to_trimesh(self):
+        """A ``trimesh.Trimesh`` of the same vertices and faces (imports trimesh)."""
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices.copy(), self.faces.copy(), process=False)

@@ -1,0 +1,63 @@
+"""graspsearch: grasp planning on unmodelled objects from range views.
+
+Every subcommand lives in a module of its own that defines ``configure(parser)`` and ``run(args) -> int``;
+this file only maps names to modules and imports the one asked for, so ``graspsearch plan`` does not load
+Open3D and ``graspsearch --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: subcommand -> module path.  ``bench`` has subcommands of its own.
+COMMANDS: dict[str, str] = {
+    "demo": "service.commands.demo",
+}
+
+BENCHMARKS: dict[str, str] = {
+    "table1": "service.commands.bench_table1",
+    "search": "service.commands.bench_search",
+}
+
+_HELP: dict[str, str] = {
+    "demo": "run the main job on an embedded default and print the grasps",
+    "table1": "reproduce the paper's Table 1 on the four test objects",
+    "search": "time one search and the exhaustive search against mesh size",
+}
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """Build the parser; only the module of the subcommand named in ``argv`` is imported."""
+    parser = argparse.ArgumentParser(prog="graspsearch", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = argv[0] if argv else None
+    for name, module in COMMANDS.items():
+        p = sub.add_parser(name, help=_HELP.get(name), description=_HELP.get(name))
+        p.set_defaults(_module=module)
+        if name == chosen:
+            importlib.import_module(module).configure(p)
+    bench = sub.add_parser("bench", help="benchmarks that print numbers (and write JSON with --json)")
+    bsub = bench.add_subparsers(dest="benchmark", required=True, metavar="BENCHMARK")
+    chosen_bench = argv[1] if chosen == "bench" and len(argv) > 1 else None
+    for name, module in BENCHMARKS.items():
+        p = bsub.add_parser(name, help=_HELP.get(name), description=_HELP.get(name))
+        p.set_defaults(_module=module)
+        if name == chosen_bench:
+            importlib.import_module(module).configure(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(argv).parse_args(argv)
+    module = importlib.import_module(args._module)
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
