@@ -1,0 +1,141 @@
+"""Collision of the gripper with the scene (the only module that imports fcl).
+
+A :class:`SceneCollider` holds one BVH of the scene's triangles (every object, the one to grasp included)
+and the base plane ``z = base_z``; it is built once per scene and then answers, for gripper poses, whether
+the opened gripper collides at the pose or anywhere on the straight approach from the pre-grasp pose.
+
+The approach is a translation along tool z, so the volume a box sweeps is that box lengthened backwards
+by the approach distance: one exact check per box (see :meth:`graspsearch.gripper.Gripper.boxes`).
+The finger pads stand ``clearance / 2`` off the contacts when opened, so the object itself is checked like
+any other obstacle: nothing but the empty pad zone is exempt.
+
+Frames and units: world frame, z up, metres; poses are ``world_M_tool`` (4, 4).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+
+from .gripper import Gripper
+
+__all__ = ["CollisionParams", "SceneCollider", "finite_poses"]
+
+
+@dataclass(frozen=True)
+class CollisionParams:
+    """Margins of the collision check, metres."""
+
+    plane_margin: float = 0.002  #: every gripper box must stay this far above the base plane
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.plane_margin, int | float) and math.isfinite(self.plane_margin)):
+            raise ValueError(f"collision.plane_margin must be a finite number, got {self.plane_margin!r}")
+
+
+def finite_poses(world_M_tool: np.ndarray) -> np.ndarray:
+    """``(...,) bool``: which of the poses ``(..., 4, 4)`` are finite (NaN or inf crash fcl)."""
+    m = np.asarray(world_M_tool, dtype=np.float64)
+    return np.isfinite(m).all(axis=(-2, -1))
+
+
+class SceneCollider:
+    """The scene's triangles as one fcl BVH, plus the base plane.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float, metres, world frame
+    faces : (m, 3) int, triangles; may be empty (then only the plane is an obstacle)
+    base_z : height of the base plane, metres
+    params : :class:`CollisionParams`
+    """
+
+    def __init__(
+        self, vertices: np.ndarray, faces: np.ndarray, base_z: float, params: CollisionParams | None = None
+    ) -> None:
+        v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+        f = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
+        if not np.isfinite(v).all():
+            raise ValueError("scene vertices contain non-finite values")
+        if len(f) and (f.min() < 0 or f.max() >= len(v)):
+            raise ValueError(f"scene faces index vertices out of range [0, {len(v)})")
+        if not math.isfinite(float(base_z)):
+            raise ValueError(f"base_z must be finite, got {base_z!r}")
+        self.params = params if params is not None else CollisionParams()
+        self.base_z = float(base_z)
+        self.n_faces = len(f)
+        self._scene = None
+        if len(f):
+            bvh = fcl.BVHModel()
+            bvh.beginModel(len(f), len(v))
+            bvh.addSubModel(v, f.astype(np.int32))
+            bvh.endModel()
+            self._scene = fcl.CollisionObject(bvh, fcl.Transform())
+        self._request = fcl.CollisionRequest()
+
+    @classmethod
+    def from_meshes(cls, meshes, base_z: float, params: CollisionParams | None = None) -> SceneCollider:
+        """One collider over several meshes (anything with ``vertices`` and ``faces`` arrays)."""
+        vs, fs, off = [], [], 0
+        for m in meshes:
+            v = np.asarray(m.vertices, dtype=np.float64)
+            vs.append(v)
+            fs.append(np.asarray(m.faces, dtype=np.int64) + off)
+            off += len(v)
+        if not vs:
+            return cls(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), base_z, params)
+        return cls(np.concatenate(vs), np.concatenate(fs), base_z, params)
+
+    # -- checks -------------------------------------------------------------------------------------
+    def below_plane(self, gripper: Gripper, world_M_tool: np.ndarray, width: float, sweep: float = 0.0):
+        """``(k,) bool``: which poses ``(k, 4, 4)`` put a (swept) box below ``base_z + plane_margin``.
+
+        Non-finite poses count as below (rejected)."""
+        m = np.asarray(world_M_tool, dtype=np.float64).reshape(-1, 4, 4)
+        ok = finite_poses(m)
+        out = np.ones(len(m), dtype=bool)
+        if ok.any():
+            corners = gripper.box_corners(m[ok], width, sweep)  # (k, 3, 8, 3)
+            out[ok] = corners[..., 2].min(axis=(1, 2)) < self.base_z + self.params.plane_margin
+        return out
+
+    def hits_scene(self, gripper: Gripper, world_M_tool: np.ndarray, width: float, sweep: float = 0.0):
+        """``(k,) bool``: which poses ``(k, 4, 4)`` make a (swept) gripper box touch a scene triangle.
+
+        Non-finite poses count as colliding and never reach fcl. fcl has no batch query, so this loops
+        over the k poses (a handful of approach directions per contact pair), three boxes each, stopping
+        at the first hit.
+        """
+        m = np.asarray(world_M_tool, dtype=np.float64).reshape(-1, 4, 4)
+        fin = finite_poses(m)
+        out = ~fin
+        if self._scene is None:
+            return out
+        sizes, centres = gripper.boxes(width, sweep)
+        geoms = [fcl.Box(*s) for s in sizes]
+        world_c = np.einsum("kij,bj->kbi", m[:, :3, :3], centres) + m[:, None, :3, 3]  # (k, 3, 3)
+        for k in np.flatnonzero(fin):
+            r = m[k, :3, :3]
+            for b in range(3):
+                obj = fcl.CollisionObject(geoms[b], fcl.Transform(r, world_c[k, b]))
+                if fcl.collide(obj, self._scene, self._request, fcl.CollisionResult()):
+                    out[k] = True
+                    break
+        return out
+
+    def collides(self, gripper: Gripper, world_M_tool: np.ndarray, width: float, approach: bool = True):
+        """``(k,) bool``: the gripper, opened to ``width``, collides at ``world_M_tool`` (k, 4, 4) or, when
+        ``approach``, anywhere on the straight approach from ``gripper.pregrasp_distance`` back.
+
+        The plane test (vectorised) runs first; fcl only sees the poses that pass it.
+        """
+        m = np.asarray(world_M_tool, dtype=np.float64).reshape(-1, 4, 4)
+        sweep = gripper.pregrasp_distance if approach else 0.0
+        out = self.below_plane(gripper, m, width, sweep)
+        rest = np.flatnonzero(~out)
+        if rest.size:
+            out[rest] = self.hits_scene(gripper, m[rest], width, sweep)
+        return out
