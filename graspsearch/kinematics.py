@@ -32,9 +32,7 @@ DEFAULT_URDF_PATH = Path(str(resources.files("graspsearch") / "data" / "arm6.urd
 
 #: Default base pose: on the base plane 45 cm from the world origin (the heap's centre), turned half a turn
 #: about z so that the arm, which reaches along its base's -x at zero shoulder pan, faces the heap.
-DEFAULT_WORLD_M_BASE = np.array(
-    [[-1.0, 0, 0, -0.45], [0, -1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]
-)
+DEFAULT_WORLD_M_BASE = np.array([[-1.0, 0, 0, -0.45], [0, -1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
 
 #: A home configuration of the default arm with the flange pointing down in front of the base (radians).
 HOME = np.array([0.0, -1.9, 1.9, -1.57079633, -1.57079633, 0.0])
@@ -46,7 +44,7 @@ class IKParams:
 
     max_iter: int = 80  #: iterations per start
     tol_pos: float = 1e-4  #: metres: converged when the position error is below this ...
-    tol_rot: float = 1e-3  #: radians: ... and the rotation error below this
+    tol_rot: float = 5e-4  #: radians: ... and the rotation error below this
     damping: float = 1e-6
     damping_err: float = 1e-2  #: damping grows with the squared error
     step_cap: float = 0.5  #: radians: largest joint change per iteration
@@ -124,9 +122,8 @@ class Arm:
         if not self.model.existFrame(tool_frame):
             names = [f.name for f in self.model.frames if f.name != "universe"]
             raise ValueError(f"URDF has no frame named tool_frame={tool_frame!r}; its frames are {names}")
-        self.data = self.model.createData()
         self.tool_frame = tool_frame
-        self.frame_id = self.model.getFrameId(tool_frame)
+        self.flange_id = self.model.getFrameId(tool_frame)
         self.world_M_base = check_pose(
             DEFAULT_WORLD_M_BASE if world_M_base is None else world_M_base, "world_M_base"
         ).copy()
@@ -134,6 +131,17 @@ class Arm:
         f_M_t = np.eye(4) if flange_M_tool is None else flange_M_tool
         self.flange_M_tool = check_pose(f_M_t, "flange_M_tool")
         self.tool_M_flange = np.linalg.inv(self.flange_M_tool)
+        # the gripper's tool frame becomes a frame of the model, so IK converges on the tool pose itself
+        flange = self.model.frames[self.flange_id]
+        placement = flange.placement * pin.SE3(
+            self.flange_M_tool[:3, :3].copy(), self.flange_M_tool[:3, 3].copy()
+        )
+        self.frame_id = self.model.addFrame(
+            pin.Frame(
+                "_graspsearch_tool", flange.parentJoint, self.flange_id, placement, pin.FrameType.OP_FRAME
+            )
+        )
+        self.data = self.model.createData()
         self.params = params if params is not None else IKParams()
         lo = np.asarray(self.model.lowerPositionLimit, dtype=np.float64).copy()
         hi = np.asarray(self.model.upperPositionLimit, dtype=np.float64).copy()
@@ -154,27 +162,25 @@ class Arm:
         # nominal reach: sum of the joint-to-joint distances plus the tool offset, measured at the home pose
         pin.framesForwardKinematics(self.model, self.data, self.home)
         origins = np.array([self.data.oMi[j].translation for j in range(1, self.model.njoints)])
-        flange = self.data.oMf[self.frame_id].translation
-        chain = np.vstack([origins, flange])
-        self.shoulder = origins[min(1, len(origins) - 1)].copy() if len(origins) else np.zeros(3)
-        self.reach = float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum()) + float(
-            np.linalg.norm(self.flange_M_tool[:3, 3])
+        chain = np.vstack(
+            [origins, self.data.oMf[self.flange_id].translation, self.data.oMf[self.frame_id].translation]
         )
+        self.shoulder = origins[min(1, len(origins) - 1)].copy() if len(origins) else np.zeros(3)
+        self.reach = float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum())
 
     # -- forward ------------------------------------------------------------------------------------
     def fk(self, q: np.ndarray) -> np.ndarray:
         """``world_M_tool`` (4, 4) float64 at joints ``q`` (nq,) radians."""
         q = np.asarray(q, dtype=np.float64).reshape(self.nq)
         pin.framesForwardKinematics(self.model, self.data, q)
-        return self.world_M_base @ self.data.oMf[self.frame_id].homogeneous @ self.flange_M_tool
+        return self.world_M_base @ self.data.oMf[self.frame_id].homogeneous
 
     def joint_positions(self, q: np.ndarray) -> np.ndarray:
         """World positions of the joint origins and the tool origin at ``q``: ``(nq + 1, 3)`` float64."""
         q = np.asarray(q, dtype=np.float64).reshape(self.nq)
         pin.framesForwardKinematics(self.model, self.data, q)
         p = np.array([self.data.oMi[j].translation for j in range(1, self.model.njoints)])
-        tool = (self.data.oMf[self.frame_id].homogeneous @ self.flange_M_tool)[:3, 3]
-        p = np.vstack([p, tool])
+        p = np.vstack([p, self.data.oMf[self.frame_id].translation])
         return p @ self.world_M_base[:3, :3].T + self.world_M_base[:3, 3]
 
     # -- inverse ------------------------------------------------------------------------------------
@@ -224,8 +230,8 @@ class Arm:
         shoulder = self.world_M_base[:3, :3] @ self.shoulder + self.world_M_base[:3, 3]
         if np.linalg.norm(m[:3, 3] - shoulder) > self.reach + self.params.reach_margin:
             return fail
-        base_M_flange = self.base_M_world @ m @ self.tool_M_flange
-        target = pin.SE3(base_M_flange[:3, :3].copy(), base_M_flange[:3, 3].copy())
+        base_M_tool = self.base_M_world @ m
+        target = pin.SE3(base_M_tool[:3, :3].copy(), base_M_tool[:3, 3].copy())
         starts = [] if seed is None else [np.asarray(seed, dtype=np.float64).reshape(self.nq)]
         starts.append(self.home)
         n_rand = self.params.restarts if restarts is None else int(restarts)
