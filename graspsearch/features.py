@@ -1,0 +1,259 @@
+"""The grasp quality q(p1, p2) of a vertex pair: six local features combined by the product T-norm.
+
+Paper section 5. For a pair of contact vertices p1, p2 with outward unit normals n1, n2, let
+``L = |p2 - p1|`` and ``u = (p2 - p1) / L``. The fingers squeeze along u, so finger 1 pushes on p1 along
++u and the ideal outward normal there is -u (and +u at p2). ``alpha_k`` is the angle between n_k and its
+ideal direction, in [0, pi].
+
+Primary values f_i (the deviation from the optimum; 0 is ideal), in the order of
+:data:`graspsearch.result.FEATURE_NAMES`:
+
+``opposite`` (radians)
+    ``sqrt(alpha_1**2 + alpha_2**2)``: the normals are anti-parallel and each points away from the other
+    contact along the line joining them.
+``opening`` (metres)
+    how far L lies outside the gripper's range ``[min_opening, max_opening]`` (0 inside it).
+``friction`` (unitless, at most ``friction_cap``)
+    ``max_k tan(alpha_k) / mu``: the tangential-to-normal force ratio a squeeze along u needs at the
+    worse contact, over the friction coefficient; below 1 the contacts are inside their friction cones.
+    A contact whose normal faces the other finger (alpha >= 90 deg) needs unbounded friction: the value is
+    capped at ``friction_cap`` so q keeps a slope (other features still rank such pairs).
+``torque`` (metres)
+    the distance of the centre of gravity from the grasp axis: the lever arm of gravity about the axis
+    between two point contacts, i.e. the torque per unit weight the fingers must resist when the object
+    turns about the axis.
+``concavity`` (1/metre)
+    ``sqrt(c_1**2 + c_2**2)`` with ``c_k = max(mesh.concavity[p_k], 0)``: only concave curvature costs.
+``height`` (object heights, unitless)
+    ``max(0, height_ref - h_low)`` where ``h_low`` is the height of the lower contact above the base plane
+    over the object's height (top vertex minus ``mesh.base_z``): a finger at or above ``height_ref``
+    object heights is clear of the base plane; below it, the shortfall counts.
+
+Normalised values ``exp(-f_i**2 / sigma_i**2)`` in [0, 1]; ``q = prod_i exp(-f_i**2 / sigma_i**2)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .mesh import Mesh
+from .result import FEATURE_NAMES
+
+__all__ = ["QualityParams", "quality", "prepare", "Prepared", "pair_energy", "pair_distance"]
+
+
+@dataclass(frozen=True)
+class QualityParams:
+    """Parameters of the quality measure (spreads of the Gauss normalisation, gripper, friction).
+
+    The paper gives no values for these; the defaults are chosen so that a grasp a gripper with an 8 cm
+    opening holds well scores above the paper's q_min = 0.95 (see the feature docs in this module).
+    """
+
+    sigma_opposite: float = 0.35  #: radians: 20 deg of combined normal misalignment gives exp(-1)
+    sigma_opening: float = 0.005  #: metres outside the opening range
+    sigma_friction: float = 1.0  #: needed over available friction: the cone boundary gives exp(-1)
+    sigma_torque: float = 0.03  #: metres of lever arm of gravity about the grasp axis
+    sigma_concavity: float = 60.0  #: 1/metre: a hollow of radius 1.7 cm under both fingers gives exp(-2)
+    sigma_height: float = 0.4  #: object heights below ``height_ref``
+    mu: float = 0.5  #: Coulomb friction coefficient of the finger pads on the object
+    min_opening: float = 0.0  #: metres, the smallest distance the fingers can hold
+    max_opening: float = 0.08  #: metres, the widest the gripper opens
+    height_ref: float = 0.5  #: object heights above the base plane from which a contact is clear of it
+    friction_cap: float = 10.0  #: largest friction primary value (see the module doc)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, int | float) and math.isfinite(v)):
+                raise ValueError(f"quality.{f.name} must be a finite number, got {v!r}")
+            if f.name.startswith("sigma_") and v <= 0:
+                raise ValueError(f"quality.{f.name} must be > 0, got {v!r}")
+        if self.mu <= 0:
+            raise ValueError(f"quality.mu must be > 0, got {self.mu!r}")
+        if not 0 <= self.min_opening < self.max_opening:
+            raise ValueError(
+                f"quality.min_opening/max_opening must satisfy 0 <= min < max, got "
+                f"{self.min_opening!r}, {self.max_opening!r}"
+            )
+        if self.friction_cap <= 0:
+            raise ValueError(f"quality.friction_cap must be > 0, got {self.friction_cap!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """Per-vertex arrays of one mesh under one :class:`QualityParams`, computed once (see :func:`prepare`).
+
+    Attributes
+    ----------
+    v : (n, 3) float64, vertices, metres
+    nrm : (n, 3) float64, outward unit normals
+    r : (n, 3) float64, ``cog - v``, metres
+    r2 : (n,) float64, ``|cog - v|**2``
+    e_conc : (n,) float64, ``max(concavity, 0)**2 / sigma_concavity**2`` (the concavity energy per vertex)
+    h_short : (n,) float64, ``max(0, height_ref - h)``, object heights (h: height above the base)
+    """
+
+    params: QualityParams
+    v: np.ndarray
+    nrm: np.ndarray
+    r: np.ndarray
+    r2: np.ndarray
+    e_conc: np.ndarray
+    h_short: np.ndarray
+
+
+def prepare(mesh: Mesh, params: QualityParams = QualityParams()) -> Prepared:
+    """Precompute the per-vertex arrays :func:`pair_energy` needs (cached on the mesh per params)."""
+    key = ("quality", params)
+    hit = mesh._cache.get(key)
+    if hit is not None:
+        return hit
+    v = mesh.vertices
+    r = mesh.cog[None, :] - v
+    height = max(float(v[:, 2].max()) - mesh.base_z, 1e-12)
+    h = (v[:, 2] - mesh.base_z) / height
+    conc = np.maximum(mesh.concavity, 0.0)
+    out = Prepared(
+        params=params,
+        v=v,
+        nrm=mesh.normals,
+        r=r,
+        r2=np.einsum("ij,ij->i", r, r),
+        e_conc=conc**2 / params.sigma_concavity**2,
+        h_short=np.maximum(params.height_ref - h, 0.0),
+    )
+    mesh._cache[key] = out
+    return out
+
+
+def _cosines(p: Prepared, i: np.ndarray, j: np.ndarray):
+    """Shared geometry of pairs: (u (k,3), L (k,), cos alpha_1 (k,), cos alpha_2 (k,))."""
+    d = p.v[j] - p.v[i]
+    length = np.sqrt(np.einsum("...j,...j->...", d, d))
+    u = d / np.maximum(length, 1e-12)[..., None]
+    c1 = -np.einsum("...j,...j->...", p.nrm[i], u)
+    c2 = np.einsum("...j,...j->...", p.nrm[j], u)
+    return u, length, c1, c2
+
+
+def _friction_sq(c: np.ndarray, mu: float, cap: float) -> np.ndarray:
+    """Squared friction primary value of one contact from cos alpha: min(tan(alpha) / mu, cap) ** 2."""
+    c = np.minimum(c, 1.0)
+    t2 = (1.0 - c * c) / np.maximum(c * c, 1e-300) / (mu * mu)
+    return np.where(c > 0, np.minimum(t2, cap * cap), cap * cap)
+
+
+def pair_energy(p: Prepared, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``-log q`` of pairs ``(i, j)`` (index arrays of equal shape, trusted), same shape, float64 >= 0.
+
+    The search's inner loop: a few dozen numpy calls over the pairs, no validation.
+    """
+    q = p.params
+    d = p.v[j] - p.v[i]
+    l2 = np.einsum("...j,...j->...", d, d)
+    length = np.sqrt(l2)
+    inv = 1.0 / np.maximum(length, 1e-12)
+    c1 = -np.einsum("...j,...j->...", p.nrm[i], d) * inv
+    c2 = np.einsum("...j,...j->...", p.nrm[j], d) * inv
+    a1 = np.arccos(np.clip(c1, -1.0, 1.0))
+    a2 = np.arccos(np.clip(c2, -1.0, 1.0))
+    e = (a1 * a1 + a2 * a2) * (1.0 / q.sigma_opposite**2)
+    w = np.maximum(np.maximum(length - q.max_opening, q.min_opening - length), 0.0)
+    e += w * w * (1.0 / q.sigma_opening**2)
+    f = np.maximum(_friction_sq(c1, q.mu, q.friction_cap), _friction_sq(c2, q.mu, q.friction_cap))
+    e += f * (1.0 / q.sigma_friction**2)
+    rd = np.einsum("...j,...j->...", p.r[i], d)
+    t2 = np.maximum(p.r2[i] - rd * rd / np.maximum(l2, 1e-24), 0.0)
+    e += t2 * (1.0 / q.sigma_torque**2)
+    e += p.e_conc[i] + p.e_conc[j]
+    hs = np.maximum(p.h_short[i], p.h_short[j])
+    e += hs * hs * (1.0 / q.sigma_height**2)
+    return e
+
+
+def pair_distance(mesh: Mesh, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Distance between the contacts of pairs ``(i, j)``, metres, same shape as ``i``."""
+    return np.linalg.norm(mesh.vertices[j] - mesh.vertices[i], axis=-1)
+
+
+def _check_pairs(mesh: Mesh, i, j) -> tuple[np.ndarray, np.ndarray]:
+    ii = np.asarray(i)
+    jj = np.asarray(j)
+    for name, a in (("i", ii), ("j", jj)):
+        if a.size and not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"{name} must be integer vertex indices, got dtype {a.dtype}")
+        if a.size and (a.min() < 0 or a.max() >= mesh.n_vertices):
+            raise ValueError(f"{name} holds vertex indices outside [0, {mesh.n_vertices})")
+    if ii.shape != jj.shape:
+        raise ValueError(f"i and j must have the same shape, got {ii.shape} and {jj.shape}")
+    ii = ii.astype(np.int64, copy=False).reshape(-1)
+    jj = jj.astype(np.int64, copy=False).reshape(-1)
+    if np.any(ii == jj):
+        raise ValueError("i and j must name two different vertices in every pair")
+    return ii, jj
+
+
+def primary_features(mesh: Mesh, i: np.ndarray, j: np.ndarray, params: QualityParams = QualityParams()):
+    """The six primary values f_i of pairs ``(i, j)`` (trusted index arrays (k,)), keyed by FEATURE_NAMES.
+
+    Units: see the module doc. Returns ``dict[str, (k,) float64]``.
+    """
+    p = prepare(mesh, params)
+    u, length, c1, c2 = _cosines(p, i, j)
+    a1 = np.arccos(np.clip(c1, -1.0, 1.0))
+    a2 = np.arccos(np.clip(c2, -1.0, 1.0))
+    fr = np.sqrt(np.maximum(_friction_sq(c1, params.mu, params.friction_cap),
+                            _friction_sq(c2, params.mu, params.friction_cap)))
+    rd = np.einsum("ij,ij->i", p.r[i], u)
+    conc = np.maximum(mesh.concavity, 0.0)
+    return {
+        "opposite": np.sqrt(a1**2 + a2**2),
+        "opening": np.maximum(np.maximum(length - params.max_opening, params.min_opening - length), 0.0),
+        "friction": fr,
+        "torque": np.sqrt(np.maximum(p.r2[i] - rd**2, 0.0)),
+        "concavity": np.hypot(conc[i], conc[j]),
+        "height": np.maximum(p.h_short[i], p.h_short[j]),
+    }
+
+
+def quality(mesh: Mesh, i, j, params: QualityParams = QualityParams(), *, explain: bool = False):
+    """Grasp quality q of vertex pairs, vectorised.
+
+    Parameters
+    ----------
+    mesh : the object's surface
+    i, j : (k,) int arrays of vertex ids, the two contacts of each pair (``i[m] != j[m]``)
+    params : spreads, friction coefficient and opening range
+    explain : also return the primary and the normalised value of each feature
+
+    Returns
+    -------
+    q : (k,) float64 in [0, 1]
+    primary : only with ``explain``: ``dict[name, (k,) float64]``, f_i in the units of the module doc
+    normalised : only with ``explain``: ``dict[name, (k,) float64]``, ``exp(-f_i**2 / sigma_i**2)``
+
+    Raises
+    ------
+    ValueError
+        naming ``i`` or ``j`` when they are not integer ids of distinct vertices of the mesh, or differ in
+        shape.
+    """
+    ii, jj = _check_pairs(mesh, i, j)
+    q = np.exp(-pair_energy(prepare(mesh, params), ii, jj))
+    if not explain:
+        return q
+    primary = primary_features(mesh, ii, jj, params)
+    sig = {
+        "opposite": params.sigma_opposite,
+        "opening": params.sigma_opening,
+        "friction": params.sigma_friction,
+        "torque": params.sigma_torque,
+        "concavity": params.sigma_concavity,
+        "height": params.sigma_height,
+    }
+    normalised = {name: np.exp(-(primary[name] ** 2) / sig[name] ** 2) for name in FEATURE_NAMES}
+    return q, primary, normalised
