@@ -1,0 +1,335 @@
+"""The whole pipeline: range views -> triangulate -> merge -> segment -> select -> search -> constraints.
+
+A :class:`Planner` is built once per worker process from plain configuration (a gripper file or
+:class:`~graspsearch.gripper.Gripper`, URDF text or path, tool frame name, the arm's base pose, and each
+stage's frozen parameter dataclass); it holds the arm model and data. :meth:`Planner.plan` answers one
+request on range views, :meth:`Planner.plan_mesh` on one object given as a mesh.
+:func:`plan_grasps` is the one-off form.
+
+Every answer is a :class:`graspsearch.result.Plan`: up to k grasps ranked by quality, or
+``"not_graspable"`` with the prominent optima refused, counted by reason, and the reason in words.
+
+Frames and units: world frame z up, metres; poses ``world_M_tool`` (4, 4).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .collision import CollisionParams, SceneCollider
+from .constraints import ConstraintParams, Constraints
+from .features import QualityParams, quality
+from .gripper import Gripper, load_gripper
+from .kinematics import Arm, IKParams
+from .mesh import Mesh
+from .result import REJECT_REASONS, Grasp, ObjectInfo, Plan, SearchStats
+from .search import TabuParams, tabu_search
+
+__all__ = ["Planner", "PlannerConfig", "plan_grasps", "object_info"]
+
+STAGES: tuple[str, ...] = ("triangulate", "merge", "segment", "search", "constraints", "total")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Everything a worker needs to build a :class:`Planner`: plain values only (picklable, no models)."""
+
+    gripper: Gripper | str | None = None  #: a Gripper, a gripper JSON path, or None for the default
+    urdf: str | None = None  #: URDF text or path; None for the shipped default arm
+    tool_frame: str = "tool0"  #: the URDF frame the gripper is mounted on
+    world_M_base: tuple | None = None  #: (4, 4) nested sequence; None for the default base pose
+    reachability: bool = True  #: False skips the arm (collision only)
+
+
+def object_info(mesh: Mesh, id: int = 0, rank: int = 0) -> ObjectInfo:
+    """An :class:`ObjectInfo` for one object mesh (no support relations)."""
+    v = mesh.vertices
+    return ObjectInfo(
+        id=int(id),
+        rank=int(rank),
+        n_vertices=mesh.n_vertices,
+        centroid=v.mean(axis=0),
+        cog=np.asarray(mesh.cog, dtype=np.float64).copy(),
+        bbox_min=v.min(axis=0),
+        bbox_max=v.max(axis=0),
+        top_z=float(v[:, 2].max()),
+    )
+
+
+def _ms(t0: float) -> float:
+    return 1e3 * (time.perf_counter() - t0)
+
+
+class Planner:
+    """Grasp planner for one gripper and one arm; build once per worker process.
+
+    Parameters
+    ----------
+    gripper : :class:`Gripper`, path of a gripper JSON file, or None for the shipped default
+    urdf : URDF text or path, or None for the shipped default arm
+    tool_frame : URDF frame of the flange the gripper is mounted on
+    world_M_base : (4, 4) arm base pose in the world; None for the default (heaps around the origin lie
+        well inside the reach)
+    arm : True to build the arm from ``urdf``/``tool_frame``/``world_M_base``, an :class:`Arm` (its tool
+        frame must already be the gripper's), or None / False to skip reachability
+    quality, tabu, constraints, collision, ik, merge, segment : each stage's parameters; the quality's
+        opening range is always taken from the gripper (``[min_opening, max_opening - clearance]``)
+
+    Raises
+    ------
+    ValueError
+        bad gripper file, unknown URDF path, URDF without the tool frame, bad pose (the message names it).
+    """
+
+    def __init__(
+        self,
+        gripper: Gripper | str | Path | None = None,
+        urdf: str | Path | None = None,
+        tool_frame: str = "tool0",
+        world_M_base: np.ndarray | None = None,
+        *,
+        arm: bool | Arm | None = True,
+        quality: QualityParams | None = None,
+        tabu: TabuParams | None = None,
+        constraints: ConstraintParams | None = None,
+        collision: CollisionParams | None = None,
+        ik: IKParams | None = None,
+        merge=None,
+        segment=None,
+    ) -> None:
+        self.gripper = load_gripper(gripper)
+        g = self.gripper
+        q = quality if quality is not None else QualityParams()
+        self.quality = replace(q, min_opening=g.min_opening, max_opening=g.max_contact_distance)
+        self.tabu = tabu if tabu is not None else TabuParams()
+        self.constraint_params = constraints if constraints is not None else ConstraintParams()
+        self.collision_params = collision if collision is not None else CollisionParams()
+        self.merge_params = merge
+        self.segment_params = segment
+        if isinstance(arm, Arm):
+            self.arm: Arm | None = arm
+        elif arm:
+            self.arm = Arm(
+                urdf,
+                tool_frame=tool_frame,
+                world_M_base=world_M_base,
+                flange_M_tool=np.linalg.inv(g.tool_M_flange()),
+                params=ik,
+            )
+        else:
+            self.arm = None
+
+    @classmethod
+    def from_config(cls, config: PlannerConfig, **params) -> Planner:
+        """Build from a :class:`PlannerConfig` (what the service sends to its workers)."""
+        base = None if config.world_M_base is None else np.asarray(config.world_M_base, dtype=np.float64)
+        return cls(
+            config.gripper,
+            config.urdf,
+            config.tool_frame,
+            base,
+            arm=config.reachability,
+            **params,
+        )
+
+    # -- the stages ---------------------------------------------------------------------------------
+    def _search(
+        self,
+        mesh: Mesh,
+        collider: SceneCollider,
+        object_id: int,
+        k: int,
+        away: np.ndarray | None,
+        rng: np.random.Generator,
+    ):
+        """Tabu search on ``mesh`` with the constraints as step (E); (grasps, rejected, stats, reason, ms)."""
+        check = Constraints(self.gripper, collider, self.arm, self.constraint_params, away=away, rng=rng)
+        t0 = time.perf_counter()
+        res = tabu_search(mesh, self.quality, replace(self.tabu, k=int(k)), check=check, rng=rng)
+        total = _ms(t0)
+        grasps = []
+        for i, j, qv, detail in res.accepted:
+            ii, jj = np.array([int(i)]), np.array([int(j)])
+            _, primary, normalised = quality(mesh, ii, jj, self.quality, explain=True)
+            grasps.append(
+                Grasp(
+                    object_id=int(object_id),
+                    vertices=np.array([int(i), int(j)], dtype=np.int64),
+                    contacts=mesh.vertices[[int(i), int(j)]].copy(),
+                    normals=mesh.normals[[int(i), int(j)]].copy(),
+                    quality=float(qv),
+                    features={n: float(v[0]) for n, v in normalised.items()},
+                    primary={n: float(v[0]) for n, v in primary.items()},
+                    pose=np.asarray(detail["pose"]),
+                    pregrasp=np.asarray(detail["pregrasp"]),
+                    width=float(detail["width"]),
+                    joints=np.asarray(detail["joints"], dtype=np.float64),
+                    pregrasp_joints=np.asarray(detail["pregrasp_joints"], dtype=np.float64),
+                )
+            )
+        grasps.sort(key=lambda gr: -gr.quality)
+        rejected = {r: int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
+        ms = {"search": max(total - check.ms, 0.0), "constraints": check.ms}
+        return tuple(grasps), rejected, res.stats, res.reason, ms
+
+    @staticmethod
+    def _explain(rejected: dict[str, int], stats: SearchStats, search_reason: str) -> str:
+        n = sum(rejected.values())
+        if n == 0:
+            return f"no prominent optimum within the search budget ({stats.n_iter} iterations)" + (
+                f": {search_reason}" if search_reason else ""
+            )
+        parts = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in rejected.items() if v)
+        worst = max(rejected, key=rejected.get).replace("_", " ")
+        return f"all {n} prominent optima refused ({parts}); mostly {worst}, after {stats.n_iter} iterations"
+
+    def _plan_object(self, mesh, collider, obj_id, objects, k, away, rng, timings, t_start) -> Plan:
+        grasps, rejected, stats, sreason, ms = self._search(mesh, collider, obj_id, k, away, rng)
+        timings.update(ms)
+        timings["total"] = _ms(t_start)
+        ok = len(grasps) > 0
+        return Plan(
+            status="ok" if ok else "not_graspable",
+            grasps=grasps,
+            objects=objects,
+            target=int(obj_id),
+            rejected=rejected,
+            reason="" if ok else self._explain(rejected, stats, sreason),
+            search=stats,
+            timings_ms=timings,
+        )
+
+    # -- public -------------------------------------------------------------------------------------
+    def plan(
+        self,
+        views: Sequence,
+        *,
+        k: int = 3,
+        target: int | Sequence[float] | np.ndarray | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> Plan:
+        """Grasps for one object of the scene seen in ``views`` (up to three range views).
+
+        Parameters
+        ----------
+        views : :class:`graspsearch.rangeview.RangeView` (or already triangulated surfaces)
+        k : at most this many grasps, ranked by quality
+        target : None for the selected object (rank 0), an int selection rank, or a (3,) world point
+            (the object nearest to it)
+        rng : generator for the search's start and the IK restarts (default: seeded 0, deterministic)
+
+        Raises
+        ------
+        ValueError
+            bad views (as :func:`graspsearch.merge.merge_views` says), ``k < 1``, a bad ``target``.
+        """
+        from .merge import merge_views
+        from .segment import segment
+
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+            raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        rng = rng if rng is not None else np.random.default_rng(0)
+        t_start = time.perf_counter()
+        timings = dict.fromkeys(STAGES, 0.0)
+        t0 = time.perf_counter()
+        merged = merge_views(views) if self.merge_params is None else merge_views(views, self.merge_params)
+        merge_total = _ms(t0)
+        timings["triangulate"] = float(merged.timings_ms.get("triangulate", 0.0))
+        timings["merge"] = max(merge_total - timings["triangulate"], 0.0)
+        t0 = time.perf_counter()
+        seg = (
+            segment(merged.mesh) if self.segment_params is None else segment(merged.mesh, self.segment_params)
+        )
+        timings["segment"] = _ms(t0)
+        objects = tuple(o.info for o in seg.objects)
+        empty = dict.fromkeys(REJECT_REASONS, 0)
+        if not seg.objects:
+            timings["total"] = _ms(t_start)
+            return Plan(
+                "no_objects",
+                (),
+                (),
+                None,
+                empty,
+                "segmentation found no object on the base plane",
+                SearchStats(),
+                timings,
+            )
+        chosen = self._select(seg.objects, target)
+        t0 = time.perf_counter()
+        collider = SceneCollider(seg.scene.vertices, seg.scene.faces, seg.base_z, self.collision_params)
+        collider_ms = _ms(t0)
+        others = [o for o in seg.objects if o is not chosen]
+        away = _away(chosen.mesh, [o.mesh for o in others])
+        plan = self._plan_object(chosen.mesh, collider, chosen.id, objects, k, away, rng, timings, t_start)
+        plan.timings_ms["constraints"] += collider_ms
+        return plan
+
+    def plan_mesh(
+        self,
+        mesh: Mesh,
+        *,
+        k: int = 3,
+        obstacles: Sequence | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> Plan:
+        """Grasps for one object given as a mesh resting on its base plane ``mesh.base_z`` (world frame).
+
+        Collision is checked against the object itself, the base plane and ``obstacles`` (meshes with
+        ``vertices`` and ``faces``, world frame).
+        """
+        if not isinstance(mesh, Mesh):
+            raise ValueError(f"mesh must be a graspsearch.mesh.Mesh, got {type(mesh).__name__}")
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+            raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        rng = rng if rng is not None else np.random.default_rng(0)
+        t_start = time.perf_counter()
+        timings = dict.fromkeys(STAGES, 0.0)
+        obs = list(obstacles or ())
+        t0 = time.perf_counter()
+        collider = SceneCollider.from_meshes([mesh, *obs], mesh.base_z, self.collision_params)
+        collider_ms = _ms(t0)
+        away = _away(mesh, obs)
+        plan = self._plan_object(mesh, collider, 0, (object_info(mesh),), k, away, rng, timings, t_start)
+        plan.timings_ms["constraints"] += collider_ms
+        return plan
+
+    @staticmethod
+    def _select(objects, target):
+        if target is None:
+            return objects[0]
+        if isinstance(target, int | np.integer) and not isinstance(target, bool):
+            if not 0 <= int(target) < len(objects):
+                raise ValueError(f"target rank {int(target)} out of range: {len(objects)} objects found")
+            return objects[int(target)]
+        p = np.asarray(target, dtype=np.float64).reshape(-1)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise ValueError(f"target must be None, an int rank or a (3,) finite world point, got {target!r}")
+        d = [float(np.min(np.linalg.norm(o.mesh.vertices - p, axis=1))) for o in objects]
+        return objects[int(np.argmin(d))]
+
+
+def _away(mesh: Mesh, others: Sequence) -> np.ndarray | None:
+    """Horizontal unit direction from the nearby other objects towards ``mesh``, or None."""
+    if not others:
+        return None
+    c = mesh.vertices.mean(axis=0)
+    cents = np.array([np.asarray(o.vertices).mean(axis=0) for o in others])
+    d = np.linalg.norm(cents[:, :2] - c[:2], axis=1)
+    w = 1.0 / np.maximum(d, 0.01) ** 2
+    a = c - (w[:, None] * cents).sum(axis=0) / w.sum()
+    a[2] = 0.0
+    n = np.linalg.norm(a)
+    return a / n if n > 1e-6 else None
+
+
+def plan_grasps(
+    views: Sequence, *, k: int = 3, target=None, rng: np.random.Generator | None = None, **kw
+) -> Plan:
+    """One-off planning: build a :class:`Planner` from ``kw`` and plan on ``views``."""
+    return Planner(**kw).plan(views, k=k, target=target, rng=rng)

@@ -1,0 +1,42 @@
+"""`graspsearch bench grasps`: the whole pipeline on simulated heaps, with an independent collision check."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--heaps", type=int, default=20, help="number of random heaps (default 20)")
+    parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the heaps (default 0)")
+    parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
+    parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from tqdm import tqdm
+
+    from graspsearch.bench.grasps import KEYS
+    from graspsearch.bench.grasps import run as bench
+
+    if args.heaps < 1 or not 1 <= args.min_objects <= args.max_objects:
+        print("graspsearch bench grasps: need --heaps >= 1 and 1 <= --min-objects <= --max-objects")
+        return 2
+    res = bench(
+        args.heaps,
+        seed=args.seed,
+        n_min=args.min_objects,
+        n_max=args.max_objects,
+        progress=lambda it: tqdm(it, desc="heaps", unit="heap"),
+    )
+    for key in KEYS:
+        v = res[key]
+        print(f"{key:28s} {v:.4g}" if isinstance(v, float) else f"{key:28s} {v}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({k: res[k] for k in KEYS}, f, indent=2)
+            f.write("\n")
+    return 0
