@@ -19,12 +19,14 @@ COMMANDS: dict[str, str] = {
 BENCHMARKS: dict[str, str] = {
     "table1": "service.commands.bench_table1",
     "search": "service.commands.bench_search",
+    "grasps": "service.commands.bench_grasps",
 }
 
 _HELP: dict[str, str] = {
     "demo": "run the main job on an embedded default and print the grasps",
     "table1": "reproduce the paper's Table 1 on the four test objects",
     "search": "time one search and the exhaustive search against mesh size",
+    "grasps": "plan on simulated heaps: graspable fraction, independent collision check, IK error, timings",
 }
 
 
