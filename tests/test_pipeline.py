@@ -1,0 +1,131 @@
+"""Constraints (step E) and the whole pipeline: poses from contact pairs, collision and reachability
+verdicts, forward kinematics at the returned joints, and grasps on a heap checked independently."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspsearch import objects
+from graspsearch.collision import SceneCollider
+from graspsearch.constraints import Constraints, approach_directions, grasp_poses, pregrasp_poses
+from graspsearch.gripper import Gripper
+from graspsearch.mesh import Mesh
+from graspsearch.pipeline import Planner
+from graspsearch.result import REJECT_REASONS
+
+G = Gripper()
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner()
+
+
+def _box(size, centre):
+    b = trimesh.creation.box(size)
+    b.apply_translation(centre)
+    return b
+
+
+def test_approach_directions_are_perpendicular_unit_and_never_from_below():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        c = rng.normal(size=(2, 3)) * 0.03
+        y = (c[1] - c[0]) / np.linalg.norm(c[1] - c[0])
+        d = approach_directions(c, away=rng.normal(size=3), mean_normal=rng.normal(size=3))
+        assert len(d) >= 3
+        np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-9)
+        assert np.abs(d @ y).max() < 1e-9
+        assert d[:, 2].max() <= 1e-9
+        # the first is "from above": the steepest downward direction perpendicular to the closing axis
+        assert d[0, 2] == pytest.approx(-np.sqrt(1 - y[2] ** 2), abs=1e-9)
+
+
+def test_grasp_poses_follow_the_tool_convention():
+    c = np.array([[0.01, -0.02, 0.04], [0.02, 0.03, 0.05]])
+    d = approach_directions(c)
+    poses = grasp_poses(c, d)
+    for m in poses:
+        r = m[:3, :3]
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+        assert np.linalg.det(r) == pytest.approx(1.0)
+        half = 0.5 * np.linalg.norm(c[1] - c[0])
+        np.testing.assert_allclose(m[:3, 3] - half * r[:, 1], c[0], atol=1e-12)  # finger 1 at -y
+        np.testing.assert_allclose(m[:3, 3] + half * r[:, 1], c[1], atol=1e-12)
+    pre = pregrasp_poses(poses, 0.06)
+    np.testing.assert_allclose(pre[:, :3, 3], poses[:, :3, 3] - 0.06 * poses[:, :3, 2])
+
+
+def test_grasp_inside_a_gap_narrower_than_the_fingers_is_collision():
+    # 4 cm box with neighbours 6 mm away along y (the fingers are 12 mm thick); along x it is free
+    target = _box((0.04, 0.04, 0.05), (0, 0, 0.025))
+    sides = [_box((0.04, 0.04, 0.05), (0, s * 0.046, 0.025)) for s in (-1, 1)]
+    collider = SceneCollider.from_meshes([target, *sides], 0.0)
+    check = Constraints(G, collider, arm=None)
+    across = check.check_pair(np.array([[0, -0.02, 0.035], [0, 0.02, 0.035]]))
+    along = check.check_pair(np.array([[-0.02, 0, 0.035], [0.02, 0, 0.035]]))
+    assert not across.ok and across.reason == "collision"
+    assert across.detail["approaches"] >= 8 and across.detail["collision_free"] == 0
+    assert along.ok
+    assert not collider.collides(G, along.detail["pose"][None], along.detail["width"])[0]
+
+
+def test_contacts_wider_than_the_gripper_are_outside_opening():
+    check = Constraints(G, SceneCollider.from_meshes([], 0.0), arm=None)
+    v = check.check_pair(np.array([[0.0, -0.05, 0.05], [0.0, 0.05, 0.05]]))
+    assert not v.ok and v.reason == "outside_opening"
+
+
+def test_fk_at_returned_joints_matches_the_gripper_pose(planner):
+    plan = planner.plan_mesh(objects.box(), k=3, rng=np.random.default_rng(0))
+    assert plan.status == "ok" and len(plan.grasps) == 3
+    qs = [g.quality for g in plan.grasps]
+    assert qs == sorted(qs, reverse=True)
+    for g in plan.grasps:
+        assert g.joints.shape == (6,) and g.pregrasp_joints.shape == (6,)
+        for q, pose in ((g.joints, g.pose), (g.pregrasp_joints, g.pregrasp)):
+            reached = planner.arm.fk(q)
+            assert np.linalg.norm(reached[:3, 3] - pose[:3, 3]) < 1e-4
+            assert np.abs(reached[:3, :3] - pose[:3, :3]).max() < 1e-3
+        d = np.linalg.norm(g.contacts[1] - g.contacts[0])
+        assert g.width == pytest.approx(d + G.clearance)
+        assert set(g.features) == set(g.primary) and g.quality >= 0.95
+        assert np.prod(list(g.features.values())) == pytest.approx(g.quality, rel=1e-6)
+
+
+def test_target_outside_the_workspace_is_unreachable(planner):
+    m = objects.box()
+    far = Mesh.from_arrays(m.vertices + np.array([2.0, 0.0, 0.0]), m.faces, base_z=m.base_z)
+    plan = planner.plan_mesh(far, k=1)
+    assert plan.status == "not_graspable" and plan.grasps == ()
+    assert set(plan.rejected) == set(REJECT_REASONS)
+    assert plan.rejected["unreachable"] >= 1 and plan.rejected["collision"] == 0
+    assert "unreachable" in plan.reason
+
+
+def test_without_an_arm_no_joints_and_no_unreachable():
+    plan = Planner(arm=None).plan_mesh(objects.cylinder(), k=2)
+    assert plan.status == "ok"
+    assert all(g.joints.size == 0 and g.pregrasp_joints.size == 0 for g in plan.grasps)
+    assert plan.rejected["unreachable"] == 0
+
+
+def test_obstacles_are_avoided():
+    # a cylinder boxed in on all four sides at 6 mm: no approach fits
+    m = objects.cylinder()
+    walls = [_box((0.2, 0.04, 0.12), (0, s * 0.051, 0.06)) for s in (-1, 1)]
+    walls += [_box((0.04, 0.2, 0.12), (s * 0.051, 0, 0.06)) for s in (-1, 1)]
+    plan = Planner(arm=None).plan_mesh(m, k=1, obstacles=walls)
+    assert plan.status == "not_graspable"
+    assert plan.rejected["collision"] >= 1 and "collision" in plan.reason
+
+
+def test_bad_configuration_errors():
+    with pytest.raises(ValueError, match="URDF file not found"):
+        Planner(urdf="/nonexistent/arm.urdf")
+    with pytest.raises(ValueError, match="tool_frame"):
+        Planner(tool_frame="no_such_frame")
+    with pytest.raises(ValueError, match="gripper file not found"):
+        Planner(gripper="/nonexistent/gripper.json")
+    with pytest.raises(ValueError, match="k must be"):
+        Planner(arm=None).plan_mesh(objects.box(), k=0)
