@@ -1,0 +1,397 @@
+"""Merging up to three triangulated range views into one surface (paper section 3).
+
+1. Optional registration refinement: multi-scale point-to-plane ICP of each view onto the first, on the
+   heap only (points above the base plane, which would otherwise let the views slide).
+2. Minimum-variance fusion: every vertex of a view is projected into each other view; where that view
+   has a surface there (bilinear in its range grid, no depth jump, similar orientation, within a gate of
+   the combined noise) the two surfaces measure the same place. Along the vertex's smoothed normal n, the
+   other surface lies at offset ``d_j``; each sensor's noise along its viewing ray r, projected on n
+   (``sigma |n . r|``), is the variance of its estimate of where the surface is. The inverse-variance
+   (Kalman) estimate of the offset moves the vertex along its own viewing ray, so it stays the data point
+   of its pixel. All views are updated from the unfused measurements.
+3. Retriangulation: views are taken in order; a vertex of a later view that an earlier kept surface
+   already covers is redundant and dropped with its triangles. The remaining pieces are stitched along
+   their borders with triangles to the nearest border vertices of the earlier pieces, giving one mesh
+   whose vertices are all data points, with outward normals.
+
+Frames and units: world frame z up, metres.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import uniform_filter
+from scipy.spatial import cKDTree
+
+from graspsearch.mesh import Mesh, vertex_normals
+from graspsearch.rangeview import RangeView
+from graspsearch.triangulate import TriangulateParams, ViewSurface, triangulate
+
+__all__ = ["MergeParams", "MergeResult", "merge_views", "check_views", "correspondences"]
+
+
+@dataclass(frozen=True)
+class MergeParams:
+    """Parameters of merging (metres, degrees)."""
+
+    fuse: bool = True  #: push overlapping points together by the minimum-variance estimate
+    gate_sigma: float = 3.0  #: a correspondence's offset must be within this many combined sigmas ...
+    gate_abs: float = 0.001  #: ... plus this (metres; absorbs interpolation and pose error)
+    max_normal_angle_deg: float = 60.0  #: corresponding surfaces must face within this angle
+    min_cos: float = 0.2  #: a surface seen more obliquely than acos(min_cos) from a sensor is not fused
+    normal_window: int = 5  #: pixels, box window smoothing the normals used for fusion weights
+    stitch: bool = True  #: join the pieces of different views with triangles
+    stitch_radius: float = 0.004  #: metres, largest edge of a stitching triangle
+    workspace: tuple[float, float, float, float, float, float] | None = None
+    """(xmin, xmax, ymin, ymax, zmin, zmax), metres: keep only data points inside; None keeps all"""
+    max_views: int = 3  #: the paper uses up to three views
+    icp: bool = False  #: refine the poses of views 1.. against view 0 by point-to-plane ICP
+    icp_voxels: tuple[float, ...] = (0.008, 0.004, 0.002)  #: metres, coarse to fine
+    icp_iterations: int = 30  #: per scale
+    icp_min_height: float = 0.005  #: ICP uses points this far above the base plane (the heap)
+    base_z: float | None = None  #: the base plane height when known (else estimated for ICP)
+    triangulate: TriangulateParams = field(default_factory=TriangulateParams)
+
+    def __post_init__(self) -> None:
+        if self.max_views < 1:
+            raise ValueError(f"max_views must be >= 1, got {self.max_views}")
+        if self.gate_sigma <= 0 or self.gate_abs < 0:
+            raise ValueError(
+                f"gate_sigma must be > 0 and gate_abs >= 0, got {self.gate_sigma}, {self.gate_abs}"
+            )
+        if self.workspace is not None and len(self.workspace) != 6:
+            raise ValueError(
+                f"workspace must be (xmin, xmax, ymin, ymax, zmin, zmax), got {self.workspace!r}"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class MergeResult:
+    """The merged scene.
+
+    Attributes
+    ----------
+    mesh : the whole merged scene (objects and base plane), outward normals
+    corrections : (k, 4, 4) float64, the rigid correction applied to each view's pose (identity when
+        ICP is off): ``corrected world_M_sensor = corrections[i] @ world_M_sensor``
+    timings_ms : per step, milliseconds
+    source_view : (n,) int64, index of the view each mesh vertex comes from
+    source_pixel : (n,) int64, its flat pixel index ``v * W + u`` in that view
+    n_seen : (n,) int64, how many views measured the place of each vertex (1 = no overlap)
+    surfaces : the per-view triangulated surfaces (after ICP, before fusion), for evaluation
+    surface_seen : per surface, (n_i,) int64: how many views measured the place of each of its vertices
+    """
+
+    mesh: Mesh
+    corrections: np.ndarray
+    timings_ms: dict[str, float]
+    source_view: np.ndarray
+    source_pixel: np.ndarray
+    n_seen: np.ndarray
+    surfaces: tuple[ViewSurface, ...] = ()
+    surface_seen: tuple[np.ndarray, ...] = ()
+
+
+def check_views(views: Sequence, max_views: int = 3) -> None:
+    """Raise ``ValueError`` naming the problem: no views, too many, wrong type, duplicate (sensor_id, seq)."""
+    if views is None or len(views) == 0:
+        raise ValueError(f"views: no views given (need 1 to {max_views})")
+    if len(views) > max_views:
+        raise ValueError(f"views: {len(views)} views given, at most {max_views} are merged")
+    seen = {}
+    for i, v in enumerate(views):
+        rv = v.view if isinstance(v, ViewSurface) else v
+        if not isinstance(rv, RangeView):
+            raise ValueError(f"views[{i}] must be a RangeView or ViewSurface, got {type(v).__name__}")
+        key = (rv.sensor_id, rv.seq)
+        if key in seen:
+            raise ValueError(
+                f"views[{i}] and views[{seen[key]}] have the same sensor_id {rv.sensor_id!r} and seq {rv.seq}"
+            )
+        seen[key] = i
+
+
+def _smoothed_normals(s: ViewSurface, window: int) -> np.ndarray:
+    """(n, 3) unit normals of ``s`` averaged over a ``window`` x ``window`` pixel box."""
+    h, w = s.view.shape
+    img = np.zeros((h * w, 3))
+    img[s.pixel] = s.normals
+    img = uniform_filter(img.reshape(h, w, 3), size=(window, window, 1), mode="constant")
+    n = img.reshape(-1, 3)[s.pixel]
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+@dataclass(frozen=True, eq=False)
+class _Corr:
+    ok: np.ndarray  # (n,) bool, a correspondence exists
+    d: np.ndarray  # (n,) offset of the other surface along the normal, metres
+    var: np.ndarray  # (n,) variance of that estimate, m^2
+    corners: np.ndarray  # (n, 4) flat pixel indices of the bilinear corners in the other view
+
+
+def correspondences(
+    src: ViewSurface, src_n: np.ndarray, dst: ViewSurface, dst_n: np.ndarray, p: MergeParams
+) -> _Corr:
+    """Where the surface of ``dst`` lies relative to each vertex of ``src``, along ``src_n`` (n, 3)."""
+    v = dst.view
+    h, w = v.shape
+    r, t = v.world_M_sensor[:3, :3], v.world_M_sensor[:3, 3]
+    ps = (src.vertices - t) @ r  # into dst's sensor frame
+    z = ps[:, 2]
+    zs = np.where(z > 1e-6, z, 1.0)
+    u = v.fx * ps[:, 0] / zs + v.cx
+    vv = v.fy * ps[:, 1] / zs + v.cy
+    ok = (z > 1e-6) & (u >= 0) & (vv >= 0) & (u < w - 1) & (vv < h - 1)
+    u0 = np.where(ok, np.floor(u), 0).astype(np.int64)
+    v0 = np.where(ok, np.floor(vv), 0).astype(np.int64)
+    fu, fv = u - u0, vv - v0
+    pm = dst.pixel_map()
+    c00 = v0 * w + u0
+    corners = np.stack([c00, c00 + 1, c00 + w, c00 + w + 1], axis=1)
+    vid = pm[corners]  # (n, 4)
+    ok &= (vid >= 0).all(axis=1)
+    dz = np.where(vid >= 0, v.depth.reshape(-1)[corners].astype(np.float64), np.nan)
+    wts = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], axis=1)
+    with np.errstate(invalid="ignore"):
+        ok &= (np.nanmax(dz, axis=1) - np.nanmin(dz, axis=1)) <= (
+            p.triangulate.max_jump + p.triangulate.max_jump_rel * np.nanmax(dz, axis=1)
+        )
+    zi = np.where(ok, np.einsum("ij,ij->i", np.nan_to_num(dz), wts), 1.0)
+    # the other surface along dst's ray through the vertex: q = (zi / z) * ps
+    dq = ((zi / zs - 1.0)[:, None] * ps) @ r.T  # world vector from vertex to q
+    d = np.einsum("ij,ij->i", dq, src_n)
+    ray = ps @ r.T
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    cj = np.abs(np.einsum("ij,ij->i", ray, src_n))
+    # variance of the interpolated surface along the normal: bilinear weights shrink the noise
+    var = v.noise.sigma(zi) ** 2 * cj**2 * np.einsum("ij,ij->i", wts, wts)
+    ok &= cj >= p.min_cos
+    nn = dst_n[np.where(vid[:, 0] >= 0, vid[:, 0], 0)]
+    ok &= np.einsum("ij,ij->i", nn, src_n) >= math.cos(math.radians(p.max_normal_angle_deg))
+    ri = src.rays()
+    ci = np.abs(np.einsum("ij,ij->i", ri, src_n))
+    var_i = (src.sigma * ci) ** 2
+    ok &= np.abs(d) <= p.gate_sigma * np.sqrt(var + var_i) + p.gate_abs
+    return _Corr(ok=ok, d=np.where(ok, d, 0.0), var=np.where(ok, var, np.inf), corners=corners)
+
+
+def _crop(s: ViewSurface, ws) -> ViewSurface:
+    if ws is None:
+        return s
+    x, y, z = s.vertices.T
+    keep = (x >= ws[0]) & (x <= ws[1]) & (y >= ws[2]) & (y <= ws[3]) & (z >= ws[4]) & (z <= ws[5])
+    return s if keep.all() else s.select(keep)
+
+
+def _icp(surfaces: list[ViewSurface], p: MergeParams) -> list[np.ndarray]:
+    """Corrections (4, 4) that align views 1.. to view 0 on the heap (point-to-plane, coarse to fine)."""
+    import open3d as o3d
+
+    allz = np.concatenate([s.vertices[:, 2] for s in surfaces])
+    base = p.base_z if p.base_z is not None else float(np.median(allz[allz <= np.percentile(allz, 30)]))
+
+    def cloud(s: ViewSurface) -> o3d.geometry.PointCloud:
+        keep = s.vertices[:, 2] > base + p.icp_min_height
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(s.vertices[keep]))
+        pc.normals = o3d.utility.Vector3dVector(s.normals[keep])
+        return pc
+
+    target = cloud(surfaces[0])
+    out = [np.eye(4)]
+    est = o3d.pipelines.registration.TransformationEstimationPointToPlane()
+    for s in surfaces[1:]:
+        source = cloud(s)
+        m = np.eye(4)
+        for vox in p.icp_voxels:  # a few scales, not a loop over points
+            src_d, tgt_d = source.voxel_down_sample(vox), target.voxel_down_sample(vox)
+            tgt_d.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * vox, max_nn=30))
+            tgt_d.orient_normals_towards_camera_location(surfaces[0].view.world_M_sensor[:3, 3])
+            res = o3d.pipelines.registration.registration_icp(
+                src_d,
+                tgt_d,
+                2.5 * vox,
+                m,
+                est,
+                o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=p.icp_iterations),
+            )
+            m = np.asarray(res.transformation)
+        out.append(m)
+    return out
+
+
+def _boundary_edges(faces: np.ndarray, n: int) -> np.ndarray:
+    """(k, 2) directed edges (as wound in their face) used by exactly one face."""
+    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key = np.minimum(e[:, 0], e[:, 1]) * np.int64(n) + np.maximum(e[:, 0], e[:, 1])
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    first = np.r_[True, k[1:] != k[:-1]]
+    last = np.r_[k[1:] != k[:-1], True]
+    single = order[first & last]
+    return e[single]
+
+
+def _stitch(
+    verts: np.ndarray, normals: np.ndarray, faces: np.ndarray, piece: np.ndarray, radius: float
+) -> np.ndarray:
+    """Triangles (k, 3) joining the border of each piece to the border vertices of the earlier pieces."""
+    n = len(verts)
+    be = _boundary_edges(faces, n)
+    if len(be) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    bp = piece[be[:, 0]]
+    same = bp == piece[be[:, 1]]
+    be, bp = be[same], bp[same]
+    on_border = np.zeros(n, dtype=bool)
+    on_border[be.ravel()] = True
+    out = []
+    for j in range(1, int(piece.max()) + 1):  # one step per view
+        mine = be[bp == j]
+        cand = np.flatnonzero(on_border & (piece < j))
+        if len(mine) == 0 or len(cand) == 0:
+            continue
+        tree = cKDTree(verts[cand])
+        a, b = mine[:, 0], mine[:, 1]
+        dist, k = tree.query(0.5 * (verts[a] + verts[b]), distance_upper_bound=radius)
+        ok = np.isfinite(dist)
+        c = cand[np.where(ok, k, 0)]
+        ok &= (np.linalg.norm(verts[c] - verts[a], axis=1) <= radius) & (
+            np.linalg.norm(verts[c] - verts[b], axis=1) <= radius
+        )
+        a, b, c = a[ok], b[ok], c[ok]
+        tri = np.stack([b, a, c], axis=1)
+        cr = np.cross(verts[a] - verts[b], verts[c] - verts[b])
+        flip = np.einsum("ij,ij->i", cr, normals[a] + normals[b]) < 0
+        tri[flip] = tri[flip][:, [1, 0, 2]]
+        out.append(tri)
+    return np.concatenate(out) if out else np.zeros((0, 3), dtype=np.int64)
+
+
+def merge_views(views: Sequence[RangeView | ViewSurface], params: MergeParams | None = None) -> MergeResult:
+    """Merge up to three views into one triangulated surface.
+
+    Parameters
+    ----------
+    views : range views (triangulated here with ``params.triangulate``) or already triangulated surfaces
+    params : merging parameters
+
+    Raises
+    ------
+    ValueError
+        no views, more than ``params.max_views``, two views with the same sensor id and sequence number,
+        or nothing left inside the workspace.
+    """
+    p = params or MergeParams()
+    check_views(views, p.max_views)
+    tm: dict[str, float] = {}
+    t0 = time.perf_counter()
+    surfaces = [
+        v if isinstance(v, ViewSurface) else triangulate(v, p.triangulate, workspace=p.workspace)
+        for v in views
+    ]
+    tm["triangulate"] = 1e3 * (time.perf_counter() - t0)
+    t1 = time.perf_counter()
+    surfaces = [_crop(s, p.workspace) for s in surfaces]
+    for i, s in enumerate(surfaces):
+        if s.n_vertices == 0:
+            raise ValueError(f"views[{i}] ({s.view.sensor_id!r}) has no surface inside the workspace")
+    k = len(surfaces)
+    corrections = np.tile(np.eye(4), (k, 1, 1))
+    if p.icp and k > 1:
+        corr = _icp(surfaces, p)
+        corrections = np.stack(corr)
+        surfaces = [s.transformed(c) for s, c in zip(surfaces, corr, strict=True)]
+    tm["icp"] = 1e3 * (time.perf_counter() - t1)
+    t2 = time.perf_counter()
+    sn = [_smoothed_normals(s, p.normal_window) for s in surfaces]
+    corr = {
+        (i, j): correspondences(surfaces[i], sn[i], surfaces[j], sn[j], p)
+        for i in range(k)
+        for j in range(k)
+        if i != j
+    }
+    fused = []
+    n_seen = []
+    for i, s in enumerate(surfaces):  # one step per view
+        ci = np.abs(np.einsum("ij,ij->i", s.rays(), sn[i]))
+        w_self = 1.0 / np.maximum((s.sigma * np.maximum(ci, p.min_cos)) ** 2, 1e-18)
+        num = np.zeros(s.n_vertices)
+        den = w_self.copy()
+        seen = np.ones(s.n_vertices, dtype=np.int64)
+        for j in range(k):
+            if j != i:
+                c = corr[(i, j)]
+                wj = np.where(c.ok, 1.0 / np.maximum(c.var, 1e-18), 0.0)
+                num += wj * c.d
+                den += wj
+                seen += c.ok
+        v = s.vertices
+        if p.fuse:
+            delta = num / den  # along the normal
+            rdotn = np.einsum("ij,ij->i", s.rays(), sn[i])
+            move = (ci >= p.min_cos) & (seen > 1)
+            tr = np.where(move, delta / np.where(move, rdotn, -1.0), 0.0)
+            tr = np.clip(tr, -5 * s.sigma, 5 * s.sigma)
+            v = v + s.rays() * tr[:, None]
+        fused.append(v)
+        n_seen.append(seen)
+    tm["fuse"] = 1e3 * (time.perf_counter() - t2)
+    t3 = time.perf_counter()
+    # redundancy: a vertex of view j is dropped where an earlier view's kept surface covers it
+    kept_pix = []
+    keep = []
+    for j, s in enumerate(surfaces):
+        red = np.zeros(s.n_vertices, dtype=bool)
+        for i in range(j):
+            c = corr[(j, i)]
+            red |= c.ok & kept_pix[i][c.corners].all(axis=1)
+        kj = ~red
+        h, w = s.view.shape
+        kp = np.zeros(h * w, dtype=bool)
+        kp[s.pixel[kj]] = True
+        kept_pix.append(kp)
+        keep.append(kj)
+    vs, ns, fs, piece, sview, spix, seen = [], [], [], [], [], [], []
+    off = 0
+    for j, s in enumerate(surfaces):
+        f = s.faces[keep[j][s.faces].all(axis=1)]
+        used = np.zeros(s.n_vertices, dtype=bool)
+        used[f.ravel()] = True
+        remap = np.cumsum(used) - 1
+        vs.append(fused[j][used])
+        ns.append(sn[j][used])
+        fs.append(remap[f] + off)
+        piece.append(np.full(int(used.sum()), j, dtype=np.int64))
+        sview.append(np.full(int(used.sum()), j, dtype=np.int64))
+        spix.append(s.pixel[used])
+        seen.append(n_seen[j][used])
+        off += int(used.sum())
+    V = np.concatenate(vs)
+    F = np.concatenate(fs)
+    N = np.concatenate(ns)
+    P = np.concatenate(piece)
+    if p.stitch and k > 1:
+        F = np.concatenate([F, _stitch(V, N, F, P, p.stitch_radius)])
+    tm["retriangulate"] = 1e3 * (time.perf_counter() - t3)
+    t4 = time.perf_counter()
+    nf = vertex_normals(V, F)
+    bad = np.linalg.norm(nf, axis=1) < 0.5  # only degenerate faces around it: keep its view's normal
+    nf[bad] = N[bad]
+    mesh = Mesh.from_arrays(V, F, nf, base_z=p.base_z)
+    tm["mesh"] = 1e3 * (time.perf_counter() - t4)
+    tm["total"] = 1e3 * (time.perf_counter() - t0)
+    return MergeResult(
+        mesh=mesh,
+        corrections=corrections,
+        timings_ms=tm,
+        source_view=np.concatenate(sview),
+        source_pixel=np.concatenate(spix),
+        n_seen=np.concatenate(seen),
+        surfaces=tuple(surfaces),
+        surface_seen=tuple(n_seen),
+    )

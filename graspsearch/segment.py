@@ -1,0 +1,424 @@
+"""Segmentation of the merged scene into objects, and selection of the object to pick (paper section 3).
+
+1. Base plane: the known plane ``z = base_z`` when given, else a seeded RANSAC plane (numpy) refined by
+   least squares. Vertices on it (or below it) are not objects.
+2. Patches: the object vertices are smoothed (Taubin, only to measure orientation) and the mesh edges are
+   cut at surface discontinuities (an edge longer than ``max_edge``: a gap) and at orientation
+   discontinuities (normals more than ``angle_deg`` apart). Connected components are the patches.
+3. Objects: over-segmentation (the paper's "phantom" objects) is undone by merging tiny patches into
+   their neighbour and merging adjacent patches whose common crease is convex (the edges of one object
+   bend outwards, the creases where two objects touch bend inwards). Fragments still too small to be an
+   object join the neighbour they share most edges with, or are dropped when isolated.
+4. Selection: an object rests on another when its lowest part touches the other's upward-facing
+   surface; objects that nothing rests on come first, highest first.
+
+Frames and units: world frame z up, metres.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from graspsearch.mesh import Mesh
+from graspsearch.result import ObjectInfo
+
+__all__ = [
+    "SegmentParams",
+    "SegmentedObject",
+    "Segmentation",
+    "segment",
+    "fit_base_plane",
+    "scene_objects",
+]
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """Parameters of segmentation and selection (metres, degrees)."""
+
+    base_tol: float = 0.003  #: a vertex this close to the base plane with an upward normal is base
+    base_tol_any: float = 0.0015  #: a vertex this close to the base plane is base whatever its normal
+    base_normal_cos: float = 0.8  #: "upward" normal: cosine to the plane normal at least this
+    ransac_iters: int = 200  #: RANSAC hypotheses (when the base plane is not given)
+    ransac_tol: float = 0.002  #: RANSAC inlier distance
+    ransac_points: int = 5000  #: points RANSAC scores each hypothesis on
+    seed: int = 0  #: seed of the RANSAC generator (deterministic results)
+    taubin_iters: int = 8  #: Taubin smoothing passes before measuring normal angles
+    taubin_lambda: float = 0.5
+    taubin_mu: float = -0.53
+    angle_deg: float = 25.0  #: orientation discontinuity: normals further apart than this
+    max_edge: float = 0.008  #: surface discontinuity: an edge longer than this
+    min_patch: int = 30  #: patches with fewer vertices are merged into their main neighbour
+    convex_frac: float = 0.6  #: adjacent patches merge when this fraction of their crease is convex
+    min_crease_edges: int = 4  #: ... and the crease has at least this many edges
+    min_object_vertices: int = 150  #: smaller segments are merged into a neighbour or dropped
+    support_radius: float = 0.006  #: contact distance for "rests on"
+    support_band: float = 0.015  #: a contact counts if within this height of the object's lowest point
+    support_min: int = 5  #: contact vertex pairs needed for "rests on"
+
+    def __post_init__(self) -> None:
+        if not (0 < self.angle_deg < 180):
+            raise ValueError(f"angle_deg must be in (0, 180), got {self.angle_deg}")
+        for name in ("base_tol", "base_tol_any", "ransac_tol", "max_edge", "support_radius"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.ransac_iters < 1 or self.ransac_points < 3:
+            raise ValueError("ransac_iters must be >= 1 and ransac_points >= 3")
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentedObject:
+    """One object hypothesis.
+
+    Attributes
+    ----------
+    id : segment id (>= 1), equal to its label in :attr:`Segmentation.labels`
+    mesh : its own mesh (vertices, faces, normals, adjacency), cog estimated from its surface, base_z set
+    vertex_ids : (n,) int64, the ids of ``mesh``'s vertices in the scene mesh
+    info : summary (rank, bounding box, support relations)
+    """
+
+    id: int
+    mesh: Mesh
+    vertex_ids: np.ndarray
+    info: ObjectInfo
+
+
+@dataclass(frozen=True, eq=False)
+class Segmentation:
+    """The segmented scene.
+
+    Attributes
+    ----------
+    objects : ranked for picking: rank 0 first (nothing rests on it, highest such)
+    base_z : height of the base plane at the scene's centre, metres
+    base_plane : (4,) float64, plane ``n . x + d = 0`` with unit n pointing up
+    labels : (n,) int32 per scene-mesh vertex: object id, 0 = base plane, -1 = unassigned
+    scene : the whole merged mesh (for collision checks of the gripper against everything else)
+    timings_ms : per step, milliseconds
+    """
+
+    objects: tuple[SegmentedObject, ...]
+    base_z: float
+    base_plane: np.ndarray
+    labels: np.ndarray
+    scene: Mesh
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    def by_id(self, object_id: int) -> SegmentedObject:
+        """The object with this id; ``KeyError`` if there is none."""
+        for o in self.objects:
+            if o.id == object_id:
+                return o
+        raise KeyError(object_id)
+
+
+def fit_base_plane(
+    vertices: np.ndarray, normals: np.ndarray, params: SegmentParams | None = None
+) -> np.ndarray:
+    """The dominant plane of the scene by seeded RANSAC, refined by least squares.
+
+    Hypotheses are drawn from vertices whose normal is within acos(base_normal_cos) of vertical when
+    there are enough. Returns ``(4,) float64`` (a, b, c, d) with unit normal (a, b, c), c >= 0.
+    """
+    p = params or SegmentParams()
+    rng = np.random.default_rng(p.seed)
+    up = np.flatnonzero(normals[:, 2] > p.base_normal_cos)
+    pool = up if len(up) >= 100 else np.arange(len(vertices))
+    pts = vertices[pool[rng.integers(0, len(pool), size=min(p.ransac_points, len(pool)))]]
+    tri = vertices[pool[rng.integers(0, len(pool), size=(p.ransac_iters, 3))]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ln = np.linalg.norm(n, axis=1)
+    ok = ln > 1e-12
+    n = n / np.where(ok, ln, 1.0)[:, None]
+    d = -np.einsum("ij,ij->i", n, tri[:, 0])
+    score = (np.abs(pts @ n.T + d) < p.ransac_tol).sum(axis=0) * ok  # (iters,)
+    b = int(np.argmax(score))
+    inl = pts[np.abs(pts @ n[b] + d[b]) < p.ransac_tol]
+    c = inl.mean(axis=0)
+    _, _, vt = np.linalg.svd(inl - c, full_matrices=False)
+    nn = vt[2] if vt[2, 2] >= 0 else -vt[2]
+    return np.r_[nn, -nn @ c]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (k, 3) arrays (faster than numpy.cross on large arrays)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
+
+
+def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    c = _cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    acc = np.stack([np.bincount(f.ravel(), np.repeat(c[:, k], 3), minlength=len(v)) for k in range(3)], 1)
+    return acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-18)
+
+
+def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both endpoints of the three directed edges of every face (repeats kept: graphs do not mind)."""
+    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    return e[:, 0], e[:, 1]
+
+
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    g = sp.coo_array((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n)).tocsr()
+    return connected_components(g, directed=False)[1]
+
+
+def _pair_table(la: np.ndarray, lb: np.ndarray, vals: np.ndarray, n_labels: int):
+    """Group edges by unordered label pair: (pairs (k, 2), edge count (k,), sum of vals (k,))."""
+    lo, hi = np.minimum(la, lb), np.maximum(la, lb)
+    key = lo.astype(np.int64) * n_labels + hi
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    if len(k) == 0:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
+    start = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    cnt = np.diff(np.r_[start, len(k)])
+    s = np.add.reduceat(vals[order], start)
+    uk = k[start]
+    return np.stack([uk // n_labels, uk % n_labels], axis=1), cnt, s
+
+
+def _absorb(small: np.ndarray, pairs: np.ndarray, cnt: np.ndarray) -> np.ndarray:
+    """(n_labels,) map: each label flagged in ``small`` goes to the neighbour it shares most edges with,
+    preferring neighbours that are not small themselves; other labels map to themselves."""
+    target = np.arange(len(small))
+    if len(pairs) == 0:
+        return target
+    a = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    b = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    c = np.concatenate([cnt, cnt])
+    sel = small[a] & (a != b)
+    a, b, c = a[sel], b[sel], c[sel]
+    order = np.lexsort((-c, small[b], a))  # by a, then big neighbours first, then most edges
+    a, b = a[order], b[order]
+    first = np.r_[True, a[1:] != a[:-1]] if len(a) else np.zeros(0, dtype=bool)
+    target[a[first]] = b[first]
+    return target
+
+
+def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | None = None) -> Segmentation:
+    """Segment the merged scene ``mesh`` into objects on the base plane, ranked for picking.
+
+    Parameters
+    ----------
+    mesh : the merged scene (objects and base plane), outward normals
+    params : segmentation parameters
+    base_z : the known height of a horizontal base plane (metres); estimated by RANSAC when None
+    """
+    p = params or SegmentParams()
+    if not isinstance(mesh, Mesh):
+        raise ValueError(f"mesh must be a graspsearch.mesh.Mesh, got {type(mesh).__name__}")
+    if base_z is not None and not math.isfinite(float(base_z)):
+        raise ValueError(f"base_z must be finite, got {base_z}")
+    tm: dict[str, float] = {}
+    t0 = time.perf_counter()
+    v, f, nrm = mesh.vertices, mesh.faces, mesh.normals
+    n = len(v)
+    plane = np.array([0.0, 0.0, 1.0, -float(base_z)]) if base_z is not None else fit_base_plane(v, nrm, p)
+    h = v @ plane[:3] + plane[3]  # signed height above the plane
+    up = nrm @ plane[:3]
+    on_base = (np.abs(h) < p.base_tol_any) | ((np.abs(h) < p.base_tol) & (up > p.base_normal_cos))
+    obj = (h > 0) & ~on_base
+    labels = np.full(n, -1, dtype=np.int32)
+    labels[on_base] = 0
+    tm["base"] = 1e3 * (time.perf_counter() - t0)
+    t1 = time.perf_counter()
+    # sub-graph of object vertices
+    oid = np.flatnonzero(obj)
+    remap = np.full(n, -1, dtype=np.int64)
+    remap[oid] = np.arange(len(oid))
+    fo = f[obj[f].all(axis=1)]
+    m = len(oid)
+    if m == 0 or len(fo) == 0:
+        tm["total"] = 1e3 * (time.perf_counter() - t0)
+        return Segmentation((), _base_height(plane), plane, labels, mesh, tm)
+    fo = remap[fo]
+    vo = v[oid]
+    ea, eb = _edges(fo)
+    adj = sp.csr_array((np.ones(len(ea)), (ea, eb)), shape=(m, m))
+    adj = ((adj + adj.T) > 0).astype(np.float64)
+    deg = np.asarray(adj.sum(axis=1)).ravel()
+    walk = sp.diags_array(1.0 / np.maximum(deg, 1)) @ adj
+    xs = vo.copy()
+    for _ in range(p.taubin_iters):  # a few sparse passes over all vertices at once
+        xs = xs + p.taubin_lambda * (walk @ xs - xs)
+        xs = xs + p.taubin_mu * (walk @ xs - xs)
+    ns = _normals(xs, fo)
+    elen = np.linalg.norm(vo[ea] - vo[eb], axis=1)
+    cosang = np.einsum("ij,ij->i", ns[ea], ns[eb])
+    smooth = (cosang >= math.cos(math.radians(p.angle_deg))) & (elen <= p.max_edge)
+    patch = _components(m, ea[smooth], eb[smooth])
+    n_patch = int(patch.max()) + 1
+    tm["patches"] = 1e3 * (time.perf_counter() - t1)
+    t2 = time.perf_counter()
+    # creases between patches: convex when the normals open outwards along the edge
+    cut = ~smooth & (elen <= p.max_edge) & (patch[ea] != patch[eb])
+    ca, cb = ea[cut], eb[cut]
+    dv = vo[cb] - vo[ca]
+    convex = np.einsum("ij,ij->i", ns[cb] - ns[ca], dv) > 0
+    pairs, cnt, n_convex = _pair_table(patch[ca], patch[cb], convex.astype(np.float64), n_patch)
+    size = np.bincount(patch, minlength=n_patch)
+    # tiny patches join their main neighbour first
+    tgt = _absorb(size < p.min_patch, pairs, cnt)
+    merge = (n_convex >= p.convex_frac * cnt) & (cnt >= p.min_crease_edges)
+    ga = np.concatenate([np.arange(n_patch), pairs[merge, 0]])
+    gb = np.concatenate([tgt, pairs[merge, 1]])
+    group = _components(n_patch, ga, gb)
+    seg = group[patch]
+    n_seg = int(seg.max()) + 1
+    # fragments too small to be objects join their neighbour or are dropped
+    size = np.bincount(seg, minlength=n_seg)
+    sp_, scnt, _ = _pair_table(seg[ea[~smooth]], seg[eb[~smooth]], np.zeros(int((~smooth).sum())), n_seg)
+    inner = sp_[:, 0] != sp_[:, 1]
+    small = size < p.min_object_vertices
+    tgt = _absorb(small, sp_[inner], scnt[inner])
+    seg2 = tgt[seg]
+    size2 = np.bincount(seg2, minlength=n_seg)
+    alive = size2 >= p.min_object_vertices
+    new_id = np.full(n_seg, -1, dtype=np.int32)
+    # ids 1..K in order of decreasing size (stable, deterministic)
+    order = np.argsort(-size2, kind="stable")
+    order = order[alive[order]]
+    new_id[order] = np.arange(1, len(order) + 1, dtype=np.int32)
+    labels[oid] = new_id[seg2]
+    tm["objects"] = 1e3 * (time.perf_counter() - t2)
+    t3 = time.perf_counter()
+    snorm = np.zeros_like(v)
+    snorm[oid] = ns
+    objects = _build_objects(mesh, labels, snorm, plane, p)
+    tm["select"] = 1e3 * (time.perf_counter() - t3)
+    tm["total"] = 1e3 * (time.perf_counter() - t0)
+    return Segmentation(objects, _base_height(plane), plane, labels, mesh, tm)
+
+
+def _base_height(plane: np.ndarray) -> float:
+    """z of the plane at x = y = 0 (for the nearly horizontal base planes this handles)."""
+    return float(-plane[3] / plane[2]) if abs(plane[2]) > 1e-6 else 0.0
+
+
+def _supports(v: np.ndarray, labels: np.ndarray, snorm: np.ndarray, faces: np.ndarray, p: SegmentParams):
+    """Set of (a, b): object a rests on object b."""
+    ea, eb = _edges(faces)
+    la, lb = labels[ea], labels[eb]
+    border = np.zeros(len(v), dtype=bool)
+    diff = la != lb
+    border[ea[diff]] = True
+    border[eb[diff]] = True
+    cand = np.flatnonzero(border & (labels > 0))
+    if len(cand) < 2:
+        return set()
+    k = int(labels.max()) + 1
+    zmin = np.full(k, np.inf)
+    np.minimum.at(zmin, labels[labels > 0], v[labels > 0, 2])  # one pass over labelled vertices
+    pr = cKDTree(v[cand]).query_pairs(p.support_radius, output_type="ndarray")
+    i, j = cand[pr[:, 0]], cand[pr[:, 1]]
+    # orient each pair so i is the upper vertex
+    swap = v[i, 2] < v[j, 2]
+    i, j = np.where(swap, j, i), np.where(swap, i, j)
+    li, lj = labels[i], labels[j]
+    ok = (li != lj) & (snorm[j, 2] > 0.5) & (v[i, 2] <= zmin[li] + p.support_band)
+    key = li[ok].astype(np.int64) * k + lj[ok]
+    ks = np.sort(key)
+    if len(ks) == 0:
+        return set()
+    start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    c = np.diff(np.r_[start, len(ks)])
+    good = ks[start][c >= p.support_min]
+    return {(int(x // k), int(x % k)) for x in good}
+
+
+def _build_objects(mesh: Mesh, labels: np.ndarray, snorm: np.ndarray, plane: np.ndarray, p: SegmentParams):
+    v, f = mesh.vertices, mesh.faces
+    k = int(labels.max())
+    if k < 1:
+        return ()
+    rest = _supports(v, labels, snorm, f, p)
+    fl = labels[f]
+    same = (fl[:, 0] == fl[:, 1]) & (fl[:, 1] == fl[:, 2]) & (fl[:, 0] > 0)
+    fi = np.flatnonzero(same)
+    fo = fl[fi, 0]
+    order = np.argsort(fo, kind="stable")
+    fi, fo = fi[order], fo[order]
+    bounds = np.searchsorted(fo, np.arange(1, k + 2))
+    base = _base_height(plane)
+    built = []
+    for oid in range(1, k + 1):  # one step per object
+        faces = f[fi[bounds[oid - 1] : bounds[oid]]]
+        if len(faces) == 0:
+            continue
+        used = np.zeros(len(v), dtype=bool)
+        used[faces.ravel()] = True
+        ids = np.flatnonzero(used)
+        remap = np.cumsum(used) - 1
+        try:
+            om = Mesh.from_arrays(v[ids], remap[faces], mesh.normals[ids], base_z=base)
+        except ValueError:
+            continue
+        built.append((oid, om, ids))
+    top = {oid: float(om.vertices[:, 2].max()) for oid, om, _ in built}
+    ids_alive = set(top)
+    supported_by = {o: tuple(sorted(b for a, b in rest if a == o and b in ids_alive)) for o in ids_alive}
+    supports = {o: tuple(sorted(a for a, b in rest if b == o and a in ids_alive)) for o in ids_alive}
+    rank_order = sorted(ids_alive, key=lambda o: (len(supports[o]) > 0, -top[o], o))
+    rank = {o: r for r, o in enumerate(rank_order)}
+    out = []
+    for oid, om, ids in sorted(built, key=lambda t: rank[t[0]]):
+        info = ObjectInfo(
+            id=oid,
+            rank=rank[oid],
+            n_vertices=om.n_vertices,
+            centroid=om.vertices.mean(axis=0),
+            cog=om.cog.copy(),
+            bbox_min=om.vertices.min(axis=0),
+            bbox_max=om.vertices.max(axis=0),
+            top_z=top[oid],
+            supported_by=supported_by[oid],
+            supports=supports[oid],
+        )
+        out.append(SegmentedObject(id=oid, mesh=om, vertex_ids=ids, info=info))
+    return tuple(out)
+
+
+def scene_objects(
+    views: Sequence,
+    *,
+    merge_params=None,
+    segment_params: SegmentParams | None = None,
+    base_z: float | None = None,
+) -> tuple[Segmentation, object]:
+    """Range views to ranked objects: triangulate -> merge -> segment.
+
+    Returns ``(segmentation, merge_result)``; ``segmentation.timings_ms`` holds ``triangulate``,
+    ``merge``, ``segment`` and ``total`` in milliseconds.
+    """
+    from graspsearch.merge import MergeParams, check_views, merge_views
+    from graspsearch.triangulate import triangulate
+
+    mp = merge_params or MergeParams()
+    check_views(views, mp.max_views)
+    t0 = time.perf_counter()
+    surfaces = [triangulate(v, mp.triangulate, workspace=mp.workspace) for v in views]
+    t1 = time.perf_counter()
+    merged = merge_views(surfaces, mp)
+    t2 = time.perf_counter()
+    seg = segment(merged.mesh, segment_params, base_z=base_z)
+    t3 = time.perf_counter()
+    seg.timings_ms.update(
+        triangulate=1e3 * (t1 - t0), merge=1e3 * (t2 - t1), segment=1e3 * (t3 - t2), total=1e3 * (t3 - t0)
+    )
+    return seg, merged

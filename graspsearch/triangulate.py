@@ -1,0 +1,193 @@
+"""Triangulation of one range view with its data points as vertices.
+
+Every 2x2 cell of the range grid gives up to two triangles; a triangle is dropped when one of its pixels
+has no return, when it spans a depth jump, or when it is seen nearly edge-on from the sensor (both mark
+a surface discontinuity: an occluding contour or a gap). The triangles are wound so that their normals
+point towards the sensor, which for a surface seen from outside is the outward normal.
+
+Frames and units: world frame z up, metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from graspsearch.mesh import vertex_normals
+from graspsearch.rangeview import RangeView
+
+__all__ = ["TriangulateParams", "ViewSurface", "triangulate"]
+
+
+@dataclass(frozen=True)
+class TriangulateParams:
+    """When a grid triangle is kept."""
+
+    max_jump: float = 0.006  #: metres, largest depth difference within a triangle
+    max_jump_rel: float = 0.01  #: plus this fraction of the depth (the pixel footprint grows with range)
+    max_view_angle_deg: float = 80.0  #: largest angle between the triangle's normal and its viewing ray
+
+    def __post_init__(self) -> None:
+        if not (self.max_jump > 0 and self.max_jump_rel >= 0):
+            raise ValueError(
+                f"max_jump must be > 0 and max_jump_rel >= 0, got {self.max_jump}, {self.max_jump_rel}"
+            )
+        if not (0 < self.max_view_angle_deg < 90):
+            raise ValueError(f"max_view_angle_deg must be in (0, 90), got {self.max_view_angle_deg}")
+
+
+@dataclass(frozen=True, eq=False)
+class ViewSurface:
+    """The triangulated surface of one range view.
+
+    Attributes
+    ----------
+    vertices : (n, 3) float64, metres, world frame: the view's data points that some triangle uses
+    faces : (m, 3) int64, wound so the normals point towards the sensor (outward)
+    normals : (n, 3) float64, outward unit vertex normals (area-weighted over the faces)
+    sigma : (n,) float64, metres, standard deviation of each point along its viewing ray
+    pixel : (n,) int64, flat pixel index ``v * W + u`` of each vertex in the depth image
+    view : the range view it was built from
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    sigma: np.ndarray
+    pixel: np.ndarray
+    view: RangeView
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertices)
+
+    def rays(self) -> np.ndarray:
+        """(n, 3) float64 unit viewing directions (sensor to point), world frame."""
+        d = self.vertices - self.view.world_M_sensor[:3, 3]
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def pixel_map(self) -> np.ndarray:
+        """(H * W,) int64: the vertex index of each pixel, -1 where the pixel is not a vertex."""
+        h, w = self.view.shape
+        m = np.full(h * w, -1, dtype=np.int64)
+        m[self.pixel] = np.arange(self.n_vertices)
+        return m
+
+    def select(self, keep: np.ndarray) -> ViewSurface:
+        """The surface made of the faces whose three vertices are all in ``keep`` ((n,) bool)."""
+        f = self.faces[keep[self.faces].all(axis=1)]
+        used = np.zeros(self.n_vertices, dtype=bool)
+        used[f.ravel()] = True
+        remap = np.cumsum(used) - 1
+        return ViewSurface(
+            vertices=self.vertices[used],
+            faces=remap[f],
+            normals=self.normals[used],
+            sigma=self.sigma[used],
+            pixel=self.pixel[used],
+            view=self.view,
+        )
+
+    def transformed(self, world_M_world: np.ndarray) -> ViewSurface:
+        """The same surface moved by a rigid (4, 4) correction; the view's pose is corrected too."""
+        r, t = world_M_world[:3, :3], world_M_world[:3, 3]
+        v = self.view
+        view = RangeView(
+            depth=v.depth,
+            fx=v.fx,
+            fy=v.fy,
+            cx=v.cx,
+            cy=v.cy,
+            world_M_sensor=world_M_world @ v.world_M_sensor,
+            sensor_id=v.sensor_id,
+            seq=v.seq,
+            stamp=v.stamp,
+            noise=v.noise,
+        )
+        return ViewSurface(
+            self.vertices @ r.T + t, self.faces, self.normals @ r.T, self.sigma, self.pixel, view
+        )
+
+
+def triangulate(
+    view: RangeView,
+    params: TriangulateParams | None = None,
+    *,
+    workspace: tuple[float, float, float, float, float, float] | None = None,
+) -> ViewSurface:
+    """Triangulate the range grid of ``view`` (vectorised; tens of milliseconds for 640x480).
+
+    ``workspace`` (xmin, xmax, ymin, ymax, zmin, zmax), metres, world frame: only data points inside it
+    become vertices (a robot cell's work volume; it keeps most of a large base plane out).
+
+    Raises ``ValueError`` when no triangle survives (nothing but isolated returns).
+    """
+    p = params or TriangulateParams()
+    if not isinstance(view, RangeView):
+        raise ValueError(f"view must be a RangeView, got {type(view).__name__}")
+    h, w = view.shape
+    z = view.depth.astype(np.float64)
+    ok = z > 0
+    ps = view.points_sensor()  # (H, W, 3), NaN where no return
+    # cell corners: a = (v, u), b = (v, u+1), c = (v+1, u), d = (v+1, u+1); triangles (a, c, b), (b, c, d)
+    idx = np.arange(h * w, dtype=np.int64).reshape(h, w)
+    corners = {
+        "a": (slice(0, -1), slice(0, -1)),
+        "b": (slice(0, -1), slice(1, None)),
+        "c": (slice(1, None), slice(0, -1)),
+        "d": (slice(1, None), slice(1, None)),
+    }
+    if workspace is not None:
+        pw = ps @ view.world_M_sensor[:3, :3].T + view.world_M_sensor[:3, 3]
+        x, y, zw = pw[..., 0], pw[..., 1], pw[..., 2]
+        with np.errstate(invalid="ignore"):
+            ok &= (x >= workspace[0]) & (x <= workspace[1]) & (y >= workspace[2]) & (y <= workspace[3])
+            ok &= (zw >= workspace[4]) & (zw <= workspace[5])
+    cos2 = math.cos(math.radians(p.max_view_angle_deg)) ** 2
+    X, Y = ps[..., 0], ps[..., 1]
+    faces = []
+    for tri in (("a", "c", "b"), ("b", "c", "d")):  # two triangle shapes, each a whole-grid operation
+        sl = [corners[k] for k in tri]
+        valid = ok[sl[0]] & ok[sl[1]] & ok[sl[2]]
+        zs = [z[s] for s in sl]
+        zmax = np.maximum(np.maximum(zs[0], zs[1]), zs[2])
+        zmin = np.minimum(np.minimum(zs[0], zs[1]), zs[2])
+        valid &= (zmax - zmin) <= p.max_jump + p.max_jump_rel * zmax
+        xs = [X[s] for s in sl]
+        ys = [Y[s] for s in sl]
+        e1 = (xs[1] - xs[0], ys[1] - ys[0], zs[1] - zs[0])
+        e2 = (xs[2] - xs[0], ys[2] - ys[0], zs[2] - zs[0])
+        n = (
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        )
+        cen = (xs[0] + xs[1] + xs[2], ys[0] + ys[1] + ys[2], zs[0] + zs[1] + zs[2])
+        # normal towards the sensor: n . (-centroid) > 0; edge-on when the cosine is small
+        num = -(n[0] * cen[0] + n[1] * cen[1] + n[2] * cen[2])
+        den2 = (n[0] ** 2 + n[1] ** 2 + n[2] ** 2) * (cen[0] ** 2 + cen[1] ** 2 + cen[2] ** 2)
+        with np.errstate(invalid="ignore"):
+            valid &= (num > 0) & (num * num > cos2 * den2)
+        sel = np.flatnonzero(valid.ravel())
+        faces.append(np.stack([idx[s].ravel()[sel] for s in sl], axis=1))
+    f = np.concatenate(faces)
+    if len(f) == 0:
+        raise ValueError(f"view {view.sensor_id!r} seq {view.seq}: no triangle survives (depth too sparse)")
+    used = np.zeros(h * w, dtype=bool)
+    used[f.ravel()] = True
+    pixel = np.flatnonzero(used)
+    remap = np.cumsum(used) - 1
+    faces_v = remap[f]
+    r, t = view.world_M_sensor[:3, :3], view.world_M_sensor[:3, 3]
+    vs = ps.reshape(-1, 3)[pixel]
+    vw = vs @ r.T + t
+    return ViewSurface(
+        vertices=vw,
+        faces=faces_v,
+        normals=vertex_normals(vw, faces_v),
+        sigma=view.noise.sigma(vs[:, 2]),
+        pixel=pixel,
+        view=view,
+    )
