@@ -22,7 +22,7 @@ import numpy as np
 
 from .gripper import Gripper
 
-__all__ = ["CollisionParams", "SceneCollider", "finite_poses"]
+__all__ = ["CollisionParams", "SceneCollider", "finite_poses", "cluster_vertices", "gripper_radius"]
 
 
 @dataclass(frozen=True)
@@ -30,10 +30,64 @@ class CollisionParams:
     """Margins of the collision check, metres."""
 
     plane_margin: float = 0.002  #: every gripper box must stay this far above the base plane
+    cell: float = 0.003  #: the scene is simplified by vertex clustering on a grid this fine (0: not at all)
+    inflate: float = 0.001  #: every gripper box grows by this on each side (covers the simplification)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.plane_margin, int | float) and math.isfinite(self.plane_margin)):
-            raise ValueError(f"collision.plane_margin must be a finite number, got {self.plane_margin!r}")
+        for name in ("plane_margin", "cell", "inflate"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v)):
+                raise ValueError(f"collision.{name} must be a finite number, got {v!r}")
+        if self.cell < 0 or self.inflate < 0:
+            raise ValueError(
+                f"collision.cell and collision.inflate must be >= 0, got {self.cell}, {self.inflate}"
+            )
+
+
+def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Simplify a triangle soup by vertex clustering: one vertex (the mean) per occupied grid cell.
+
+    fcl builds its BVH at a few microseconds per triangle, so a dense range-data scene is simplified
+    first. Faces whose corners fall in fewer than three cells are dropped. Sort-based grouping (no
+    ``np.unique``, slow on large int arrays with numpy 2.4).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64, metres
+    faces : (m, 3) int64
+    cell : grid spacing, metres (> 0)
+
+    Returns
+    -------
+    vertices : (n', 3) float64, the cell means
+    faces : (m', 3) int64, re-indexed, without degenerate faces
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    if len(v) == 0:
+        return v.reshape(0, 3), np.zeros((0, 3), dtype=np.int64)
+    ijk = np.floor((v - v.min(axis=0)) / cell).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    start = np.r_[True, ks[1:] != ks[:-1]]
+    gid = np.empty(len(v), dtype=np.int64)
+    gid[order] = np.cumsum(start) - 1
+    n = int(start.sum())
+    counts = np.bincount(gid, minlength=n).astype(np.float64)
+    out_v = np.stack([np.bincount(gid, weights=v[:, d], minlength=n) for d in range(3)], axis=1)
+    out_v /= counts[:, None]
+    f = gid[np.asarray(faces, dtype=np.int64)]
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    return out_v, f[keep]
+
+
+def gripper_radius(gripper: Gripper, sweep: float | None = None) -> float:
+    """Largest distance from the tool origin of any corner of the opened, swept gripper boxes, metres:
+    scene parts farther than this from every contact can never touch the gripper."""
+    d = gripper.pregrasp_distance if sweep is None else sweep
+    sizes, centres = gripper.boxes(gripper.max_opening, d)
+    return float(np.linalg.norm(np.abs(centres) + 0.5 * sizes, axis=1).max())
 
 
 def finite_poses(world_M_tool: np.ndarray) -> np.ndarray:
@@ -50,11 +104,18 @@ class SceneCollider:
     vertices : (n, 3) float, metres, world frame
     faces : (m, 3) int, triangles; may be empty (then only the plane is an obstacle)
     base_z : height of the base plane, metres
-    params : :class:`CollisionParams`
+    params : :class:`CollisionParams` (the scene is simplified to ``params.cell`` first)
+    crop : ((3,), (3,)) world box (lo, hi): only faces with a corner inside it are kept, or None
     """
 
     def __init__(
-        self, vertices: np.ndarray, faces: np.ndarray, base_z: float, params: CollisionParams | None = None
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        base_z: float,
+        params: CollisionParams | None = None,
+        *,
+        crop: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
         f = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
@@ -66,6 +127,12 @@ class SceneCollider:
             raise ValueError(f"base_z must be finite, got {base_z!r}")
         self.params = params if params is not None else CollisionParams()
         self.base_z = float(base_z)
+        if crop is not None and len(f):
+            lo, hi = (np.asarray(c, dtype=np.float64).reshape(3) for c in crop)
+            inside = np.all((v >= lo) & (v <= hi), axis=1)
+            f = f[inside[f].any(axis=1)]
+        if self.params.cell > 0 and len(f):
+            v, f = cluster_vertices(v, f, self.params.cell)
         self.n_faces = len(f)
         self._scene = None
         if len(f):
@@ -77,7 +144,9 @@ class SceneCollider:
         self._request = fcl.CollisionRequest()
 
     @classmethod
-    def from_meshes(cls, meshes, base_z: float, params: CollisionParams | None = None) -> SceneCollider:
+    def from_meshes(
+        cls, meshes, base_z: float, params: CollisionParams | None = None, *, crop=None
+    ) -> SceneCollider:
         """One collider over several meshes (anything with ``vertices`` and ``faces`` arrays)."""
         vs, fs, off = [], [], 0
         for m in meshes:
@@ -87,7 +156,7 @@ class SceneCollider:
             off += len(v)
         if not vs:
             return cls(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), base_z, params)
-        return cls(np.concatenate(vs), np.concatenate(fs), base_z, params)
+        return cls(np.concatenate(vs), np.concatenate(fs), base_z, params, crop=crop)
 
     # -- checks -------------------------------------------------------------------------------------
     def below_plane(self, gripper: Gripper, world_M_tool: np.ndarray, width: float, sweep: float = 0.0):
@@ -115,7 +184,7 @@ class SceneCollider:
         if self._scene is None:
             return out
         sizes, centres = gripper.boxes(width, sweep)
-        geoms = [fcl.Box(*s) for s in sizes]
+        geoms = [fcl.Box(*s) for s in sizes + 2 * self.params.inflate]
         world_c = np.einsum("kij,bj->kbi", m[:, :3, :3], centres) + m[:, None, :3, 3]  # (k, 3, 3)
         for k in np.flatnonzero(fin):
             r = m[k, :3, :3]

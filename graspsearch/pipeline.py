@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .collision import CollisionParams, SceneCollider
+from .collision import CollisionParams, SceneCollider, gripper_radius
 from .constraints import ConstraintParams, Constraints
 from .features import QualityParams, quality
 from .gripper import Gripper, load_gripper
@@ -262,7 +262,13 @@ class Planner:
             )
         chosen = self._select(seg.objects, target)
         t0 = time.perf_counter()
-        collider = SceneCollider(seg.scene.vertices, seg.scene.faces, seg.base_z, self.collision_params)
+        collider = SceneCollider(
+            seg.scene.vertices,
+            seg.scene.faces,
+            seg.base_z,
+            self.collision_params,
+            crop=self._crop(chosen.mesh),
+        )
         collider_ms = _ms(t0)
         others = [o for o in seg.objects if o is not chosen]
         away = _away(chosen.mesh, [o.mesh for o in others])
@@ -292,12 +298,20 @@ class Planner:
         timings = dict.fromkeys(STAGES, 0.0)
         obs = list(obstacles or ())
         t0 = time.perf_counter()
-        collider = SceneCollider.from_meshes([mesh, *obs], mesh.base_z, self.collision_params)
+        collider = SceneCollider.from_meshes(
+            [mesh, *obs], mesh.base_z, self.collision_params, crop=self._crop(mesh)
+        )
         collider_ms = _ms(t0)
         away = _away(mesh, obs)
         plan = self._plan_object(mesh, collider, 0, (object_info(mesh),), k, away, rng, timings, t_start)
         plan.timings_ms["constraints"] += collider_ms
         return plan
+
+    def _crop(self, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+        """The part of the scene the gripper can touch while grasping ``mesh``: its bounding box grown by
+        the gripper's radius (the fcl BVH is built of that part only)."""
+        r = gripper_radius(self.gripper)
+        return mesh.vertices.min(axis=0) - r, mesh.vertices.max(axis=0) + r
 
     @staticmethod
     def _select(objects, target):

@@ -79,3 +79,42 @@ def test_bad_scene_raises():
         SceneCollider(np.array([[0, 0, np.nan], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]]), 0.0)
     with pytest.raises(ValueError, match="out of range"):
         SceneCollider(np.zeros((3, 3)), np.array([[0, 1, 3]]), 0.0)
+
+
+def test_clustering_keeps_the_surface_and_cuts_the_triangles():
+    from graspsearch.collision import cluster_vertices
+
+    s = trimesh.creation.icosphere(subdivisions=5, radius=0.05)
+    v, f = cluster_vertices(s.vertices, s.faces, 0.003)
+    assert len(f) < len(s.faces) / 2
+    r = np.linalg.norm(v, axis=1)
+    assert np.abs(r - 0.05).max() < 0.0005
+    assert f.min() >= 0 and f.max() < len(v)
+    assert np.all((f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2]))
+
+
+def test_simplified_scene_agrees_with_the_exact_one_away_from_the_margin():
+    from graspsearch.collision import CollisionParams
+
+    s = trimesh.creation.icosphere(subdivisions=5, radius=0.03)
+    s.apply_translation((0, 0, 0.03))
+    exact = SceneCollider(s.vertices, s.faces, 0.0, CollisionParams(cell=0.0, inflate=0.0))
+    simple = SceneCollider(s.vertices, s.faces, 0.0)
+    assert simple.n_faces < exact.n_faces / 3
+    # equator grasps, fingers opened from 4 to 8 cm: the sphere is 6 cm wide
+    widths = [0.04, 0.05, 0.058, 0.066, 0.075, 0.085]
+    m = _down((0, 0, 0.03))
+    got = [(exact.collides(G, m, w)[0], simple.collides(G, m, w)[0]) for w in widths]
+    assert [a for a, _ in got] == [True, True, True, False, False, False]
+    assert [b for _, b in got] == [True, True, True, False, False, False]
+
+
+def test_crop_keeps_only_the_neighbourhood():
+    near = _box((0.05, 0.05, 0.05), (0, 0, 0.025))
+    far = _box((0.05, 0.05, 0.05), (1.0, 0, 0.025))
+    sc = SceneCollider.from_meshes(
+        [near, far], 0.0, crop=(np.array([-0.3, -0.3, -0.1]), np.array([0.3, 0.3, 0.3]))
+    )
+    assert sc.n_faces == len(near.faces)
+    m = _down((1.0, 0, 0.035))
+    assert not sc.collides(G, m, 0.045)[0]
