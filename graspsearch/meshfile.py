@@ -1,0 +1,448 @@
+"""A part from a mesh file: any format trimesh reads, scaled to metres, resting on ``z = 0``, resampled to
+the density the grasp search needs.
+
+What :func:`load_part` does, in order, and what it says about it in ``LoadedMesh.notes``:
+
+1. refuses files that are missing, of an unknown type, larger than ``max_file_mb``, unparsable, empty
+   (no triangles) or enormous (more than ``max_faces`` triangles), with a ``ValueError`` naming the file
+   and the problem (never a traceback of the parser);
+2. scales by the unit (``m``, ``cm``, ``mm``, ``in``) and snaps coordinates to a ``snap`` grid (1 um), so
+   the same part written in millimetres and in metres loads to identical vertices; warns when the part's
+   size suggests the wrong unit;
+3. merges duplicate vertices, drops degenerate faces, makes the winding consistent and outward (warns
+   when it cannot), and warns about open boundaries, non-manifold edges and several separate bodies;
+4. rests the part on the base plane: translated along z so its lowest vertex is at ``z = 0``, in its
+   loaded orientation (x and y are kept);
+5. resamples when the surface is far denser (more than ``max_vertices``) or coarser (fewer than
+   ``min_vertices``, or edges longer than ``max_edge_factor`` times the target spacing, e.g. the few big
+   triangles of a CAD export) than the search needs: dense meshes are first decimated (quadric error,
+   Open3D), then every edge longer than the target spacing is split at its midpoint (the split is exact
+   on the surface and keeps the triangulation conforming), until about ``target_vertices`` vertices
+   cover the surface evenly.
+
+Frames and units: world frame z up, metres; ``world = file * scale + offset``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .mesh import Mesh, edge_counts
+
+__all__ = [
+    "MeshFileParams",
+    "LoadedMesh",
+    "UNITS",
+    "MESH_SUFFIXES",
+    "load_part",
+    "resample",
+    "split_long_edges",
+]
+
+#: metres per file unit
+UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+#: file types this loader accepts (what trimesh reads for triangle meshes)
+MESH_SUFFIXES: tuple[str, ...] = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf", ".3mf", ".dae")
+_PER_METRE: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0, "in": 1.0 / 0.0254}
+
+
+@dataclass(frozen=True)
+class MeshFileParams:
+    """Limits and the density the search wants (the paper's objects have 437-744 vertices)."""
+
+    target_vertices: int = 800  #: vertices after resampling, about
+    min_vertices: int = 250  #: fewer is too coarse: resample
+    max_vertices: int = 4000  #: more is too dense: resample
+    max_edge_factor: float = 4.0  #: an edge longer than this times the target spacing: resample
+    max_faces: int = 5_000_000  #: more triangles than this is refused as enormous
+    max_file_mb: float = 512.0  #: larger files are refused before parsing
+    snap: float = 1e-6  #: metres, coordinates are rounded to this grid after scaling
+    min_size: float = 0.005  #: metres: a smaller part gets a "wrong unit?" warning
+    max_size: float = 2.0  #: metres: a larger part gets a "wrong unit?" warning
+
+    def __post_init__(self) -> None:
+        for name in ("target_vertices", "min_vertices", "max_vertices", "max_faces"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 4:
+                raise ValueError(f"meshfile.{name} must be an integer >= 4, got {v!r}")
+        if not self.min_vertices <= self.target_vertices <= self.max_vertices:
+            raise ValueError(
+                "meshfile.target_vertices must lie in [min_vertices, max_vertices], got "
+                f"{self.target_vertices} not in [{self.min_vertices}, {self.max_vertices}]"
+            )
+        for name in ("max_edge_factor", "max_file_mb", "snap", "min_size", "max_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"meshfile.{name} must be a finite number > 0, got {v!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class LoadedMesh:
+    """A part loaded from a file, ready for the search.
+
+    Attributes
+    ----------
+    mesh : the part, metres, resting on ``z = 0`` (``mesh.base_z == 0``)
+    path : the file it came from
+    units : the unit the file was read in
+    scale : metres per file unit
+    offset : (3,) float64, metres: ``world = file * scale + offset``
+    n_vertices_file, n_faces_file : counts in the file (after merging duplicate vertices)
+    resampled : whether the surface was resampled
+    notes : what was done and every warning, one sentence each
+    """
+
+    mesh: Mesh
+    path: str
+    units: str
+    scale: float
+    offset: np.ndarray
+    n_vertices_file: int
+    n_faces_file: int
+    resampled: bool
+    notes: tuple[str, ...]
+
+    def to_world(self, points: np.ndarray) -> np.ndarray:
+        """(..., 3) points in file units -> (..., 3) metres in the part's world frame."""
+        return np.asarray(points, dtype=np.float64) * self.scale + self.offset
+
+    def to_file(self, points: np.ndarray) -> np.ndarray:
+        """(..., 3) metres in the world frame -> (..., 3) file units (e.g. to report contacts in mm)."""
+        return (np.asarray(points, dtype=np.float64) - self.offset) / self.scale
+
+
+# -- topology helpers (vectorised) ---------------------------------------------------------------------
+
+
+def _unique_edges(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct undirected edges of ``faces`` (m, 3) and, per face corner edge, its index.
+
+    Edge k of a face joins corners k and k + 1 (mod 3). Returns ``edges (e, 2) int64`` (sorted pairs) and
+    ``inverse (m, 3) int64``. Sorting keys instead of ``np.unique``, which is slow on large int arrays.
+    """
+    e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    key = e[:, 0] * np.int64(n_vertices) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    first = np.r_[True, ks[1:] != ks[:-1]]
+    group = np.cumsum(first) - 1
+    inverse = np.empty(len(key), np.int64)
+    inverse[order] = group
+    return e[order[first]], inverse.reshape(-1, 3)
+
+
+def split_long_edges(
+    vertices: np.ndarray, faces: np.ndarray, max_len: float, *, max_rounds: int = 24
+) -> tuple[np.ndarray, np.ndarray]:
+    """Split every edge longer than ``max_len`` at its midpoint until none is (or ``max_rounds`` passed).
+
+    Each round splits all long edges at once; a face with 1, 2 or 3 split edges becomes 2, 3 or 4 faces
+    (the quad of a 2-split face is cut along its shorter diagonal). Every split edge is split in every
+    face that has it, so the result has no T-junctions; winding is kept. New vertices lie on the old
+    surface, so the shape does not change.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64, metres
+    faces : (m, 3) int64
+    max_len : metres
+
+    Returns
+    -------
+    vertices : (n', 3) float64, the old vertices first
+    faces : (m', 3) int64
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    for _ in range(max_rounds):
+        edges, inv = _unique_edges(f, len(v))
+        length = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
+        face_len = length[inv]
+        longest = np.argmax(face_len, axis=1)
+        # split an edge only when it is the longest edge of a face that has it (longest-edge bisection
+        # keeps needles from multiplying); a face with a split edge then always has its longest split
+        is_longest = np.zeros(len(edges), bool)
+        is_longest[inv[np.arange(len(f)), longest]] = True
+        long = (length > max_len) & is_longest
+        if not long.any():
+            break
+        new_id = np.full(len(edges), -1, np.int64)
+        new_id[long] = len(v) + np.arange(int(long.sum()))
+        v = np.concatenate([v, 0.5 * (v[edges[long, 0]] + v[edges[long, 1]])])
+        split = long[inv]  # (m, 3): edge k (corner k -> k+1) is split
+        mid = new_id[inv]
+        count = split.sum(axis=1)
+        out = [f[count == 0]]
+        # one split edge k: rotate it to edge 0 (c0 -> c1)
+        s1 = np.flatnonzero(count == 1)
+        if s1.size:
+            k = np.argmax(split[s1], axis=1)
+            rot = (k[:, None] + np.arange(3)) % 3
+            c = np.take_along_axis(f[s1], rot, 1)
+            m01 = mid[s1, k]
+            out += [np.column_stack([c[:, 0], m01, c[:, 2]]), np.column_stack([m01, c[:, 1], c[:, 2]])]
+        # two split edges: rotate the unsplit one to edge 2 (c2 -> c0)
+        s2 = np.flatnonzero(count == 2)
+        if s2.size:
+            k = np.argmin(split[s2], axis=1)
+            r = (k + 1) % 3
+            rot = (r[:, None] + np.arange(3)) % 3
+            c = np.take_along_axis(f[s2], rot, 1)
+            mm = np.take_along_axis(mid[s2], rot, 1)
+            m01, m12 = mm[:, 0], mm[:, 1]
+            # cut the quad from the longest edge's midpoint to the opposite corner: c0 - m12 when the
+            # longest is edge 1 (c1 -> c2), m01 - c2 when it is edge 0
+            a = np.take_along_axis(face_len[s2], rot, 1)
+            a = a[:, 1] >= a[:, 0]
+            out.append(np.column_stack([m01, c[:, 1], m12]))
+            c0, c2 = c[:, 0], c[:, 2]
+            out.append(np.where(a[:, None], np.column_stack([c0, m01, m12]), np.column_stack([c0, m01, c2])))
+            out.append(np.where(a[:, None], np.column_stack([c0, m12, c2]), np.column_stack([m01, m12, c2])))
+        s3 = np.flatnonzero(count == 3)
+        if s3.size:
+            c, mm = f[s3], mid[s3]
+            m01, m12, m20 = mm[:, 0], mm[:, 1], mm[:, 2]
+            out += [
+                np.column_stack([c[:, 0], m01, m20]),
+                np.column_stack([m01, c[:, 1], m12]),
+                np.column_stack([m20, m12, c[:, 2]]),
+                np.column_stack([m01, m12, m20]),
+            ]
+        f = np.concatenate(out)
+    return v, f
+
+
+def _target_spacing(vertices: np.ndarray, faces: np.ndarray, n_target: int) -> float:
+    """Edge length of an even triangulation of the surface with ``n_target`` vertices (about 2 n faces)."""
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    return math.sqrt(2.0 * area / (math.sqrt(3.0) * max(n_target, 1)))
+
+
+def _decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces.astype(np.int32))
+    )
+    m = m.simplify_quadric_decimation(int(n_faces))
+    m.remove_degenerate_triangles()
+    m.remove_unreferenced_vertices()
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.triangles, dtype=np.int64)
+
+
+def resample(
+    vertices: np.ndarray, faces: np.ndarray, params: MeshFileParams = MeshFileParams()
+) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """Bring a surface to about ``params.target_vertices`` evenly spread vertices, when it needs it.
+
+    Returns the (possibly unchanged) vertices (n, 3) float64 and faces (m, 3) int64, and a sentence
+    saying what was done and why (``None`` when nothing was).
+    """
+    n = len(vertices)
+    spacing = _target_spacing(vertices, faces, params.target_vertices)
+    edges, _ = _unique_edges(faces, n)
+    longest = float(np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1).max())
+    if n > params.max_vertices:
+        why = f"denser than the search needs ({n} vertices > {params.max_vertices})"
+    elif n < params.min_vertices:
+        why = f"coarser than the search needs ({n} vertices < {params.min_vertices})"
+    elif longest > params.max_edge_factor * spacing:
+        why = (
+            f"unevenly sampled for the search (an edge of {longest * 1e3:.1f} mm, more than "
+            f"{params.max_edge_factor:g} x the target spacing {spacing * 1e3:.1f} mm)"
+        )
+    else:
+        return vertices, faces, None
+    v, f = vertices, faces
+    if n > params.max_vertices:
+        # keep the shape with about half the target's vertices, then even it out by splitting
+        v, f = _decimate(v, f, params.target_vertices)
+    # splitting to at most L leaves a mean edge of about 0.7 L: start a little above the spacing, then
+    # correct L by the square root of the count's ratio to the target (a few tries, keep the closest)
+    limit, best = 1.3 * spacing, None
+    for _ in range(4):
+        vs, fs = split_long_edges(v, f, limit)
+        if best is None or abs(math.log(len(vs) / params.target_vertices)) < abs(
+            math.log(len(best[0]) / params.target_vertices)
+        ):
+            best = (vs, fs, limit)
+        ratio = len(vs) / params.target_vertices
+        if 0.8 <= ratio <= 1.25:
+            break
+        limit *= math.sqrt(ratio)
+    vs, fs, limit = best
+    msg = (
+        f"resampled from {n} to {len(vs)} vertices (edges split to at most {limit * 1e3:.1f} mm): "
+        f"the file was {why}"
+    )
+    return vs, fs, msg
+
+
+# -- loading -------------------------------------------------------------------------------------------
+
+
+def _read_trimesh(p: Path):
+    import trimesh
+
+    try:
+        loaded = trimesh.load(str(p), force="mesh", process=True)
+    except Exception as e:  # noqa: BLE001 - any parser failure on user data becomes one clear error
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"{p}: cannot read the mesh file ({type(e).__name__}: {reason[:200]})") from None
+    if isinstance(loaded, list):
+        loaded = trimesh.util.concatenate([g for g in loaded if isinstance(g, trimesh.Trimesh)] or [])
+    if not isinstance(loaded, trimesh.Trimesh):
+        kind = type(loaded).__name__
+        raise ValueError(f"{p}: the file holds no triangle mesh (got {kind}: a point cloud or empty scene?)")
+    return loaded
+
+
+def _orient_outward(v: np.ndarray, f: np.ndarray, notes: list[str]) -> np.ndarray:
+    """Make the winding consistent (Open3D) and outward (signed volume, or normals away from the centroid)."""
+    counts_ok = True
+    e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    # a consistently wound manifold uses each directed edge once
+    key = e[:, 0] * np.int64(len(v)) + e[:, 1]
+    ks = np.sort(key)
+    if (ks[1:] == ks[:-1]).any():
+        import open3d as o3d
+
+        m = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32))
+        )
+        if m.orient_triangles():
+            f = np.asarray(m.triangles, dtype=np.int64)
+            notes.append("the faces' winding was inconsistent and has been made consistent")
+        else:
+            counts_ok = False
+            notes.append(
+                "warning: the faces' winding is inconsistent and the surface is not orientable; "
+                "some normals may point inwards"
+            )
+    tri = v[f]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    closed = bool(np.all(edge_counts(f, len(v)) == 2))
+    if closed and counts_ok:
+        inward = np.einsum("ij,ij->i", tri[:, 0] - v.mean(axis=0), cross).sum() < 0  # 6 x signed volume
+    else:
+        inward = np.einsum("ij,ij->i", tri.mean(axis=1) - v.mean(axis=0), cross).sum() < 0
+    if inward:
+        f = f[:, [0, 2, 1]]
+        notes.append("the faces were wound inwards and have been flipped")
+    return f
+
+
+def load_part(
+    path: str | Path, *, units: str = "m", params: MeshFileParams = MeshFileParams()
+) -> LoadedMesh:
+    """Load a mesh file as a part for the grasp search (see the module doc for every step).
+
+    Parameters
+    ----------
+    path : a mesh file (``.obj .stl .ply .off .glb .gltf .3mf .dae``)
+    units : the file's length unit, one of :data:`UNITS`
+    params : limits and target density
+
+    Raises
+    ------
+    ValueError
+        naming the file and the problem: not found, unknown type, too large, unreadable, empty, enormous,
+        non-finite coordinates, unknown unit.
+    """
+    p = Path(path)
+    if units not in UNITS:
+        raise ValueError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
+    if not p.is_file():
+        raise ValueError(f"mesh file not found: {str(p)!r}")
+    if p.suffix.lower() not in MESH_SUFFIXES:
+        raise ValueError(f"{p}: unknown mesh file type {p.suffix!r} (use one of {', '.join(MESH_SUFFIXES)})")
+    size_mb = p.stat().st_size / 1e6
+    if size_mb > params.max_file_mb:
+        raise ValueError(
+            f"{p}: file is enormous ({size_mb:.0f} MB > {params.max_file_mb:g} MB); decimate it first"
+        )
+    if size_mb == 0:
+        raise ValueError(f"{p}: file is empty (0 bytes)")
+    tm = _read_trimesh(p)
+    notes: list[str] = []
+    v = np.asarray(tm.vertices, dtype=np.float64)
+    f = np.asarray(tm.faces, dtype=np.int64)
+    if len(f) == 0 or len(v) < 3:
+        raise ValueError(f"{p}: the mesh is empty ({len(v)} vertices, {len(f)} triangles)")
+    if len(f) > params.max_faces:
+        raise ValueError(
+            f"{p}: the mesh is enormous ({len(f)} triangles > {params.max_faces}); decimate it first "
+            "or raise max_faces"
+        )
+    if not np.isfinite(v).all():
+        bad = int((~np.isfinite(v).all(axis=1)).sum())
+        raise ValueError(f"{p}: {bad} vertices have non-finite coordinates (NaN or inf)")
+    n_v_file, n_f_file = len(v), len(f)
+    scale = UNITS[units]
+    v = np.round(v / _PER_METRE[units] / params.snap) * params.snap  # division: exact for decimal files
+    # drop faces that became degenerate and vertices no face uses
+    tri = v[f]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    distinct = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
+    good = distinct & (area2 > (params.snap**2))
+    if not good.all():
+        notes.append(f"dropped {int((~good).sum())} degenerate (zero-area) triangles")
+        f = f[good]
+    if len(f) == 0:
+        raise ValueError(f"{p}: the mesh is empty (every triangle has zero area)")
+    used = np.zeros(len(v), bool)
+    used[f.ravel()] = True
+    if not used.all():
+        remap = np.cumsum(used) - 1
+        v, f = v[used], remap[f]
+    extent = float((v.max(axis=0) - v.min(axis=0)).max())
+    if extent < params.min_size:
+        notes.append(
+            f"warning: the part is only {extent * 1e3:.2f} mm across in {units}; is the unit right (--units)?"
+        )
+    elif extent > params.max_size:
+        notes.append(
+            f"warning: the part is {extent:.1f} m across in {units}; is the file in millimetres (--units mm)?"
+        )
+    f = _orient_outward(v, f, notes)
+    counts = edge_counts(f, len(v))
+    if (counts > 2).any():
+        n_nm = int((counts > 2).sum())
+        notes.append(f"warning: non-manifold: {n_nm} edges are shared by more than two faces")
+    if (counts == 1).any():
+        notes.append(
+            f"warning: the surface is open ({int((counts == 1).sum())} boundary edges); its centre of "
+            "gravity is estimated from the surface and the base plane"
+        )
+    e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    graph = sp.coo_array((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(v), len(v)))
+    n_bodies, _ = connected_components(graph, directed=False)
+    if n_bodies > 1:
+        notes.append(f"warning: the file holds {n_bodies} separate bodies; they are treated as one part")
+    v2, f2, msg = resample(v, f, params)
+    if msg:
+        notes.append(msg)
+    offset_z = -float(v2[:, 2].min())
+    v2 = v2 + np.array([0.0, 0.0, offset_z])
+    try:
+        mesh = Mesh.from_arrays(v2, f2, base_z=0.0)
+    except ValueError as err:
+        raise ValueError(f"{p}: {err}") from None
+    return LoadedMesh(
+        mesh=mesh,
+        path=str(p),
+        units=units,
+        scale=scale,
+        offset=np.array([0.0, 0.0, offset_z]),
+        n_vertices_file=n_v_file,
+        n_faces_file=n_f_file,
+        resampled=msg is not None,
+        notes=tuple(notes),
+    )
