@@ -69,9 +69,12 @@ class RenderParams:
 
 
 def label_colours(labels: np.ndarray) -> np.ndarray:
-    """A distinct, stable colour per label: ``(n,) int -> (n, 3) float64`` in [0, 1]; labels < 0 grey."""
+    """A distinct, stable colour per label: ``(n,) int -> (n, 3) float64`` in [0, 1].
+
+    Labels follow the segmentation's convention: objects >= 1 (label 1 orange), 0 the base plane and -1
+    unassigned, both grey."""
     lab = np.asarray(labels, dtype=np.int64)
-    h = (lab * 0.61803398875 + 0.08) % 1.0
+    h = (lab * 0.61803398875 + 0.462) % 1.0
     s = np.full(lab.shape, 0.6)
     v = np.where(lab % 2 == 0, 0.92, 0.78)
     i = np.floor(h * 6).astype(np.int64) % 6
@@ -82,7 +85,7 @@ def label_colours(labels: np.ndarray) -> np.ndarray:
          np.stack([p, q, v], -1), np.stack([t, p, v], -1), np.stack([v, p, q], -1)], 0
     )  # fmt: skip
     rgb = np.take_along_axis(table, i[None, ..., None].repeat(3, -1), 0)[0]
-    return np.where((lab < 0)[..., None], 0.72, rgb)
+    return np.where((lab <= 0)[..., None], 0.72, rgb)
 
 
 def look_at(centre: np.ndarray, radius: float, params: RenderParams) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +183,8 @@ def render_arrays(
     ----------
     vertices : (n, 3) float, metres, world frame
     faces : (m, 3) int
-    labels : (n,) int segment label per vertex (< 0: background, drawn grey), or ``None`` (one colour)
+    labels : (n,) int segment label per vertex (objects >= 1; 0 base plane and -1 unassigned are drawn
+        grey), or ``None`` (one colour)
     poses : (k, 4, 4) float64, ``world_M_tool`` of the grasps, best first
     widths : (k,) float64, finger openings, metres
     gripper : a :class:`graspsearch.gripper.Gripper` (its ``box_corners`` is drawn); may be ``None`` when
@@ -210,7 +214,7 @@ def render_arrays(
     if lab.shape != (len(v),):
         raise ValueError(f"labels must have one entry per vertex ({len(v)}), got {lab.shape}")
     if labels is None and len(v):
-        lab[:] = 0
+        lab[:] = 1
     corners = (
         np.stack([gripper.box_corners(p, float(w)) for p, w in zip(poses, widths, strict=True)])  # k grasps
         if len(poses)
@@ -218,7 +222,7 @@ def render_arrays(
     )
 
     # -- framing: the target object (or every object) and the grippers ------------------------------
-    focus = v[lab == target] if target is not None and (lab == target).any() else v[lab >= 0]
+    focus = v[lab == target] if target is not None and (lab == target).any() else v[lab > 0]
     if len(focus) == 0:
         focus = v
     pts = np.concatenate([focus, corners.reshape(-1, 3)]) if len(focus) or corners.size else np.zeros((1, 3))
@@ -356,7 +360,7 @@ def render_plan(
     ----------
     scene_mesh : a :class:`graspsearch.mesh.Mesh` or a ``(vertices (n, 3), faces (m, 3))`` pair, metres,
         world frame: the merged scene surface (or one part)
-    labels : (n,) int per-vertex segment labels (< 0 for the base plane / unassigned), or ``None``
+    labels : (n,) int per-vertex segment labels (objects >= 1, 0 base plane, -1 unassigned), or ``None``
     grasps : sequence of :class:`graspsearch.result.Grasp` (anything with ``pose`` (4, 4), ``width`` and
         ``contacts`` (2, 3)), best first
     gripper : :class:`graspsearch.gripper.Gripper` whose boxes are drawn

@@ -1,0 +1,89 @@
+"""`graspsearch grasp PART`: grasps on a part from a mesh file, resting on a base plane.
+
+Loads the file (any mesh trimesh reads, scaled by ``--units``), rests it on ``z = 0`` in its loaded
+orientation, resamples it when it is far denser or coarser than the search needs (and says so), runs the
+tabu search with the gripper's collision check against the part and the plane, and prints the ranked
+grasps, or "not graspable" with the reasons. Errors in the input are one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("part", metavar="PART", help="mesh file: .obj .stl .ply .off .glb .gltf .3mf .dae")
+    parser.add_argument("--units", default="m", choices=["m", "cm", "mm", "in"], help="unit of the file")
+    parser.add_argument("--k", type=int, default=3, help="at most this many grasps (default 3)")
+    parser.add_argument("--gripper", metavar="FILE", help="gripper JSON file (default: 85 mm hand)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    parser.add_argument("--png", metavar="FILE", help="draw the part and the grasps to a PNG")
+    parser.add_argument("--out", metavar="FILE", help="save the plan (.json or .msgpack)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the search's random start (default 0)")
+    parser.add_argument("--no-arm", action="store_true", help="skip the arm reachability check")
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import time
+
+    import numpy as np
+
+    from graspsearch.meshfile import load_part
+    from graspsearch.pipeline import Planner
+    from graspsearch.planio import SavedPlan
+    from service.planfile import format_plan, plan_json, save_plan
+
+    if args.k < 1:
+        print("graspsearch grasp: --k must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        t0 = time.perf_counter()
+        part = load_part(args.part, units=args.units)
+        load_ms = 1e3 * (time.perf_counter() - t0)
+        planner = Planner(args.gripper, arm=not args.no_arm)
+        plan = planner.plan_mesh(part.mesh, k=args.k, rng=np.random.default_rng(args.seed))
+    except ValueError as e:
+        print(f"graspsearch grasp: {e}", file=sys.stderr)
+        return 2
+    plan.timings_ms["load"] = load_ms
+    mesh = part.mesh
+    saved = SavedPlan(
+        plan=plan,
+        vertices=mesh.vertices,
+        faces=mesh.faces,
+        labels=np.ones(mesh.n_vertices, np.int32),
+        gripper=planner.gripper,
+        meta={"source": "grasp", "part": str(args.part), "units": args.units, "notes": list(part.notes)},
+    )
+    try:
+        if args.out:
+            save_plan(args.out, saved)
+        if args.png:
+            from graspsearch.render import render_plan
+
+            render_plan(mesh, saved.labels, plan.grasps, planner.gripper, args.png)
+    except (ValueError, OSError) as e:
+        print(f"graspsearch grasp: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        out = plan_json(
+            plan,
+            vertices=mesh.n_vertices,
+            faces=mesh.n_faces,
+            part=str(args.part),
+            units=args.units,
+            offset=part.offset.tolist(),
+            resampled=part.resampled,
+            notes=list(part.notes),
+        )
+        print(json.dumps(out))
+    else:
+        for n in part.notes:
+            print(f"note: {n}")
+        print(f"part: {args.part}: {mesh.n_vertices} vertices, {mesh.n_faces} triangles (metres, base z = 0)")
+        print(format_plan(plan))
+    return 0 if plan.status == "ok" else 1
