@@ -1,0 +1,568 @@
+"""Tabu search for good vertex pairs (paper section 6), and the exhaustive search it is measured against.
+
+A state is an unordered pair of contact vertices. Each iteration scores the whole neighbourhood of the
+state in one call of :func:`graspsearch.features.pair_energy`: all combinations of ``N(p1) x N(p2)``,
+where ``N(p)`` is p, its 1-ring and its jump points (:func:`jump_points`).
+
+Steps, as in the paper:
+
+(A) jump points (once per mesh, cached; by default they join the neighbourhood only while q of the
+    current state is below q_min, see ``TabuParams.jumps_until_q_min``); the initial state is the
+    adjacent pair closest to the centre of gravity (``init="cog"``) or a random adjacent pair
+    (``init="random"``); ``q_best = q(S)``.
+(B) q and the move attributes of every state in the neighbourhood.
+(C) a state with ``q > q_best`` is a new optimum: move there.
+(D) otherwise drop the tabu moves and move to the state of highest
+    ``q_next = q - n_state * r_state - (n_p1 + n_p2) * r_vertex`` (visit counts of the state and of its
+    vertices as members of a current state). When every move is tabu, the tabu status is ignored
+    (aspiration). After ``l`` iterations without a new optimum, S_best is a prominent optimum: (E).
+(E) S_best must reach ``q_min``, lie within the opening range and pass the caller's ``check``; if not, it
+    is tabu for the rest of the search, ``q_best = 0``, and the search goes on.
+(F) accepted: stop, or with ``k > 1`` keep searching (the accepted grasp's surroundings tabu) until ``k``
+    distinct grasps are found or the budget of ``max_iter`` iterations is spent.
+
+Move attributes. A move from state S to S' has two attributes: the axis of the translation of the pair's
+centre ``C' - C`` and the axis of the contact line of S'. Each axis is quantised, sign-folded so a
+direction and its opposite share the bin, on a cube map: the dominant component picks one of 3 faces and
+the other two components, divided by it, fall in ``bins`` x ``bins`` cells over [-1, 1] (``bins = 3``
+gives 27 cells, about 30 deg wide; a translation of zero has its own bin). A move is tabu when both its
+bins equal those of one of the last ``t`` moves: the same or the opposite direction with an unchanged
+contact-line orientation; changing the orientation lifts the ban.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+from .features import QualityParams, pair_energy, prepare
+from .mesh import Mesh
+from .result import REJECT_REASONS, SearchStats
+
+_QUALITY = QualityParams()
+
+__all__ = [
+    "TabuParams",
+    "Verdict",
+    "Check",
+    "Accepted",
+    "SearchResult",
+    "JumpPoints",
+    "jump_points",
+    "tabu_search",
+    "exhaustive_search",
+    "initial_state",
+]
+
+
+@dataclass(frozen=True)
+class TabuParams:
+    """Parameters of the tabu search; defaults are the paper's (section 7) where it gives them."""
+
+    q_min: float = 0.95  #: a prominent optimum below this is refused ("below_q_min")
+    r_state: float = 0.5  #: penalty per earlier visit of a state in q_next
+    r_vertex: float = 0.05  #: penalty per earlier use of each vertex in q_next
+    t: int = 7  #: tabu tenure: moves repeating an attribute of the last t moves are tabu
+    l: int = 20  #: iterations without a new optimum after which S_best is a prominent optimum
+    max_iter: int = 1000  #: iteration budget; after it the object is "not graspable"
+    k: int = 1  #: grasps wanted
+    init: str = "cog"  #: "cog" (adjacent pair closest to the centre of gravity) or "random"
+    bins: int = 3  #: cells per side of a cube-map face when quantising move directions
+    distinct: float = 0.01  #: metres: with k > 1, later grasps keep each contact this far from earlier ones
+    #: jump points join the neighbourhood only while q of the current state is below q_min: they serve to
+    #: move fast towards a maximum and lose their use near one (False: always, as the paper's text reads)
+    jumps_until_q_min: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("q_min", "r_state", "r_vertex", "distinct"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"tabu.{name} must be a finite number >= 0, got {v!r}")
+        if self.q_min > 1:
+            raise ValueError(f"tabu.q_min must be in [0, 1], got {self.q_min!r}")
+        for name, low in (("t", 0), ("l", 1), ("max_iter", 1), ("k", 1), ("bins", 1)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= low):
+                raise ValueError(f"tabu.{name} must be an integer >= {low}, got {v!r}")
+        if self.init not in ("cog", "random"):
+            raise ValueError(f"tabu.init must be 'cog' or 'random', got {self.init!r}")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Answer of a global-constraint check at step (E).
+
+    ``reason`` is one of :data:`graspsearch.result.REJECT_REASONS` when ``ok`` is false; ``detail``
+    (e.g. the gripper pose and arm joints the check computed) is kept with an accepted grasp.
+    """
+
+    ok: bool
+    reason: str = ""
+    detail: object = None
+
+
+#: A global-constraint check: ``check(mesh, i, j) -> Verdict`` for the contact vertices i, j.
+Check = Callable[[Mesh, int, int], Verdict]
+
+
+class Accepted(NamedTuple):
+    """An accepted grasp: contact vertex ids i, j, quality q and the check's detail."""
+
+    i: int
+    j: int
+    q: float
+    detail: object
+
+
+@dataclass(frozen=True, eq=False)
+class SearchResult:
+    """Outcome of one tabu search.
+
+    Attributes
+    ----------
+    status : "ok" (at least one accepted grasp) or "not_graspable"
+    reason : why, in words (empty when ok with k grasps)
+    accepted : accepted grasps ranked by q, best first
+    rejected : prominent optima refused, per reason of :data:`REJECT_REASONS`
+    stats : the Table-1 numbers (n_iter, n_down, n_pairs, pairs_fraction, n_optima, q_best, ms)
+    states : (T, 2) int64, the current state after each iteration (row 0: the initial state)
+    q : (T,) float64, q of those states
+    """
+
+    status: str
+    reason: str
+    accepted: tuple[Accepted, ...]
+    rejected: dict[str, int]
+    stats: SearchStats
+    states: np.ndarray = field(repr=False)
+    q: np.ndarray = field(repr=False)
+
+    @property
+    def trajectory(self) -> list[tuple[int, int, float]]:
+        """Per iteration ``(i, j, q)`` of the current state (first: the initial state)."""
+        return [(int(a), int(b), float(c)) for (a, b), c in zip(self.states, self.q, strict=True)]
+
+    @property
+    def n_iter(self) -> int:
+        return self.stats.n_iter
+
+    @property
+    def n_down(self) -> int:
+        return self.stats.n_down
+
+    @property
+    def n_pairs(self) -> int:
+        return self.stats.n_pairs
+
+    @property
+    def q_best(self) -> float:
+        return self.stats.q_best
+
+
+# -- jump points and neighbourhoods -------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class JumpPoints:
+    """A resampling of the surface: every vertex has at least ``min_count`` jump points within ``hops``.
+
+    Attributes
+    ----------
+    is_jump : (n,) bool, the jump points
+    indptr, indices : CSR arrays, the jump points of each vertex: the ``min_count`` farthest (Euclidean)
+        of those within ``hops`` edges (itself excluded)
+    nb_indptr, nb_indices : CSR arrays, the search neighbourhood N(p) of each vertex: p itself, its 1-ring
+        and its jump points, sorted, without repeats
+    ring_indptr, ring_indices : CSR arrays, p itself and its 1-ring (the neighbourhood without jumps)
+    """
+
+    is_jump: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    nb_indptr: np.ndarray
+    nb_indices: np.ndarray
+    ring_indptr: np.ndarray
+    ring_indices: np.ndarray
+    hops: int = 3
+    min_count: int = 4
+
+
+def jump_points(mesh: Mesh, *, hops: int = 3, min_count: int = 4, rng: np.random.Generator | None = None):
+    """Choose jump points so every vertex has at least ``min_count`` of them within ``hops`` edges.
+
+    Rounds of a parallel greedy choice, vectorised over vertices: vertices whose random priority is the
+    highest in their 1-ring start as jump points (about one in seven); then, while some vertex has too
+    few, the short vertices that have the highest priority among the short ones within ``hops`` edges
+    become jump points too. A vertex whose whole ``hops``-ring holds fewer than ``min_count`` vertices
+    gets all of them. Deterministic for a given ``rng`` (default: seed 0). Cached on the mesh for the
+    default arguments.
+
+    Returns :class:`JumpPoints`.
+    """
+    default = hops == 3 and min_count == 4 and rng is None
+    if default and "jump" in mesh._cache:
+        return mesh._cache["jump"]
+    if hops < 1 or min_count < 1:
+        raise ValueError(f"hops and min_count must be >= 1, got {hops}, {min_count}")
+    rng = np.random.default_rng(0) if rng is None else rng
+    n = mesh.n_vertices
+    a1 = (mesh.adjacency() + sp.eye_array(n, dtype=bool, format="csr")).astype(np.int32).tocsr()
+    a1.sort_indices()
+    ak = a1
+    for _ in range(hops - 1):
+        ak = (ak @ a1).tocsr()
+        ak.data[:] = 1
+    prio = rng.permutation(n).astype(np.float64)
+    rows1 = np.repeat(np.arange(n), np.diff(a1.indptr))
+    best1 = np.full(n, -1.0)
+    np.maximum.at(best1, rows1, prio[a1.indices])
+    is_jump = prio >= best1
+    rowsk = np.repeat(np.arange(n), np.diff(ak.indptr))
+    ring_size = np.diff(ak.indptr) - 1
+    need = np.minimum(min_count, ring_size)
+    for _ in range(64):
+        count = np.bincount(rowsk, weights=is_jump[ak.indices] & (ak.indices != rowsk), minlength=n)
+        short = count < need
+        if not short.any():
+            break
+        # among short vertices, those with the highest priority in their hops-ring add their own
+        # non-jump ring vertex of highest priority (one per short vertex per round)
+        p_short = np.where(short, prio, -1.0)
+        bestk = np.full(n, -1.0)
+        np.maximum.at(bestk, rowsk, p_short[ak.indices])
+        lead = short & (p_short >= bestk)
+        cand = lead[rowsk] & ~is_jump[ak.indices] & (ak.indices != rowsk)
+        pick_p = np.full(n, -1.0)
+        np.maximum.at(pick_p, rowsk[cand], prio[ak.indices[cand]])
+        chosen = cand & (prio[ak.indices] == pick_p[rowsk])
+        is_jump[ak.indices[chosen]] = True
+    else:  # pragma: no cover - the rounds above always terminate well before
+        raise RuntimeError("jump point selection did not converge")
+    # each vertex keeps its min_count farthest jump points (Euclidean), the ones that move fastest
+    keep = is_jump[ak.indices] & (ak.indices != rowsk)
+    rows, cols = rowsk[keep], ak.indices[keep]
+    dist = np.linalg.norm(mesh.vertices[cols] - mesh.vertices[rows], axis=1)
+    order = np.lexsort((-dist, rows))
+    rows, cols = rows[order], cols[order]
+    start = np.searchsorted(rows, np.arange(n))
+    rank = np.arange(len(rows)) - start[rows]
+    sel = rank < min_count
+    jp = sp.csr_array((np.ones(int(sel.sum()), dtype=np.int32), (rows[sel], cols[sel])), shape=(n, n))
+    jp.sort_indices()
+    nb = (a1 + jp).tocsr()
+    nb.sum_duplicates()
+    nb.sort_indices()
+    out = JumpPoints(
+        is_jump=is_jump,
+        indptr=jp.indptr.astype(np.int64),
+        indices=jp.indices.astype(np.int64),
+        nb_indptr=nb.indptr.astype(np.int64),
+        nb_indices=nb.indices.astype(np.int64),
+        ring_indptr=a1.indptr.astype(np.int64),
+        ring_indices=a1.indices.astype(np.int64),
+        hops=hops,
+        min_count=min_count,
+    )
+    if default:
+        mesh._cache["jump"] = out
+    return out
+
+
+# -- move attributes -----------------------------------------------------------------------------------
+
+
+def axis_bin(x: float, y: float, z: float, bins: int) -> int:
+    """Sign-folded cube-map bin of the axis (x, y, z): ``x`` and ``-x`` share a bin; 0 has ``3 * bins**2``.
+
+    The dominant component picks the face (0, 1, 2); the other two, divided by it (so in [-1, 1]), pick
+    one of ``bins`` x ``bins`` cells. Plain Python floats: the search bins one move at a time.
+    """
+    ax, ay, az = abs(x), abs(y), abs(z)
+    if ax >= ay and ax >= az:
+        face, big, u, w = 0, x, y, z
+    elif ay >= az:
+        face, big, u, w = 1, y, z, x
+    else:
+        face, big, u, w = 2, z, x, y
+    if big == 0.0:
+        return 3 * bins * bins
+    half = 0.5 * bins
+    cu = min(int((u / big + 1.0) * half), bins - 1)
+    cw = min(int((w / big + 1.0) * half), bins - 1)
+    return (face * bins + cu) * bins + cw
+
+
+def _move_key(vl: list, a: int, b: int, na: int, nb: int, bins: int) -> int:
+    """Move attributes of the move (a, b) -> (na, nb) as one int: (centre-translation bin, line bin)."""
+    pa, pb, qa, qb = vl[a], vl[b], vl[na], vl[nb]
+    t = axis_bin(
+        0.5 * (qa[0] + qb[0] - pa[0] - pb[0]),
+        0.5 * (qa[1] + qb[1] - pa[1] - pb[1]),
+        0.5 * (qa[2] + qb[2] - pa[2] - pb[2]),
+        bins,
+    )
+    line = axis_bin(qb[0] - qa[0], qb[1] - qa[1], qb[2] - qa[2], bins)
+    return t * (3 * bins * bins + 1) + line
+
+
+# -- the search ------------------------------------------------------------------------------------------
+
+
+def initial_state(mesh: Mesh, how: str = "cog", rng: np.random.Generator | None = None) -> tuple[int, int]:
+    """The start of a search: two adjacent vertices.
+
+    ``"cog"``: the vertex closest to the centre of gravity and its neighbour closest to it (the paper's
+    heuristic); ``"random"``: a uniformly random vertex and a uniformly random neighbour of it, drawn
+    from ``rng`` (required).
+    """
+    if how == "cog":
+        d = np.linalg.norm(mesh.vertices - mesh.cog, axis=1)
+        a = int(np.argmin(d))
+        nb = mesh.neighbours(a)
+        return a, int(nb[np.argmin(d[nb])])
+    if how == "random":
+        if rng is None:
+            raise ValueError("rng: a random initial state needs a numpy.random.Generator")
+        a = int(rng.integers(mesh.n_vertices))
+        nb = mesh.neighbours(a)
+        return a, int(nb[rng.integers(len(nb))])
+    raise ValueError(f"init must be 'cog' or 'random', got {how!r}")
+
+
+def _reason_text(params: TabuParams, rejected: dict[str, int], n_found: int) -> str:
+    parts = [f"{c} {r.replace('_', ' ')}" for r, c in rejected.items() if c]
+    detail = f" ({', '.join(parts)})" if parts else " (no prominent optimum at all)"
+    if n_found:
+        return f"found {n_found} of k={params.k} grasps within {params.max_iter} iterations{detail}"
+    return f"no prominent optimum reached q_min={params.q_min} within {params.max_iter} iterations{detail}"
+
+
+def tabu_search(
+    mesh: Mesh,
+    quality_params: QualityParams = _QUALITY,
+    params: TabuParams = TabuParams(),
+    *,
+    check: Check | None = None,
+    rng: np.random.Generator | None = None,
+    init: tuple[int, int] | None = None,
+    jump: JumpPoints | None = None,
+) -> SearchResult:
+    """Search the mesh for ``params.k`` grasps (contact vertex pairs) of high quality.
+
+    Parameters
+    ----------
+    mesh : the object's surface
+    quality_params : the quality measure q
+    params : the tabu search's parameters
+    check : the global constraints at step (E); ``None`` accepts every optimum that reaches ``q_min``
+        within the opening range
+    rng : source of the random initial state (``params.init == "random"``)
+    init : an explicit initial pair ``(i, j)`` of distinct vertices, overriding ``params.init``
+    jump : jump points from :func:`jump_points` (computed and cached on the mesh when omitted)
+
+    Returns :class:`SearchResult`.
+    """
+    t0 = time.perf_counter()
+    n = mesh.n_vertices
+    if init is None:
+        a, b = initial_state(mesh, params.init, rng)
+    else:
+        a, b = (int(x) for x in init)
+        if not (0 <= a < n and 0 <= b < n and a != b):
+            raise ValueError(f"init must be two distinct vertex ids in [0, {n}), got {init!r}")
+    jp = jump_points(mesh) if jump is None else jump
+    if len(jp.is_jump) != n:
+        raise ValueError(f"jump points are for a mesh of {len(jp.is_jump)} vertices, this one has {n}")
+    prep = prepare(mesh, quality_params)
+    v = mesh.vertices
+    vl = mesh._cache.get("vertex_list")
+    if vl is None:
+        vl = mesh._cache["vertex_list"] = v.tolist()
+    nb_ptr, nb_idx = jp.nb_indptr.tolist(), jp.nb_indices
+    ring_ptr, ring_idx = jp.ring_indptr.tolist(), jp.ring_indices
+    q_jump = params.q_min if params.jumps_until_q_min else np.inf
+    bins = params.bins
+    lo_open, hi_open = quality_params.min_opening, quality_params.max_opening
+    r_state, r_vertex = params.r_state, params.r_vertex
+
+    vertex_visits = np.zeros(n, dtype=np.float64)
+    state_visits: dict[int, int] = {}
+    forbidden: list[int] = []  # keys of refused (and accepted) optima
+    forbidden_arr = np.zeros(0, dtype=np.int64)
+    regions: list[tuple[np.ndarray, np.ndarray]] = []  # surroundings of accepted grasps (k > 1)
+    recent: deque[int] = deque(maxlen=max(params.t, 1))
+    seen: list[np.ndarray] = []
+    rejected = dict.fromkeys(REJECT_REASONS, 0)
+    accepted: list[Accepted] = []
+
+    def visit(x: int, y: int) -> None:
+        key = x * n + y if x < y else y * n + x
+        state_visits[key] = state_visits.get(key, 0) + 1
+        vertex_visits[x] += 1.0
+        vertex_visits[y] += 1.0
+
+    q_cur = float(np.exp(-pair_energy(prep, np.array([a]), np.array([b])))[0])
+    q_best, best = q_cur, (a, b)
+    since = 0
+    n_iter = n_down = n_optima = 0
+    states = [(a, b)]
+    qs = [q_cur]
+    visit(a, b)
+    seen.append(np.array([min(a, b) * n + max(a, b)], dtype=np.int64))
+
+    for it in range(params.max_iter):
+        n_iter = it + 1
+        # (B) the neighbourhood N(a) x N(b) and its q
+        if q_cur < q_jump:
+            na = nb_idx[nb_ptr[a] : nb_ptr[a + 1]]
+            nb = nb_idx[nb_ptr[b] : nb_ptr[b + 1]]
+        else:
+            na = ring_idx[ring_ptr[a] : ring_ptr[a + 1]]
+            nb = ring_idx[ring_ptr[b] : ring_ptr[b + 1]]
+        ii = np.repeat(na, len(nb))
+        jj = np.tile(nb, len(na))
+        q = np.exp(-pair_energy(prep, ii, jj))
+        keys = np.minimum(ii, jj) * n + np.maximum(ii, jj)
+        seen.append(keys)
+        cur_key = a * n + b if a < b else b * n + a
+        valid = (ii != jj) & (keys != cur_key)
+        if forbidden:
+            valid &= ~(keys[:, None] == forbidden_arr[None, :]).any(axis=1)
+        for ra, rb in regions:
+            valid &= ~((ra[ii] & rb[jj]) | (ra[jj] & rb[ii]))
+        qv = np.where(valid, q, -1.0)
+        m = int(np.argmax(qv))
+        if qv[m] > q_best:
+            # (C) a new optimum
+            q_best = float(qv[m])
+            since = 0
+            na_, nb_ = int(ii[m]), int(jj[m])
+            move = _move_key(vl, a, b, na_, nb_, bins)
+        else:
+            # (D) tabu filter and frequency diversification, best-first: the state-visit penalty only
+            # lowers q_next, so candidates are taken in order of q - vertex penalty until none can win
+            qn0 = np.where(valid, q - r_vertex * (vertex_visits[ii] + vertex_visits[jj]), -np.inf)
+            order = np.argsort(-qn0)
+            qn0_l, keys_l = qn0.tolist(), keys.tolist()
+            best_val, m, m_tabu, best_tabu = -np.inf, -1, -1, -np.inf
+            for c in order.tolist():
+                ub = qn0_l[c]
+                if ub == -np.inf or ub <= best_val:
+                    break
+                val = ub - r_state * state_visits.get(keys_l[c], 0)
+                if val <= best_val:
+                    continue
+                mk = _move_key(vl, a, b, int(ii[c]), int(jj[c]), bins)
+                if params.t and mk in recent:
+                    if val > best_tabu:
+                        m_tabu, best_tabu, mk_tabu = c, val, mk
+                    continue
+                best_val, m, move = val, c, mk
+            if m < 0:
+                if m_tabu < 0:
+                    break  # no move left at all (a mesh of a handful of vertices)
+                m, move = m_tabu, mk_tabu  # aspiration: every move is tabu
+            na_, nb_ = int(ii[m]), int(jj[m])
+            since += 1
+        if params.t:
+            recent.append(move)
+        if since == 0:
+            best = (na_, nb_)
+        q_new = float(q[m])
+        if q_new < q_cur:
+            n_down += 1
+        a, b, q_cur = na_, nb_, q_new
+        visit(a, b)
+        states.append((a, b))
+        qs.append(q_cur)
+        if since < params.l:
+            continue
+        # (E) a prominent optimum: global constraints
+        n_optima += 1
+        since = 0
+        i_b, j_b = best
+        length = float(np.linalg.norm(v[j_b] - v[i_b]))
+        if q_best < params.q_min:
+            verdict = Verdict(False, "below_q_min")
+        elif not lo_open <= length <= hi_open:
+            verdict = Verdict(False, "outside_opening")
+        elif check is not None:
+            verdict = check(mesh, i_b, j_b)
+        else:
+            verdict = Verdict(True)
+        if verdict.ok:
+            accepted.append(Accepted(i_b, j_b, q_best, verdict.detail))
+            if len(accepted) >= params.k:
+                break
+            if params.distinct > 0:
+                ra = np.linalg.norm(v - v[i_b], axis=1) < params.distinct
+                rb = np.linalg.norm(v - v[j_b], axis=1) < params.distinct
+                ra[i_b] = rb[j_b] = True
+                regions.append((ra, rb))
+        else:
+            if verdict.reason not in rejected:
+                raise ValueError(f"check returned reason {verdict.reason!r}, not one of {REJECT_REASONS}")
+            rejected[verdict.reason] += 1
+        forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
+        forbidden_arr = np.array(forbidden, dtype=np.int64)
+        q_best = 0.0
+
+    allkeys = np.sort(np.concatenate(seen))
+    allkeys = allkeys[allkeys % (n + 1) != 0]  # drop (i, i): key i * n + i is the only multiple of n + 1
+    n_pairs = int(np.count_nonzero(np.r_[True, allkeys[1:] != allkeys[:-1]])) if allkeys.size else 0
+    accepted.sort(key=lambda g: -g.q)
+    if accepted and len(accepted) >= params.k:
+        status, reason = "ok", ""
+    elif accepted:
+        status, reason = "ok", _reason_text(params, rejected, len(accepted))
+    else:
+        status, reason = "not_graspable", _reason_text(params, rejected, 0)
+    stats = SearchStats(
+        n_iter=n_iter,
+        n_down=n_down,
+        n_pairs=n_pairs,
+        pairs_fraction=n_pairs / (n * (n - 1) / 2),
+        n_optima=n_optima,
+        q_best=accepted[0].q if accepted else 0.0,
+        ms=1000.0 * (time.perf_counter() - t0),
+    )
+    return SearchResult(
+        status=status,
+        reason=reason,
+        accepted=tuple(accepted),
+        rejected=rejected,
+        stats=stats,
+        states=np.array(states, dtype=np.int64),
+        q=np.array(qs, dtype=np.float64),
+    )
+
+
+def exhaustive_search(
+    mesh: Mesh, quality_params: QualityParams = _QUALITY, *, chunk: int = 1 << 20
+) -> tuple[float, int, int]:
+    """The global maximum of q over all unordered vertex pairs, in blocks of about ``chunk`` pairs.
+
+    Returns ``(q_max, i, j)`` with ``i < j``. Memory stays bounded by ``chunk`` pairs at a time.
+    """
+    n = mesh.n_vertices
+    prep = prepare(mesh, quality_params)
+    rows = max(1, chunk // max(n, 1))
+    best_e, bi, bj = np.inf, 0, 1
+    for s in range(0, n - 1, rows):
+        e_ = min(s + rows, n - 1)
+        i = np.arange(s, e_)[:, None]
+        j = np.arange(s + 1, n)[None, :]
+        en = pair_energy(prep, i, j)
+        en = np.where(j > i, en, np.inf)
+        k = int(np.argmin(en))
+        if en.flat[k] < best_e:
+            best_e = float(en.flat[k])
+            bi, bj = int(i[k // en.shape[1], 0]), int(j[0, k % en.shape[1]])
+    return float(np.exp(-best_e)), bi, bj
