@@ -14,6 +14,10 @@ import sys
 #: subcommand -> module path.  ``bench`` has subcommands of its own.
 COMMANDS: dict[str, str] = {
     "demo": "service.commands.demo",
+    "grasp": "service.commands.grasp",
+    "plan-files": "service.commands.plan_files",
+    "render": "service.commands.render",
+    "publish": "service.commands.publish",
 }
 
 BENCHMARKS: dict[str, str] = {
@@ -24,6 +28,10 @@ BENCHMARKS: dict[str, str] = {
 
 _HELP: dict[str, str] = {
     "demo": "run the main job on an embedded default and print the grasps",
+    "grasp": "grasps on a part from a mesh file (obj, stl, ply, off, glb) resting on a base plane",
+    "plan-files": "plan on up to three depth images + camera files, locally, without a service",
+    "render": "draw a saved plan (.json or .msgpack) to a PNG",
+    "publish": "publish one depth image + camera file as a range view to a running service",
     "table1": "reproduce the paper's Table 1 on the four test objects",
     "search": "time one search and the exhaustive search against mesh size",
     "grasps": "plan on simulated heaps: graspable fraction, independent collision check, IK error, timings",

@@ -1,0 +1,87 @@
+"""`graspsearch plan-files --depth A --camera A.json [--depth B --camera B.json ...]`: the whole pipeline
+on up to three recorded range views, locally, without a service.
+
+Each ``--depth`` (16-bit PNG in units of the camera file's ``depth_scale``, or ``.npy`` metres) pairs with
+the ``--camera`` file given in the same position. Prints the plan (text or ``--json``), and can save it
+(``--out``, with the merged surface and its segment labels so ``graspsearch render`` can draw it later)
+and draw it (``--png``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--depth", action="append", required=True, metavar="FILE", help="depth .png/.npy")
+    parser.add_argument("--camera", action="append", required=True, metavar="FILE", help="camera JSON file")
+    parser.add_argument("--k", type=int, default=3, help="at most this many grasps (default 3)")
+    parser.add_argument("--target", type=int, default=None, help="selection rank of the object (default 0)")
+    parser.add_argument("--gripper", metavar="FILE", help="gripper JSON file (default: 85 mm hand)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    parser.add_argument("--png", metavar="FILE", help="draw the scene and the grasps to a PNG")
+    parser.add_argument("--out", metavar="FILE", help="save the plan (.json or .msgpack)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the search's random start (default 0)")
+    parser.add_argument("--no-arm", action="store_true", help="skip the arm reachability check")
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import numpy as np
+
+    from graspsearch.io import read_view
+    from graspsearch.merge import merge_views
+    from graspsearch.pipeline import Planner
+    from graspsearch.planio import SavedPlan
+    from graspsearch.segment import segment
+    from service.planfile import format_plan, plan_json, save_plan
+
+    def fail(msg: str) -> int:
+        print(f"graspsearch plan-files: {msg}", file=sys.stderr)
+        return 2
+
+    if len(args.depth) != len(args.camera):
+        return fail(f"give one --camera per --depth (got {len(args.depth)} depth, {len(args.camera)} camera)")
+    if len(args.depth) > 3:
+        return fail(f"at most three views, got {len(args.depth)}")
+    if args.k < 1:
+        return fail("--k must be >= 1")
+    try:
+        views = [read_view(d, c) for d, c in zip(args.depth, args.camera, strict=True)]
+        ids = [v.sensor_id for v in views]
+        if len(set(ids)) != len(ids):
+            # files recorded without sensor ids: tell the views apart by their position on the command line
+            pairs = enumerate(zip(args.depth, args.camera, strict=True))
+            views = [read_view(d, c, sensor_id=f"view{i}") for i, (d, c) in pairs]
+        planner = Planner(args.gripper, arm=not args.no_arm)
+        plan = planner.plan(views, k=args.k, target=args.target, rng=np.random.default_rng(args.seed))
+        # the merged surface and its labels, for the picture and the saved plan: the same deterministic
+        # stages the planner ran (the plan does not carry them)
+        merged = merge_views(views, planner.merge_params)
+        seg = segment(merged.mesh, planner.segment_params)
+        saved = SavedPlan(
+            plan=plan,
+            vertices=seg.scene.vertices,
+            faces=seg.scene.faces,
+            labels=np.asarray(seg.labels, dtype=np.int32),
+            gripper=planner.gripper,
+            meta={"source": "plan-files", "depth": list(args.depth), "camera": list(args.camera)},
+        )
+        if args.out:
+            save_plan(args.out, saved)
+        if args.png:
+            from graspsearch.render import render_plan
+
+            render_plan(seg.scene, saved.labels, plan.grasps, planner.gripper, args.png, target=plan.target)
+    except (ValueError, OSError) as e:
+        return fail(str(e))
+    if args.json:
+        print(json.dumps(plan_json(plan, views=len(views), vertices=int(seg.scene.n_vertices))))
+    else:
+        print(f"{len(views)} views, {seg.scene.n_vertices} merged vertices, {len(plan.objects)} objects; "
+              f"target object {plan.target}")
+        print(format_plan(plan))
+    return 0 if plan.status == "ok" else 1
