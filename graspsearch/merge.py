@@ -28,11 +28,17 @@ import numpy as np
 from scipy.ndimage import uniform_filter
 from scipy.spatial import cKDTree
 
-from graspsearch.mesh import Mesh, vertex_normals
-from graspsearch.rangeview import RangeView
+from graspsearch.mesh import Mesh
+from graspsearch.rangeview import RangeView, rotate
+from graspsearch.rangeview import row_norm as _norm
 from graspsearch.triangulate import TriangulateParams, ViewSurface, triangulate
 
-__all__ = ["MergeParams", "MergeResult", "merge_views", "check_views", "correspondences"]
+__all__ = ["DEFAULT_WORKSPACE", "MergeParams", "MergeResult", "merge_views", "check_views", "correspondences"]
+
+
+#: The work volume of the default cell: 40 cm square around the origin (the default rig's centre),
+#: from 2 cm below the base plane z = 0 to 50 cm above it.
+DEFAULT_WORKSPACE: tuple[float, float, float, float, float, float] = (-0.2, 0.2, -0.2, 0.2, -0.02, 0.5)
 
 
 @dataclass(frozen=True)
@@ -47,8 +53,9 @@ class MergeParams:
     normal_window: int = 5  #: pixels, box window smoothing the normals used for fusion weights
     stitch: bool = True  #: join the pieces of different views with triangles
     stitch_radius: float = 0.004  #: metres, largest edge of a stitching triangle
-    workspace: tuple[float, float, float, float, float, float] | None = None
-    """(xmin, xmax, ymin, ymax, zmin, zmax), metres: keep only data points inside; None keeps all"""
+    workspace: tuple[float, float, float, float, float, float] | None = DEFAULT_WORKSPACE
+    """(xmin, xmax, ymin, ymax, zmin, zmax), metres: keep only data points inside (the robot cell's
+    work volume; the default is the 40 cm square around the default rig's centre); None keeps all"""
     max_views: int = 3  #: the paper uses up to three views
     icp: bool = False  #: refine the poses of views 1.. against view 0 by point-to-plane ICP
     icp_voxels: tuple[float, ...] = (0.008, 0.004, 0.002)  #: metres, coarse to fine
@@ -123,7 +130,8 @@ def _smoothed_normals(s: ViewSurface, window: int) -> np.ndarray:
     img[s.pixel] = s.normals
     img = uniform_filter(img.reshape(h, w, 3), size=(window, window, 1), mode="constant")
     n = img.reshape(-1, 3)[s.pixel]
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    ln = _norm(n)[:, None]
+    return np.where(ln > 1e-12, n / np.maximum(ln, 1e-12), s.normals)
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,47 +145,60 @@ class _Corr:
 def correspondences(
     src: ViewSurface, src_n: np.ndarray, dst: ViewSurface, dst_n: np.ndarray, p: MergeParams
 ) -> _Corr:
-    """Where the surface of ``dst`` lies relative to each vertex of ``src``, along ``src_n`` (n, 3)."""
+    """Where the surface of ``dst`` lies relative to each vertex of ``src``, along ``src_n`` (n, 3).
+
+    The vertex is projected into ``dst``'s image; ``dst``'s depth, bilinear over the four surrounding
+    pixels (all vertices of ``dst``, no depth jump), gives the point q of ``dst``'s surface on the ray of
+    ``dst`` through the vertex. ``d = n . (q - vertex)`` and its variance is ``dst``'s noise along its
+    ray projected on n, shrunk by the bilinear weights.
+    """
     v = dst.view
     h, w = v.shape
     r, t = v.world_M_sensor[:3, :3], v.world_M_sensor[:3, 3]
-    ps = (src.vertices - t) @ r  # into dst's sensor frame
+    n_src = src.n_vertices
+    rel = src.vertices - t  # world vector from dst's sensor to each vertex
+    ps = rotate(r.T, rel)  # into dst's sensor frame
     z = ps[:, 2]
     zs = np.where(z > 1e-6, z, 1.0)
     u = v.fx * ps[:, 0] / zs + v.cx
     vv = v.fy * ps[:, 1] / zs + v.cy
-    ok = (z > 1e-6) & (u >= 0) & (vv >= 0) & (u < w - 1) & (vv < h - 1)
-    u0 = np.where(ok, np.floor(u), 0).astype(np.int64)
-    v0 = np.where(ok, np.floor(vv), 0).astype(np.int64)
-    fu, fv = u - u0, vv - v0
+    inside = (z > 1e-6) & (u >= 0) & (vv >= 0) & (u < w - 1) & (vv < h - 1)
+    c00 = np.zeros(n_src, dtype=np.int64)
+    c00[inside] = np.floor(vv[inside]).astype(np.int64) * w + np.floor(u[inside]).astype(np.int64)
+    corners = c00[:, None] + np.array([0, 1, w, w + 1])
     pm = dst.pixel_map()
-    c00 = v0 * w + u0
-    corners = np.stack([c00, c00 + 1, c00 + w, c00 + w + 1], axis=1)
     vid = pm[corners]  # (n, 4)
-    ok &= (vid >= 0).all(axis=1)
-    dz = np.where(vid >= 0, v.depth.reshape(-1)[corners].astype(np.float64), np.nan)
+    cand = np.flatnonzero(inside & (vid[:, 0] >= 0) & (vid[:, 1] >= 0) & (vid[:, 2] >= 0) & (vid[:, 3] >= 0))
+    # the rest only on the candidates
+    cc, zc = corners[cand], z[cand]
+    fu = u[cand] - np.floor(u[cand])
+    fv = vv[cand] - np.floor(vv[cand])
+    dz = v.depth.reshape(-1)[cc].astype(np.float64)  # (k, 4)
     wts = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], axis=1)
-    with np.errstate(invalid="ignore"):
-        ok &= (np.nanmax(dz, axis=1) - np.nanmin(dz, axis=1)) <= (
-            p.triangulate.max_jump + p.triangulate.max_jump_rel * np.nanmax(dz, axis=1)
-        )
-    zi = np.where(ok, np.einsum("ij,ij->i", np.nan_to_num(dz), wts), 1.0)
-    # the other surface along dst's ray through the vertex: q = (zi / z) * ps
-    dq = ((zi / zs - 1.0)[:, None] * ps) @ r.T  # world vector from vertex to q
-    d = np.einsum("ij,ij->i", dq, src_n)
-    ray = ps @ r.T
-    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-    cj = np.abs(np.einsum("ij,ij->i", ray, src_n))
-    # variance of the interpolated surface along the normal: bilinear weights shrink the noise
+    dmax = np.maximum(np.maximum(dz[:, 0], dz[:, 1]), np.maximum(dz[:, 2], dz[:, 3]))
+    dmin = np.minimum(np.minimum(dz[:, 0], dz[:, 1]), np.minimum(dz[:, 2], dz[:, 3]))
+    ok = (dmax - dmin) <= p.triangulate.max_jump + p.triangulate.max_jump_rel * dmax
+    zi = np.einsum("ij,ij->i", dz, wts)
+    nc = src_n[cand]
+    reln = np.einsum("ij,ij->i", rel[cand], nc)  # n . (vertex - sensor)
+    dist = _norm(rel[cand])
+    # q - vertex = (zi / z - 1) (vertex - sensor)
+    d = (zi / zc - 1.0) * reln
+    cj = np.abs(reln) / dist
     var = v.noise.sigma(zi) ** 2 * cj**2 * np.einsum("ij,ij->i", wts, wts)
     ok &= cj >= p.min_cos
-    nn = dst_n[np.where(vid[:, 0] >= 0, vid[:, 0], 0)]
-    ok &= np.einsum("ij,ij->i", nn, src_n) >= math.cos(math.radians(p.max_normal_angle_deg))
-    ri = src.rays()
-    ci = np.abs(np.einsum("ij,ij->i", ri, src_n))
-    var_i = (src.sigma * ci) ** 2
+    nn = dst_n[vid[cand, 0]]
+    ok &= np.einsum("ij,ij->i", nn, nc) >= math.cos(math.radians(p.max_normal_angle_deg))
+    ci = np.abs(np.einsum("ij,ij->i", src.rays()[cand], nc))
+    var_i = (src.sigma[cand] * ci) ** 2
     ok &= np.abs(d) <= p.gate_sigma * np.sqrt(var + var_i) + p.gate_abs
-    return _Corr(ok=ok, d=np.where(ok, d, 0.0), var=np.where(ok, var, np.inf), corners=corners)
+    out_ok = np.zeros(n_src, dtype=bool)
+    out_ok[cand[ok]] = True
+    out_d = np.zeros(n_src)
+    out_d[cand[ok]] = d[ok]
+    out_var = np.full(n_src, np.inf)
+    out_var[cand[ok]] = var[ok]
+    return _Corr(ok=out_ok, d=out_d, var=out_var, corners=corners)
 
 
 def _crop(s: ViewSurface, ws) -> ViewSurface:
@@ -260,9 +281,7 @@ def _stitch(
         dist, k = tree.query(0.5 * (verts[a] + verts[b]), distance_upper_bound=radius)
         ok = np.isfinite(dist)
         c = cand[np.where(ok, k, 0)]
-        ok &= (np.linalg.norm(verts[c] - verts[a], axis=1) <= radius) & (
-            np.linalg.norm(verts[c] - verts[b], axis=1) <= radius
-        )
+        ok &= (_norm(verts[c] - verts[a]) <= radius) & (_norm(verts[c] - verts[b]) <= radius)
         a, b, c = a[ok], b[ok], c[ok]
         tri = np.stack([b, a, c], axis=1)
         cr = np.cross(verts[a] - verts[b], verts[c] - verts[b])
@@ -349,7 +368,8 @@ def merge_views(views: Sequence[RangeView | ViewSurface], params: MergeParams | 
         red = np.zeros(s.n_vertices, dtype=bool)
         for i in range(j):
             c = corr[(j, i)]
-            red |= c.ok & kept_pix[i][c.corners].all(axis=1)
+            kc = kept_pix[i][c.corners]
+            red |= c.ok & kc[:, 0] & kc[:, 1] & kc[:, 2] & kc[:, 3]
         kj = ~red
         h, w = s.view.shape
         kp = np.zeros(h * w, dtype=bool)
@@ -359,7 +379,8 @@ def merge_views(views: Sequence[RangeView | ViewSurface], params: MergeParams | 
     vs, ns, fs, piece, sview, spix, seen = [], [], [], [], [], [], []
     off = 0
     for j, s in enumerate(surfaces):
-        f = s.faces[keep[j][s.faces].all(axis=1)]
+        kf = keep[j][s.faces]
+        f = s.faces[kf[:, 0] & kf[:, 1] & kf[:, 2]]
         used = np.zeros(s.n_vertices, dtype=bool)
         used[f.ravel()] = True
         remap = np.cumsum(used) - 1
@@ -379,10 +400,9 @@ def merge_views(views: Sequence[RangeView | ViewSurface], params: MergeParams | 
         F = np.concatenate([F, _stitch(V, N, F, P, p.stitch_radius)])
     tm["retriangulate"] = 1e3 * (time.perf_counter() - t3)
     t4 = time.perf_counter()
-    nf = vertex_normals(V, F)
-    bad = np.linalg.norm(nf, axis=1) < 0.5  # only degenerate faces around it: keep its view's normal
-    nf[bad] = N[bad]
-    mesh = Mesh.from_arrays(V, F, nf, base_z=p.base_z)
+    # normals: each view's normals smoothed over a small pixel window (outward, much less noisy than
+    # the raw faces'); the scene's cog is only its vertex mean (objects get theirs from segmentation)
+    mesh = Mesh.from_arrays(V, F, N, base_z=p.base_z, cog=V.mean(axis=0))
     tm["mesh"] = 1e3 * (time.perf_counter() - t4)
     tm["total"] = 1e3 * (time.perf_counter() - t0)
     return MergeResult(

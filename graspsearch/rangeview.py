@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["NoiseModel", "RangeView", "check_pose", "backproject"]
+__all__ = ["NoiseModel", "RangeView", "check_pose", "backproject", "rotate", "apply_rigid", "row_norm"]
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,9 @@ class NoiseModel:
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"noise.{name} must be a finite number >= 0, got {v!r}")
         if self.sigma0 == 0 and self.k == 0:
-            raise ValueError("noise model must have sigma0 > 0 or k > 0 (a sensor without noise has no weight)")
+            raise ValueError(
+                "noise model must have sigma0 > 0 or k > 0 (a sensor without noise has no weight)"
+            )
 
     def sigma(self, z: np.ndarray) -> np.ndarray:
         """Standard deviation of depth at depth ``z`` (metres), same shape as ``z``."""
@@ -195,3 +197,22 @@ def backproject(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float) -
     out[..., 1] = v[:, None] * z
     out[..., 2] = z
     return out
+
+
+def rotate(r: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """``pts @ r.T`` for (..., 3) points and a (3, 3) matrix, without BLAS.
+
+    Small-matrix products through a threaded BLAS can cost 50x more than this when other processes
+    keep the cores busy; three broadcast multiply-adds do not depend on the BLAS threads.
+    """
+    return pts[..., 0:1] * r[:, 0] + pts[..., 1:2] * r[:, 1] + pts[..., 2:3] * r[:, 2]
+
+
+def apply_rigid(a_M_b: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Map (..., 3) points from frame b to frame a by the (4, 4) rigid transform ``a_M_b``."""
+    return rotate(a_M_b[:3, :3], pts) + a_M_b[:3, 3]
+
+
+def row_norm(a: np.ndarray) -> np.ndarray:
+    """Euclidean norm of each row of a (k, 3) array, ``(k,) float`` (faster than ``linalg.norm(axis=1)``)."""
+    return np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2])

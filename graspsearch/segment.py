@@ -28,6 +28,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from graspsearch.mesh import Mesh
+from graspsearch.rangeview import row_norm
 from graspsearch.result import ObjectInfo
 
 __all__ = [
@@ -136,11 +137,11 @@ def fit_base_plane(
     pts = vertices[pool[rng.integers(0, len(pool), size=min(p.ransac_points, len(pool)))]]
     tri = vertices[pool[rng.integers(0, len(pool), size=(p.ransac_iters, 3))]]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    ln = np.linalg.norm(n, axis=1)
+    ln = row_norm(n)
     ok = ln > 1e-12
     n = n / np.where(ok, ln, 1.0)[:, None]
     d = -np.einsum("ij,ij->i", n, tri[:, 0])
-    score = (np.abs(pts @ n.T + d) < p.ransac_tol).sum(axis=0) * ok  # (iters,)
+    score = (np.abs(np.einsum("ij,kj->ik", pts, n) + d) < p.ransac_tol).sum(axis=0) * ok  # (iters,)
     b = int(np.argmax(score))
     inl = pts[np.abs(pts @ n[b] + d[b]) < p.ransac_tol]
     c = inl.mean(axis=0)
@@ -164,7 +165,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     c = _cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     acc = np.stack([np.bincount(f.ravel(), np.repeat(c[:, k], 3), minlength=len(v)) for k in range(3)], 1)
-    return acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-18)
+    return acc / np.maximum(row_norm(acc), 1e-18)[:, None]
 
 
 def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -242,7 +243,8 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
     oid = np.flatnonzero(obj)
     remap = np.full(n, -1, dtype=np.int64)
     remap[oid] = np.arange(len(oid))
-    fo = f[obj[f].all(axis=1)]
+    of = obj[f]
+    fo = f[of[:, 0] & of[:, 1] & of[:, 2]]
     m = len(oid)
     if m == 0 or len(fo) == 0:
         tm["total"] = 1e3 * (time.perf_counter() - t0)
@@ -259,7 +261,7 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
         xs = xs + p.taubin_lambda * (walk @ xs - xs)
         xs = xs + p.taubin_mu * (walk @ xs - xs)
     ns = _normals(xs, fo)
-    elen = np.linalg.norm(vo[ea] - vo[eb], axis=1)
+    elen = row_norm(vo[ea] - vo[eb])
     cosang = np.einsum("ij,ij->i", ns[ea], ns[eb])
     smooth = (cosang >= math.cos(math.radians(p.angle_deg))) & (elen <= p.max_edge)
     patch = _components(m, ea[smooth], eb[smooth])

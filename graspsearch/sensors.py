@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from graspsearch.heap import Heap
-from graspsearch.rangeview import NoiseModel, RangeView, check_pose
+from graspsearch.rangeview import NoiseModel, RangeView, check_pose, rotate, row_norm
 
 __all__ = ["SensorSpec", "look_at", "default_rig", "render_view", "simulate_views", "NO_RETURN", "BASE_LABEL"]
 
@@ -189,7 +189,7 @@ def render_view(
     rc, lut = _scene(heap, base_half)
     d_s = pixel_rays(spec)
     r, t = spec.world_M_sensor[:3, :3], spec.world_M_sensor[:3, 3]
-    d_w = d_s.reshape(-1, 3) @ r.T
+    d_w = rotate(r, d_s.reshape(-1, 3))
     rays = np.empty((len(d_w), 6), dtype=np.float32)
     rays[:, :3] = t
     rays[:, 3:] = d_w
@@ -197,7 +197,7 @@ def render_view(
     z = hit["t_hit"].numpy().astype(np.float64)  # ray z component is 1 in the sensor frame: z-depth
     gid = hit["geometry_ids"].numpy().astype(np.int64)
     ok = np.isfinite(z) & (gid < len(lut))
-    ray_len = np.linalg.norm(d_s.reshape(-1, 3), axis=1)
+    ray_len = row_norm(d_s.reshape(-1, 3))
     ok &= z * ray_len <= spec.max_range
     zc = np.where(ok, z, 1.0)
     # noise along the viewing ray: range r = z |d| gets N(0, sigma(z)), i.e. z gets sigma(z) / |d|

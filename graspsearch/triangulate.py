@@ -11,12 +11,11 @@ Frames and units: world frame z up, metres.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from graspsearch.mesh import vertex_normals
-from graspsearch.rangeview import RangeView
+from graspsearch.rangeview import RangeView, rotate, row_norm
 
 __all__ = ["TriangulateParams", "ViewSurface", "triangulate"]
 
@@ -58,6 +57,7 @@ class ViewSurface:
     sigma: np.ndarray
     pixel: np.ndarray
     view: RangeView
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_vertices(self) -> int:
@@ -65,19 +65,24 @@ class ViewSurface:
 
     def rays(self) -> np.ndarray:
         """(n, 3) float64 unit viewing directions (sensor to point), world frame."""
-        d = self.vertices - self.view.world_M_sensor[:3, 3]
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+        if "rays" not in self._cache:
+            d = self.vertices - self.view.world_M_sensor[:3, 3]
+            self._cache["rays"] = d / row_norm(d)[:, None]
+        return self._cache["rays"]
 
     def pixel_map(self) -> np.ndarray:
         """(H * W,) int64: the vertex index of each pixel, -1 where the pixel is not a vertex."""
-        h, w = self.view.shape
-        m = np.full(h * w, -1, dtype=np.int64)
-        m[self.pixel] = np.arange(self.n_vertices)
-        return m
+        if "pixel_map" not in self._cache:
+            h, w = self.view.shape
+            m = np.full(h * w, -1, dtype=np.int64)
+            m[self.pixel] = np.arange(self.n_vertices)
+            self._cache["pixel_map"] = m
+        return self._cache["pixel_map"]
 
     def select(self, keep: np.ndarray) -> ViewSurface:
         """The surface made of the faces whose three vertices are all in ``keep`` ((n,) bool)."""
-        f = self.faces[keep[self.faces].all(axis=1)]
+        kf = keep[self.faces]
+        f = self.faces[kf[:, 0] & kf[:, 1] & kf[:, 2]]
         used = np.zeros(self.n_vertices, dtype=bool)
         used[f.ravel()] = True
         remap = np.cumsum(used) - 1
@@ -107,7 +112,7 @@ class ViewSurface:
             noise=v.noise,
         )
         return ViewSurface(
-            self.vertices @ r.T + t, self.faces, self.normals @ r.T, self.sigma, self.pixel, view
+            rotate(r, self.vertices) + t, self.faces, rotate(r, self.normals), self.sigma, self.pixel, view
         )
 
 
@@ -128,9 +133,11 @@ def triangulate(
     if not isinstance(view, RangeView):
         raise ValueError(f"view must be a RangeView, got {type(view).__name__}")
     h, w = view.shape
-    z = view.depth.astype(np.float64)
+    z = view.depth  # float32: the grid tests run in single precision
     ok = z > 0
-    ps = view.points_sensor()  # (H, W, 3), NaN where no return
+    uu = ((np.arange(w) - view.cx) / view.fx).astype(np.float32)[None, :]
+    vv = ((np.arange(h) - view.cy) / view.fy).astype(np.float32)[:, None]
+    X, Y = z * uu, z * vv  # sensor frame, metres
     # cell corners: a = (v, u), b = (v, u+1), c = (v+1, u), d = (v+1, u+1); triangles (a, c, b), (b, c, d)
     idx = np.arange(h * w, dtype=np.int64).reshape(h, w)
     corners = {
@@ -140,21 +147,23 @@ def triangulate(
         "d": (slice(1, None), slice(1, None)),
     }
     if workspace is not None:
-        pw = ps @ view.world_M_sensor[:3, :3].T + view.world_M_sensor[:3, 3]
-        x, y, zw = pw[..., 0], pw[..., 1], pw[..., 2]
-        with np.errstate(invalid="ignore"):
-            ok &= (x >= workspace[0]) & (x <= workspace[1]) & (y >= workspace[2]) & (y <= workspace[3])
-            ok &= (zw >= workspace[4]) & (zw <= workspace[5])
-    cos2 = math.cos(math.radians(p.max_view_angle_deg)) ** 2
-    X, Y = ps[..., 0], ps[..., 1]
+        r, t = view.world_M_sensor[:3, :3].astype(np.float32), view.world_M_sensor[:3, 3]
+        for k in range(3):  # world coordinate k of every pixel, one image at a time
+            ck = z * (r[k, 0] * uu + r[k, 1] * vv + r[k, 2]) + np.float32(t[k])
+            ok &= (ck >= workspace[2 * k]) & (ck <= workspace[2 * k + 1])
+    cos2 = np.float32(math.cos(math.radians(p.max_view_angle_deg)) ** 2)
+    jump, jump_rel = np.float32(p.max_jump), np.float32(p.max_jump_rel)
     faces = []
+    acc = np.zeros(
+        (3, h, w), dtype=np.float32
+    )  # per pixel: sum of its triangles' area-weighted normals (sensor frame)
     for tri in (("a", "c", "b"), ("b", "c", "d")):  # two triangle shapes, each a whole-grid operation
         sl = [corners[k] for k in tri]
         valid = ok[sl[0]] & ok[sl[1]] & ok[sl[2]]
         zs = [z[s] for s in sl]
         zmax = np.maximum(np.maximum(zs[0], zs[1]), zs[2])
         zmin = np.minimum(np.minimum(zs[0], zs[1]), zs[2])
-        valid &= (zmax - zmin) <= p.max_jump + p.max_jump_rel * zmax
+        valid &= (zmax - zmin) <= jump + jump_rel * zmax
         xs = [X[s] for s in sl]
         ys = [Y[s] for s in sl]
         e1 = (xs[1] - xs[0], ys[1] - ys[0], zs[1] - zs[0])
@@ -168,8 +177,11 @@ def triangulate(
         # normal towards the sensor: n . (-centroid) > 0; edge-on when the cosine is small
         num = -(n[0] * cen[0] + n[1] * cen[1] + n[2] * cen[2])
         den2 = (n[0] ** 2 + n[1] ** 2 + n[2] ** 2) * (cen[0] ** 2 + cen[1] ** 2 + cen[2] ** 2)
-        with np.errstate(invalid="ignore"):
-            valid &= (num > 0) & (num * num > cos2 * den2)
+        valid &= (num > 0) & (num * num > cos2 * den2)
+        for k in range(3):
+            nk = np.where(valid, n[k], np.float32(0))
+            for s in sl:
+                acc[k][s] += nk
         sel = np.flatnonzero(valid.ravel())
         faces.append(np.stack([idx[s].ravel()[sel] for s in sl], axis=1))
     f = np.concatenate(faces)
@@ -181,12 +193,16 @@ def triangulate(
     remap = np.cumsum(used) - 1
     faces_v = remap[f]
     r, t = view.world_M_sensor[:3, :3], view.world_M_sensor[:3, 3]
-    vs = ps.reshape(-1, 3)[pixel]
-    vw = vs @ r.T + t
+    zp = z.reshape(-1)[pixel].astype(np.float64)
+    vs = np.stack([X.reshape(-1)[pixel], Y.reshape(-1)[pixel], zp], axis=1).astype(np.float64)
+    vs[:, 0] = zp * ((pixel % w - view.cx) / view.fx)  # full precision for the vertices themselves
+    vs[:, 1] = zp * ((pixel // w - view.cy) / view.fy)
+    ns = acc.reshape(3, -1)[:, pixel].T.astype(np.float64)
+    ns /= np.maximum(row_norm(ns), 1e-18)[:, None]
     return ViewSurface(
-        vertices=vw,
+        vertices=rotate(r, vs) + t,
         faces=faces_v,
-        normals=vertex_normals(vw, faces_v),
+        normals=rotate(r, ns),
         sigma=view.noise.sigma(vs[:, 2]),
         pixel=pixel,
         view=view,

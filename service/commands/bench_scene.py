@@ -1,0 +1,39 @@
+"""`graspsearch bench scene`: range views of simulated heaps to segmented objects, measured against truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--heaps", type=int, default=20, help="number of random heaps (default 20)")
+    parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the heaps (default 0)")
+    parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
+    parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
+
+
+def run(args: argparse.Namespace) -> int:
+    # before numpy and Open3D load: spinning OpenMP / BLAS threads make the timings noisy and slow
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from tqdm import tqdm
+
+    from graspsearch.bench.scene import KEYS, SceneBenchParams, run_scene_bench
+
+    if args.heaps < 1 or not 1 <= args.min_objects <= args.max_objects:
+        print("graspsearch bench scene: need --heaps >= 1 and 1 <= --min-objects <= --max-objects")
+        return 2
+    bp = SceneBenchParams(n_min=args.min_objects, n_max=args.max_objects, seed=args.seed)
+    with tqdm(total=args.heaps, desc="heaps", unit="heap") as bar:
+        res = run_scene_bench(args.heaps, bp, progress=lambda i: bar.update(1))
+    for key in KEYS:
+        v = res[key]
+        print(f"{key:18s} {v:.4g}" if isinstance(v, float) else f"{key:18s} {v}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({k: res[k] for k in KEYS}, f, indent=2)
+            f.write("\n")
+    return 0
