@@ -24,6 +24,7 @@ BENCHMARKS: dict[str, str] = {
     "table1": "service.commands.bench_table1",
     "search": "service.commands.bench_search",
     "grasps": "service.commands.bench_grasps",
+    "scene": "service.commands.bench_scene",
 }
 
 _HELP: dict[str, str] = {
@@ -35,6 +36,7 @@ _HELP: dict[str, str] = {
     "table1": "reproduce the paper's Table 1 on the four test objects",
     "search": "time one search and the exhaustive search against mesh size",
     "grasps": "plan on simulated heaps: graspable fraction, independent collision check, IK error, timings",
+    "scene": "range views of simulated heaps to segmented objects: merge accuracy, segmentation, timings",
 }
 
 
