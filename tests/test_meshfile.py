@@ -1,0 +1,152 @@
+"""Mesh files as parts: units, base plane, resampling, orientation, and clear errors for bad files."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspsearch.mesh import edge_counts
+from graspsearch.meshfile import MeshFileParams, load_part, split_long_edges
+from graspsearch.pipeline import Planner
+
+
+def _box(extents=(0.06, 0.05, 0.07)) -> trimesh.Trimesh:
+    b = trimesh.creation.box(extents)
+    b.apply_translation([0.01, -0.02, 0.5])  # lifted: the loader must rest it on z = 0
+    return b
+
+
+def test_mm_and_m_files_give_the_same_part_and_the_same_grasps(tmp_path):
+    b = _box()
+    b.export(tmp_path / "m.obj")
+    mm = b.copy()
+    mm.apply_scale(1000.0)
+    mm.export(tmp_path / "mm.obj")
+    a = load_part(tmp_path / "m.obj", units="m")
+    c = load_part(tmp_path / "mm.obj", units="mm")
+    np.testing.assert_array_equal(a.mesh.vertices, c.mesh.vertices)
+    np.testing.assert_array_equal(a.mesh.faces, c.mesh.faces)
+    planner = Planner(arm=False)
+    pa = planner.plan_mesh(a.mesh, k=2, rng=np.random.default_rng(5))
+    pc = planner.plan_mesh(c.mesh, k=2, rng=np.random.default_rng(5))
+    assert pa.status == "ok" and len(pa.grasps) == len(pc.grasps)
+    for ga, gc in zip(pa.grasps, pc.grasps, strict=True):
+        np.testing.assert_array_equal(ga.contacts, gc.contacts)
+        np.testing.assert_array_equal(ga.pose, gc.pose)
+        assert ga.quality == gc.quality and ga.width == gc.width
+
+
+def test_part_rests_on_base_plane_in_loaded_orientation(tmp_path):
+    b = _box()
+    b.export(tmp_path / "b.stl")
+    part = load_part(tmp_path / "b.stl")
+    v = part.mesh.vertices
+    assert v[:, 2].min() == 0.0 and part.mesh.base_z == 0.0
+    np.testing.assert_allclose(v.max(axis=0) - v.min(axis=0), [0.06, 0.05, 0.07], atol=1e-9)
+    np.testing.assert_allclose(v[:, :2].min(axis=0), [0.01 - 0.03, -0.02 - 0.025], atol=1e-9)  # x, y kept
+    np.testing.assert_allclose(part.to_world(b.vertices), b.vertices - [0, 0, 0.5 - 0.035], atol=1e-9)
+
+
+def test_coarse_cad_box_is_resampled_evenly_on_the_same_surface(tmp_path):
+    b = _box()
+    b.export(tmp_path / "b.ply")
+    prm = MeshFileParams()
+    part = load_part(tmp_path / "b.ply", params=prm)
+    m = part.mesh
+    assert part.resampled and any("coarser than the search needs" in n for n in part.notes)
+    assert 0.8 * prm.target_vertices <= m.n_vertices <= 1.25 * prm.target_vertices
+    # every new vertex lies on the box's surface: on one of its faces, inside the others' bounds
+    c = m.vertices - (m.vertices.min(axis=0) + m.vertices.max(axis=0)) / 2
+    d = np.abs(np.abs(c) - np.array([0.03, 0.025, 0.035]))
+    assert (d.min(axis=1) < 1e-9).all() and (np.abs(c) <= [0.03 + 1e-9, 0.025 + 1e-9, 0.035 + 1e-9]).all()
+    assert (edge_counts(m.faces, m.n_vertices) == 2).all()  # closed, no T-junctions
+    assert m.to_trimesh().volume == pytest.approx(0.06 * 0.05 * 0.07, rel=1e-9)
+    # each face of the box has vertices inside it (a contact there is possible), not only its corners
+    for axis in range(3):
+        on = d[:, axis] < 1e-9
+        inner = on & (np.abs(c[:, (axis + 1) % 3]) < 0.02) & (np.abs(c[:, (axis + 2) % 3]) < 0.02)
+        assert inner.sum() >= 10
+
+
+def test_dense_mesh_is_decimated_and_says_so(tmp_path):
+    s = trimesh.creation.icosphere(subdivisions=5, radius=0.03)  # 10242 vertices
+    s.export(tmp_path / "s.off")
+    part = load_part(tmp_path / "s.off")
+    assert part.n_vertices_file == 10242
+    assert part.mesh.n_vertices < MeshFileParams().max_vertices
+    assert any("denser than the search needs" in n for n in part.notes)
+    r = np.linalg.norm(part.mesh.vertices - [0, 0, 0.03], axis=1)
+    assert r.max() < 0.0303 and r.min() > 0.029  # the sphere: decimation moves vertices, splits lie on chords
+
+
+def test_split_long_edges_is_conforming_and_bounded():
+    b = trimesh.creation.box((0.1, 0.02, 0.03))
+    v, f = split_long_edges(b.vertices, b.faces, 0.004)
+    e = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    assert np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).max() <= 0.004
+    assert (edge_counts(f, len(v)) == 2).all()
+    assert trimesh.Trimesh(v, f, process=False).volume == pytest.approx(0.1 * 0.02 * 0.03, rel=1e-9)
+
+
+def test_inward_winding_is_flipped(tmp_path):
+    b = _box()
+    b.invert()
+    b.export(tmp_path / "inv.obj")
+    part = load_part(tmp_path / "inv.obj")
+    m = part.mesh
+    assert any("wound inwards" in n for n in part.notes)
+    assert (np.einsum("ij,ij->i", m.normals, m.vertices - m.vertices.mean(axis=0)) > 0).all()
+
+
+def test_open_and_non_manifold_surfaces_warn(tmp_path):
+    b = trimesh.creation.box((0.05, 0.05, 0.05))
+    top = b.face_normals[:, 2] > 0.9
+    trimesh.Trimesh(b.vertices, b.faces[~top]).export(tmp_path / "open.obj")
+    part = load_part(tmp_path / "open.obj")
+    assert any("surface is open" in n for n in part.notes)
+    # a fin: a triangle on an edge of the box makes that edge shared by three faces
+    v = np.vstack([b.vertices, [[0.0, 0.0, 0.1]]])
+    i, j = b.faces[0][:2]
+    f = np.vstack([b.faces, [[i, j, len(v) - 1]]])
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "fin.ply")
+    part = load_part(tmp_path / "fin.ply")
+    assert any("non-manifold" in n for n in part.notes)
+    two = trimesh.util.concatenate([b, b.copy().apply_translation([0.2, 0, 0])])
+    two.export(tmp_path / "two.stl")
+    assert any("2 separate bodies" in n for n in load_part(tmp_path / "two.stl").notes)
+
+
+def test_wrong_unit_is_suspected(tmp_path):
+    b = trimesh.creation.box((60.0, 50.0, 70.0))  # millimetres, loaded as metres
+    b.export(tmp_path / "b.stl")
+    assert any("--units mm" in n for n in load_part(tmp_path / "b.stl").notes)
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "what"),
+    [
+        ("missing.stl", None, "mesh file not found"),
+        ("empty.stl", b"", "file is empty"),
+        ("junk.ply", b"\x00\x01garbage", "cannot read the mesh file"),
+        ("nofaces.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "empty"),
+        ("part.xyz", b"1 2 3", "unknown mesh file type"),
+        ("cut.stl", b"solid x\nfacet normal 0 0 1\n outer loop\nvertex 0 0", "empty"),
+    ],
+)
+def test_broken_files_give_an_error_naming_the_problem(tmp_path, name, content, what):
+    if content is not None:
+        (tmp_path / name).write_bytes(content)
+    with pytest.raises(ValueError, match=what) as info:
+        load_part(tmp_path / name)
+    assert name in str(info.value)
+
+
+def test_enormous_files_are_refused(tmp_path):
+    _box().export(tmp_path / "b.stl")
+    with pytest.raises(ValueError, match=r"b\.stl: the mesh is enormous \(12 triangles > 10\)"):
+        load_part(tmp_path / "b.stl", params=MeshFileParams(max_faces=10))
+    with pytest.raises(ValueError, match=r"b\.stl: file is enormous"):
+        load_part(tmp_path / "b.stl", params=MeshFileParams(max_file_mb=1e-4))
+    with pytest.raises(ValueError, match="units must be one of"):
+        load_part(tmp_path / "b.stl", units="furlong")
