@@ -1,0 +1,1 @@
+"""Benchmarks as functions that measure and return plain dicts; ``service.commands`` prints them."""

@@ -1,0 +1,133 @@
+"""Reproduce the paper's Table 1: the tabu search on the four test objects, against exhaustive search.
+
+For each object the search runs ``samples`` times from random adjacent pairs (one seeded
+``numpy.random.Generator`` for the whole table) and once from the centre-of-gravity start (timed over a few
+repeats, it is deterministic). Every row has exactly the keys of :data:`KEYS`.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Callable, Iterable
+from dataclasses import replace
+
+import numpy as np
+
+from ..features import QualityParams
+from ..objects import TEST_OBJECTS
+from ..search import TabuParams, exhaustive_search, jump_points, tabu_search
+
+__all__ = ["KEYS", "PAPER", "PAPER_N_ITER", "run", "checks"]
+
+#: The keys of each row, in order.
+KEYS: tuple[str, ...] = (
+    "object",
+    "init",
+    "vertices",
+    "samples",
+    "q_max",
+    "q_best_mean",
+    "q_best_std",
+    "n_iter_mean",
+    "n_iter_std",
+    "n_down_mean",
+    "n_pairs_pct",
+    "ms_median",
+)
+
+#: The paper's Table 1 (random starts), same keys where it gives them.
+PAPER: dict[str, dict[str, float]] = {
+    "box": dict(vertices=605, q_max=0.9998, q_best_mean=0.9994, q_best_std=2.8e-05, n_iter_mean=36.1,
+                n_iter_std=6.7, n_down_mean=18.4, n_pairs_pct=1.2, samples=210),
+    "sphere": dict(vertices=713, q_max=0.9923, q_best_mean=0.9998, q_best_std=3.5e-05, n_iter_mean=39.8,
+                   n_iter_std=8.2, n_down_mean=17.6, n_pairs_pct=0.7, samples=238),
+    "cylinder": dict(vertices=437, q_max=0.9994, q_best_mean=0.9920, q_best_std=2.1e-02, n_iter_mean=29.5,
+                     n_iter_std=6.1, n_down_mean=13.6, n_pairs_pct=1.3, samples=145),
+    "aso": dict(vertices=744, q_max=0.9698, q_best_mean=0.9530, q_best_std=1.1e-02, n_iter_mean=117.9,
+                n_iter_std=137.0, n_down_mean=57.6, n_pairs_pct=1.4, samples=255),
+}
+
+#: The paper's n_iter with the centre-of-gravity start (given for the ASO only).
+PAPER_N_ITER: dict[str, float] = {"aso": 44.0}
+
+
+def _row(name: str, init: str, n: int, q_max: float, results: list, ms: list[float]) -> dict:
+    qb = np.array([r.q_best for r in results])
+    it = np.array([r.n_iter for r in results], dtype=np.float64)
+    return {
+        "object": name,
+        "init": init,
+        "vertices": n,
+        "samples": len(results),
+        "q_max": q_max,
+        "q_best_mean": float(qb.mean()),
+        "q_best_std": float(qb.std()),
+        "n_iter_mean": float(it.mean()),
+        "n_iter_std": float(it.std()),
+        "n_down_mean": float(np.mean([r.n_down for r in results])),
+        "n_pairs_pct": float(100.0 * np.mean([r.stats.pairs_fraction for r in results])),
+        "ms_median": float(statistics.median(ms)),
+    }
+
+
+def run(
+    samples: int | None = None,
+    *,
+    seed: int = 0,
+    quality: QualityParams | None = None,
+    tabu: TabuParams | None = None,
+    objects: Iterable[str] = tuple(TEST_OBJECTS),
+    progress: Callable[[int], None] | None = None,
+    cog_repeats: int = 5,
+) -> list[dict]:
+    """Measure Table 1; returns rows (dicts with :data:`KEYS`), a ``random`` and a ``cog`` row per object.
+
+    ``samples`` overrides the paper's sample count per object; ``progress(k)`` is called after every k
+    searches (for a progress bar). ``quality`` and ``tabu`` default to the library's defaults (the
+    ``init`` of ``tabu`` is overridden: ``random`` rows, then the ``cog`` row).
+    """
+    quality = QualityParams() if quality is None else quality
+    tabu = TabuParams() if tabu is None else tabu
+    tabu_random, tabu_cog = replace(tabu, init="random"), replace(tabu, init="cog")
+    rng = np.random.default_rng(seed)
+    rows = []
+    for name in objects:
+        mesh = TEST_OBJECTS[name]()
+        jump = jump_points(mesh)
+        q_max, _, _ = exhaustive_search(mesh, quality)
+        n_s = int(PAPER[name]["samples"] if samples is None else samples)
+        res = []
+        for _ in range(n_s):
+            res.append(tabu_search(mesh, quality, tabu_random, rng=rng, jump=jump))
+            if progress:
+                progress(1)
+        rows.append(_row(name, "random", mesh.n_vertices, q_max, res, [r.stats.ms for r in res]))
+        cog = [tabu_search(mesh, quality, tabu_cog, jump=jump) for _ in range(max(cog_repeats, 1))]
+        if progress:
+            progress(1)
+        rows.append(_row(name, "cog", mesh.n_vertices, q_max, cog[:1], [r.stats.ms for r in cog]))
+    return rows
+
+
+def checks(rows: list[dict]) -> list[tuple[str, bool]]:
+    """The predicates the issue asks Table 1 to show, each as (statement, holds)."""
+    out = []
+    for r in rows:
+        o, init = r["object"], r["init"]
+        out.append((f"{o}/{init}: q_best_mean {r['q_best_mean']:.4f} >= 0.95", r["q_best_mean"] >= 0.95))
+        out.append(
+            (
+                f"{o}/{init}: q_best_mean within 0.005 of q_max {r['q_max']:.4f}",
+                r["q_best_mean"] >= r["q_max"] - 0.005,
+            )
+        )
+        out.append((f"{o}/{init}: n_pairs_pct {r['n_pairs_pct']:.2f} <= 1.5", r["n_pairs_pct"] <= 1.5))
+        if init == "random":
+            paper = PAPER[o]["n_iter_mean"]
+            out.append((f"{o}/random: n_iter_mean {r['n_iter_mean']:.1f} <= paper {paper}",
+                        r["n_iter_mean"] <= paper))
+        elif o in PAPER_N_ITER:
+            paper = PAPER_N_ITER[o]
+            holds = r["n_iter_mean"] <= paper
+            out.append((f"{o}/cog: n_iter {r['n_iter_mean']:.0f} <= paper {paper:.0f}", holds))
+    return out
