@@ -21,6 +21,7 @@ import fcl
 import numpy as np
 
 from .gripper import Gripper
+from .mesh import cluster_vertices
 
 __all__ = ["CollisionParams", "SceneCollider", "finite_poses", "cluster_vertices", "gripper_radius"]
 
@@ -42,44 +43,6 @@ class CollisionParams:
             raise ValueError(
                 f"collision.cell and collision.inflate must be >= 0, got {self.cell}, {self.inflate}"
             )
-
-
-def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
-    """Simplify a triangle soup by vertex clustering: one vertex (the mean) per occupied grid cell.
-
-    fcl builds its BVH at a few microseconds per triangle, so a dense range-data scene is simplified
-    first. Faces whose corners fall in fewer than three cells are dropped. Sort-based grouping (no
-    ``np.unique``, slow on large int arrays with numpy 2.4).
-
-    Parameters
-    ----------
-    vertices : (n, 3) float64, metres
-    faces : (m, 3) int64
-    cell : grid spacing, metres (> 0)
-
-    Returns
-    -------
-    vertices : (n', 3) float64, the cell means
-    faces : (m', 3) int64, re-indexed, without degenerate faces
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    if len(v) == 0:
-        return v.reshape(0, 3), np.zeros((0, 3), dtype=np.int64)
-    ijk = np.floor((v - v.min(axis=0)) / cell).astype(np.int64)
-    dims = ijk.max(axis=0) + 1
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    start = np.r_[True, ks[1:] != ks[:-1]]
-    gid = np.empty(len(v), dtype=np.int64)
-    gid[order] = np.cumsum(start) - 1
-    n = int(start.sum())
-    counts = np.bincount(gid, minlength=n).astype(np.float64)
-    out_v = np.stack([np.bincount(gid, weights=v[:, d], minlength=n) for d in range(3)], axis=1)
-    out_v /= counts[:, None]
-    f = gid[np.asarray(faces, dtype=np.int64)]
-    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    return out_v, f[keep]
 
 
 def gripper_radius(gripper: Gripper, sweep: float | None = None) -> float:

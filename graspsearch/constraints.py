@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,7 +143,9 @@ class Constraints:
     Parameters
     ----------
     gripper : the hand
-    collider : the scene (all objects, the target included, and the base plane), built once per scene
+    collider : the scene (all objects, the target included, and the base plane), built once per scene;
+        or a function of no arguments that builds it, called at the first check (an object whose optima
+        all fall below q_min then never pays for the BVH)
     arm : the arm, or None to skip reachability
     params : :class:`ConstraintParams`
     away : (3,) direction from the other objects towards the target (free side), or None
@@ -157,7 +160,7 @@ class Constraints:
     def __init__(
         self,
         gripper: Gripper,
-        collider: SceneCollider,
+        collider: SceneCollider | Callable[[], SceneCollider],
         arm: Arm | None = None,
         params: ConstraintParams | None = None,
         *,
@@ -165,7 +168,7 @@ class Constraints:
         rng: np.random.Generator | None = None,
     ) -> None:
         self.gripper = gripper
-        self.collider = collider
+        self._collider = collider
         self.arm = arm
         self.params = params if params is not None else ConstraintParams()
         self.away = None if away is None else np.asarray(away, dtype=np.float64)
@@ -173,6 +176,13 @@ class Constraints:
         self.counts = {"calls": 0, "approaches": 0, "collision": 0, "unreachable": 0}
         self.ms = 0.0
         self._mean_normal: dict[int, np.ndarray] = {}
+
+    @property
+    def collider(self) -> SceneCollider:
+        """The scene collider (built now if it was given as a function)."""
+        if not isinstance(self._collider, SceneCollider):
+            self._collider = self._collider()
+        return self._collider
 
     def _object_normal(self, mesh: Mesh) -> np.ndarray:
         key = id(mesh)

@@ -21,6 +21,8 @@ __all__ = [
     "vertex_concavity",
     "estimate_cog",
     "edge_counts",
+    "cluster_vertices",
+    "simplify_clustered",
 ]
 
 
@@ -332,3 +334,79 @@ class Mesh:
         import trimesh
 
         return trimesh.Trimesh(self.vertices.copy(), self.faces.copy(), process=False)
+
+
+def _cluster_ids(vertices: np.ndarray, cell: float) -> tuple[np.ndarray, int]:
+    """Grid cell of every vertex as a dense id: ``(n,) int64`` in ``[0, k)`` and k (sort-based, no unique)."""
+    ijk = np.floor((vertices - vertices.min(axis=0)) / cell).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    start = np.r_[True, ks[1:] != ks[:-1]]
+    gid = np.empty(len(vertices), dtype=np.int64)
+    gid[order] = np.cumsum(start) - 1
+    return gid, int(start.sum())
+
+
+def _cluster(vertices: np.ndarray, faces: np.ndarray, cell: float):
+    gid, n = _cluster_ids(vertices, cell)
+    counts = np.bincount(gid, minlength=n).astype(np.float64)
+    out_v = _scatter_add(gid, vertices, n) / counts[:, None]
+    f = gid[np.asarray(faces, dtype=np.int64)]
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    return out_v, f[keep], gid, counts
+
+
+def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Simplify a triangle soup by vertex clustering: one vertex (the mean) per occupied grid cell.
+
+    Faces whose corners fall in fewer than three cells are dropped.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64, metres
+    faces : (m, 3) int64
+    cell : grid spacing, metres (> 0)
+
+    Returns
+    -------
+    vertices : (n', 3) float64, the cell means
+    faces : (m', 3) int64, re-indexed, without degenerate faces
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    if len(v) == 0:
+        return v.reshape(0, 3), np.zeros((0, 3), dtype=np.int64)
+    out_v, f, _, _ = _cluster(v, faces, cell)
+    return out_v, f
+
+
+def simplify_clustered(mesh: Mesh, cell: float) -> Mesh:
+    """A coarser :class:`Mesh` by vertex clustering on a grid of ``cell`` metres.
+
+    Each occupied cell becomes one vertex at the mean of its vertices, with the normalised mean of their
+    outward normals (so dense, noisy range data gives smoother normals); duplicate faces, faces collapsed
+    to an edge and faces wound against their corners' normals are dropped, as are vertices left without a
+    face or whose normals cancel. The base plane and the centre of gravity are kept. Contacts found on it
+    are cell means, not data points.
+
+    Raises ``ValueError`` (from :meth:`Mesh.from_arrays`) when nothing is left.
+    """
+    v, f, gid, counts = _cluster(mesh.vertices, mesh.faces, cell)
+    nrm = _scatter_add(gid, mesh.normals, len(v))
+    length = np.linalg.norm(nrm, axis=1)
+    good = length > 0.3 * counts  # the mean normal is at least 0.3 long
+    nrm = nrm / np.where(length > 0, length, 1.0)[:, None]
+    cross, _ = face_normals(v, f)
+    agree = np.einsum("ij,ij->i", cross, nrm[f].sum(axis=1)) > 0
+    f = f[agree & good[f].all(axis=1)]
+    fs = np.sort(f, axis=1)
+    n = np.int64(len(v))
+    fkey = (fs[:, 0] * n + fs[:, 1]) * n + fs[:, 2]
+    o = np.argsort(fkey, kind="stable")
+    first = np.r_[True, fkey[o][1:] != fkey[o][:-1]]
+    f = f[np.sort(o[first])]
+    used = np.zeros(len(v), dtype=bool)
+    used[f.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return Mesh.from_arrays(v[used], remap[f], nrm[used], base_z=mesh.base_z, cog=mesh.cog)

@@ -26,11 +26,11 @@ from .constraints import ConstraintParams, Constraints
 from .features import QualityParams, quality
 from .gripper import Gripper, load_gripper
 from .kinematics import Arm, IKParams
-from .mesh import Mesh
+from .mesh import Mesh, face_normals, simplify_clustered
 from .result import REJECT_REASONS, Grasp, ObjectInfo, Plan, SearchStats
 from .search import TabuParams, tabu_search
 
-__all__ = ["Planner", "PlannerConfig", "plan_grasps", "object_info"]
+__all__ = ["Planner", "PlannerConfig", "ResampleParams", "plan_grasps", "object_info", "search_mesh"]
 
 STAGES: tuple[str, ...] = ("triangulate", "merge", "segment", "search", "constraints", "total")
 
@@ -44,6 +44,40 @@ class PlannerConfig:
     tool_frame: str = "tool0"  #: the URDF frame the gripper is mounted on
     world_M_base: tuple | None = None  #: (4, 4) nested sequence; None for the default base pose
     reachability: bool = True  #: False skips the arm (collision only)
+
+
+@dataclass(frozen=True)
+class ResampleParams:
+    """How an object's surface is resampled before the search.
+
+    Range data gives thousands of vertices per object, 1-2 mm apart, with noisy normals; the paper's
+    objects had 437-744 vertices. The object is searched on a vertex clustering of its surface with about
+    ``vertices`` vertices (cell means, averaged normals); collision is still checked on the full scene.
+    """
+
+    vertices: int = 800  #: target vertex count of the searched surface; 0 searches the full mesh
+    min_cell: float = 0.0015  #: metres: never cluster finer than this
+
+    def __post_init__(self) -> None:
+        if isinstance(self.vertices, bool) or not isinstance(self.vertices, int) or self.vertices < 0:
+            raise ValueError(f"resample.vertices must be an integer >= 0, got {self.vertices!r}")
+        if not (isinstance(self.min_cell, int | float) and self.min_cell > 0):
+            raise ValueError(f"resample.min_cell must be a number > 0, got {self.min_cell!r}")
+
+
+def search_mesh(mesh: Mesh, params: ResampleParams | None = None) -> Mesh:
+    """The surface the search runs on: ``mesh`` clustered to about ``params.vertices`` vertices (on a grid
+    of cell ``sqrt(area / vertices)``), or ``mesh`` itself when it is already that small."""
+    p = params if params is not None else ResampleParams()
+    if p.vertices == 0 or mesh.n_vertices <= 1.25 * p.vertices:
+        return mesh
+    _, area = face_normals(mesh.vertices, mesh.faces)
+    cell = max(float(np.sqrt(area.sum() / p.vertices)), p.min_cell)
+    try:
+        out = simplify_clustered(mesh, cell)
+    except ValueError:
+        return mesh
+    return out if out.n_vertices >= 0.25 * p.vertices else mesh
 
 
 def object_info(mesh: Mesh, id: int = 0, rank: int = 0) -> ObjectInfo:
@@ -77,8 +111,9 @@ class Planner:
         well inside the reach)
     arm : True to build the arm from ``urdf``/``tool_frame``/``world_M_base``, an :class:`Arm` (its tool
         frame must already be the gripper's), or None / False to skip reachability
-    quality, tabu, constraints, collision, ik, merge, segment : each stage's parameters; the quality's
-        opening range is always taken from the gripper (``[min_opening, max_opening - clearance]``)
+    quality, tabu, constraints, collision, ik, resample, merge, segment : each stage's parameters; the
+        quality's opening range is always taken from the gripper (``[min_opening, max_opening -
+        clearance]``)
 
     Raises
     ------
@@ -99,6 +134,7 @@ class Planner:
         constraints: ConstraintParams | None = None,
         collision: CollisionParams | None = None,
         ik: IKParams | None = None,
+        resample: ResampleParams | None = None,
         merge=None,
         segment=None,
     ) -> None:
@@ -109,6 +145,7 @@ class Planner:
         self.tabu = tabu if tabu is not None else TabuParams()
         self.constraint_params = constraints if constraints is not None else ConstraintParams()
         self.collision_params = collision if collision is not None else CollisionParams()
+        self.resample = resample if resample is not None else ResampleParams()
         self.merge_params = merge
         self.segment_params = segment
         if isinstance(arm, Arm):
@@ -138,30 +175,28 @@ class Planner:
         )
 
     # -- the stages ---------------------------------------------------------------------------------
-    def _search(
-        self,
-        mesh: Mesh,
-        collider: SceneCollider,
-        object_id: int,
-        k: int,
-        away: np.ndarray | None,
-        rng: np.random.Generator,
-    ):
-        """Tabu search on ``mesh`` with the constraints as step (E); (grasps, rejected, stats, reason, ms)."""
-        check = Constraints(self.gripper, collider, self.arm, self.constraint_params, away=away, rng=rng)
+    def _search(self, mesh: Mesh, collider, object_id: int, k: int, away, rng: np.random.Generator):
+        """Tabu search on ``mesh`` (resampled) with the constraints as step (E).
+
+        Returns (grasps, rejected, stats, search reason, {"search": ms, "constraints": ms}).
+        """
         t0 = time.perf_counter()
-        res = tabu_search(mesh, self.quality, replace(self.tabu, k=int(k)), check=check, rng=rng)
-        total = _ms(t0)
+        smesh = search_mesh(mesh, self.resample)
+        check = Constraints(self.gripper, collider, self.arm, self.constraint_params, away=away, rng=rng)
+        res = tabu_search(smesh, self.quality, replace(self.tabu, k=int(k)), check=check, rng=rng)
         grasps = []
         for i, j, qv, detail in res.accepted:
-            ii, jj = np.array([int(i)]), np.array([int(j)])
-            _, primary, normalised = quality(mesh, ii, jj, self.quality, explain=True)
+            ij = np.array([int(i), int(j)])
+            _, primary, normalised = quality(smesh, ij[:1], ij[1:], self.quality, explain=True)
+            contacts = smesh.vertices[ij]
+            # the data points of the object nearest to the searched contacts
+            near = np.argmin(np.linalg.norm(mesh.vertices[None] - contacts[:, None], axis=2), axis=1)
             grasps.append(
                 Grasp(
                     object_id=int(object_id),
-                    vertices=np.array([int(i), int(j)], dtype=np.int64),
-                    contacts=mesh.vertices[[int(i), int(j)]].copy(),
-                    normals=mesh.normals[[int(i), int(j)]].copy(),
+                    vertices=near.astype(np.int64),
+                    contacts=contacts.copy(),
+                    normals=smesh.normals[ij].copy(),
                     quality=float(qv),
                     features={n: float(v[0]) for n, v in normalised.items()},
                     primary={n: float(v[0]) for n, v in primary.items()},
@@ -174,6 +209,7 @@ class Planner:
             )
         grasps.sort(key=lambda gr: -gr.quality)
         rejected = {r: int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
+        total = _ms(t0)
         ms = {"search": max(total - check.ms, 0.0), "constraints": check.ms}
         return tuple(grasps), rejected, res.stats, res.reason, ms
 
@@ -204,6 +240,12 @@ class Planner:
             timings_ms=timings,
         )
 
+    def _crop(self, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+        """The part of the scene the gripper can touch while grasping ``mesh``: its bounding box grown by
+        the gripper's radius (the fcl BVH is built of that part only)."""
+        r = gripper_radius(self.gripper)
+        return mesh.vertices.min(axis=0) - r, mesh.vertices.max(axis=0) + r
+
     # -- public -------------------------------------------------------------------------------------
     def plan(
         self,
@@ -231,8 +273,7 @@ class Planner:
         from .merge import merge_views
         from .segment import segment
 
-        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
-            raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        _check_k(k)
         rng = rng if rng is not None else np.random.default_rng(0)
         t_start = time.perf_counter()
         timings = dict.fromkeys(STAGES, 0.0)
@@ -247,34 +288,23 @@ class Planner:
         )
         timings["segment"] = _ms(t0)
         objects = tuple(o.info for o in seg.objects)
-        empty = dict.fromkeys(REJECT_REASONS, 0)
         if not seg.objects:
             timings["total"] = _ms(t_start)
-            return Plan(
-                "no_objects",
-                (),
-                (),
-                None,
-                empty,
-                "segmentation found no object on the base plane",
-                SearchStats(),
-                timings,
-            )
+            reason = "segmentation found no object on the base plane"
+            empty = dict.fromkeys(REJECT_REASONS, 0)
+            return Plan("no_objects", (), (), None, empty, reason, SearchStats(), timings)
         chosen = self._select(seg.objects, target)
-        t0 = time.perf_counter()
-        collider = SceneCollider(
-            seg.scene.vertices,
-            seg.scene.faces,
-            seg.base_z,
-            self.collision_params,
-            crop=self._crop(chosen.mesh),
-        )
-        collider_ms = _ms(t0)
-        others = [o for o in seg.objects if o is not chosen]
-        away = _away(chosen.mesh, [o.mesh for o in others])
-        plan = self._plan_object(chosen.mesh, collider, chosen.id, objects, k, away, rng, timings, t_start)
-        plan.timings_ms["constraints"] += collider_ms
-        return plan
+        others = [o.mesh for o in seg.objects if o is not chosen]
+        # the base plane is checked exactly as a plane: its triangles stay out of the BVH
+        scene = seg.scene
+        faces = scene.faces[~(seg.labels[scene.faces] == 0).all(axis=1)]
+        crop = self._crop(chosen.mesh)
+
+        def collider() -> SceneCollider:
+            return SceneCollider(scene.vertices, faces, seg.base_z, self.collision_params, crop=crop)
+
+        away = _away(chosen.mesh, others)
+        return self._plan_object(chosen.mesh, collider, chosen.id, objects, k, away, rng, timings, t_start)
 
     def plan_mesh(
         self,
@@ -291,27 +321,18 @@ class Planner:
         """
         if not isinstance(mesh, Mesh):
             raise ValueError(f"mesh must be a graspsearch.mesh.Mesh, got {type(mesh).__name__}")
-        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
-            raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        _check_k(k)
         rng = rng if rng is not None else np.random.default_rng(0)
         t_start = time.perf_counter()
         timings = dict.fromkeys(STAGES, 0.0)
         obs = list(obstacles or ())
-        t0 = time.perf_counter()
-        collider = SceneCollider.from_meshes(
-            [mesh, *obs], mesh.base_z, self.collision_params, crop=self._crop(mesh)
-        )
-        collider_ms = _ms(t0)
-        away = _away(mesh, obs)
-        plan = self._plan_object(mesh, collider, 0, (object_info(mesh),), k, away, rng, timings, t_start)
-        plan.timings_ms["constraints"] += collider_ms
-        return plan
+        crop = self._crop(mesh)
 
-    def _crop(self, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
-        """The part of the scene the gripper can touch while grasping ``mesh``: its bounding box grown by
-        the gripper's radius (the fcl BVH is built of that part only)."""
-        r = gripper_radius(self.gripper)
-        return mesh.vertices.min(axis=0) - r, mesh.vertices.max(axis=0) + r
+        def collider() -> SceneCollider:
+            return SceneCollider.from_meshes([mesh, *obs], mesh.base_z, self.collision_params, crop=crop)
+
+        away = _away(mesh, obs)
+        return self._plan_object(mesh, collider, 0, (object_info(mesh),), k, away, rng, timings, t_start)
 
     @staticmethod
     def _select(objects, target):
@@ -326,6 +347,11 @@ class Planner:
             raise ValueError(f"target must be None, an int rank or a (3,) finite world point, got {target!r}")
         d = [float(np.min(np.linalg.norm(o.mesh.vertices - p, axis=1))) for o in objects]
         return objects[int(np.argmin(d))]
+
+
+def _check_k(k) -> None:
+    if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+        raise ValueError(f"k must be an integer >= 1, got {k!r}")
 
 
 def _away(mesh: Mesh, others: Sequence) -> np.ndarray | None:

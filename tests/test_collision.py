@@ -82,7 +82,7 @@ def test_bad_scene_raises():
 
 
 def test_clustering_keeps_the_surface_and_cuts_the_triangles():
-    from graspsearch.collision import cluster_vertices
+    from graspsearch.mesh import cluster_vertices
 
     s = trimesh.creation.icosphere(subdivisions=5, radius=0.05)
     v, f = cluster_vertices(s.vertices, s.faces, 0.003)
