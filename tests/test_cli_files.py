@@ -1,0 +1,100 @@
+"""The file commands end to end: grasp on a box file, plan-files on recorded views, render a saved plan."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspsearch import io
+from service.cli import main
+from service.planfile import load_plan
+
+HALF = np.array([0.03, 0.025, 0.035])
+
+
+@pytest.fixture(scope="module")
+def box_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("parts") / "box.stl"
+    b = trimesh.creation.box(2 * HALF)
+    b.apply_translation([0.0, 0.0, 0.2])
+    b.export(p)
+    return p
+
+
+def test_grasp_json_on_a_box_file_grasps_opposite_faces(box_file, tmp_path, capsys):
+    out, png = tmp_path / "plan.msgpack", tmp_path / "p.png"
+    code = main(["grasp", str(box_file), "--json", "--k", "2", "--out", str(out), "--png", str(png)])
+    d = json.loads(capsys.readouterr().out)
+    assert code == 0 and d["status"] == "ok"
+    assert {"status", "grasps", "vertices", "timings_ms"} <= set(d)
+    assert d["vertices"] >= 250 and d["resampled"] is True
+    assert 1 <= len(d["grasps"]) <= 2
+    centre = np.array([0.0, 0.0, HALF[2]])  # rests on z = 0
+    for g in d["grasps"]:
+        assert {"quality", "contacts", "pose", "width"} <= set(g)
+        c = np.asarray(g["contacts"]) - centre
+        on_face = np.abs(np.abs(c) - HALF) < 1e-6  # (2, 3): which face each contact lies on
+        axis = np.flatnonzero(on_face[0] & on_face[1])
+        assert axis.size >= 1  # both on faces normal to the same axis ...
+        a = axis[0]
+        assert np.sign(c[0, a]) == -np.sign(c[1, a])  # ... on opposite sides
+        n = np.asarray(g["normals"])
+        assert n[0] @ n[1] < -0.99
+        assert g["width"] >= 2 * HALF[a]
+        pose = np.asarray(g["pose"])
+        np.testing.assert_allclose(pose[:3, :3].T @ pose[:3, :3], np.eye(3), atol=1e-9)
+        assert abs(abs(pose[:3, 1] @ np.eye(3)[a]) - 1) < 1e-6  # closing axis along the face normal
+    saved = load_plan(out)
+    assert saved.plan.status == "ok" and len(saved.vertices) == d["vertices"]
+    np.testing.assert_allclose(saved.plan.grasps[0].contacts, d["grasps"][0]["contacts"])
+    assert io.read_png(png).shape == (720, 960, 3)
+    small = ["--width", "200", "--height", "150"]
+    assert main(["render", str(out), "--png", str(tmp_path / "r.png"), *small]) == 0
+    assert io.read_png(tmp_path / "r.png").shape == (150, 200, 3)
+
+
+def test_grasp_on_a_broken_file_is_one_clear_line(tmp_path, capsys):
+    (tmp_path / "bad.ply").write_bytes(b"\x00garbage")
+    assert main(["grasp", str(tmp_path / "bad.ply")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.ply: cannot read the mesh file" in err and "Traceback" not in err
+    assert main(["render", str(tmp_path / "none.json"), "--png", str(tmp_path / "x.png")]) == 2
+    assert "plan file not found" in capsys.readouterr().err
+
+
+def test_plan_files_runs_the_pipeline_on_recorded_views(tmp_path, capsys):
+    from graspsearch.heap import make_heap
+    from graspsearch.sensors import simulate_views
+
+    rng = np.random.default_rng(11)
+    heap = make_heap(3, rng)
+    argv = ["plan-files", "--json", "--out", str(tmp_path / "plan.json"), "--no-arm"]
+    for i, (view, _) in enumerate(simulate_views(heap, rng)):
+        fmt = "png" if i % 2 == 0 else "npy"  # both depth formats in one plan
+        d, c = io.record_view(view, tmp_path, fmt=fmt)
+        argv += ["--depth", str(d), "--camera", str(c)]
+    code = main(argv)
+    d = json.loads(capsys.readouterr().out)
+    assert d["views"] == 3 and d["status"] in ("ok", "not_graspable")
+    assert code == (0 if d["status"] == "ok" else 1)
+    assert d["objects"] >= 1 and d["vertices"] > 1000
+    saved = load_plan(tmp_path / "plan.json")
+    assert saved.labels is not None and len(saved.labels) == len(saved.vertices) == d["vertices"]
+    assert saved.plan.target in set(saved.labels.tolist())  # the target is a segment of the saved scene
+    assert main(["render", str(tmp_path / "plan.json"), "--png", str(tmp_path / "s.png")]) == 0
+    # a wrong file among the views is named, with exit code 2
+    bad = argv[:]
+    bad[bad.index("--depth") + 1] = str(tmp_path / "missing.png")
+    assert main(bad) == 2
+    assert "missing.png" in capsys.readouterr().err
+
+
+def test_plan_files_argument_errors(tmp_path, capsys):
+    assert main(["plan-files", "--depth", "a.png", "--depth", "b.png", "--camera", "a.json"]) == 2
+    assert "one --camera per --depth" in capsys.readouterr().err
+    four = sum((["--depth", f"{i}.png", "--camera", f"{i}.json"] for i in range(4)), [])
+    assert main(["plan-files", *four]) == 2
+    assert "at most three views" in capsys.readouterr().err
