@@ -18,6 +18,7 @@ COMMANDS: dict[str, str] = {
     "plan-files": "service.commands.plan_files",
     "render": "service.commands.render",
     "publish": "service.commands.publish",
+    "router": "service.commands.router",
 }
 
 BENCHMARKS: dict[str, str] = {
@@ -33,6 +34,7 @@ _HELP: dict[str, str] = {
     "plan-files": "plan on up to three depth images + camera files, locally, without a service",
     "render": "draw a saved plan (.json or .msgpack) to a PNG",
     "publish": "publish one depth image + camera file as a range view to a running service",
+    "router": "run a routing-only zenoh router (stands in for zenohd) from a config file or endpoints",
     "table1": "reproduce the paper's Table 1 on the four test objects",
     "search": "time one search and the exhaustive search against mesh size",
     "grasps": "plan on simulated heaps: graspable fraction, independent collision check, IK error, timings",
