@@ -1,7 +1,8 @@
 """A durable local store of accepted range views, so a restarted service still knows its scenes.
 
-One file per view in one flat directory, named ``{scene}~{sensor}~{seq:020d}.view`` (``~`` cannot occur
-in a name, so the split is unambiguous and no name can escape the directory). Each file is one frame::
+One file per view in one flat directory, named ``{scene}~{sensor}~{seq:020d}.view`` (``~`` and ``/``
+cannot occur in a name, so no name can escape the directory; names too long for a file name are
+replaced by a digest). Each file is one frame::
 
     header  "<4sBHHQdQ": magic b"GSVW", version 1, len(scene), len(sensor), seq, stored_at, len(payload)
     scene   utf-8 bytes
@@ -21,10 +22,10 @@ within that process.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import os
-import re
 import struct
 import tempfile
 import threading
@@ -34,14 +35,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["ViewStore", "NAME_PATTERN", "MAX_NAME_LEN"]
+from client.keys import check_name
+
+__all__ = ["ViewStore", "MAX_NAME_LEN", "encode_frame", "decode_frame"]
 
 log = logging.getLogger(__name__)
 
-#: Scene and sensor names (the same rule as the key expressions of the wire protocol).
-NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
-#: Longest scene or sensor name, characters (keeps file names under the usual 255-byte limit).
-MAX_NAME_LEN = 100
+#: Longest scene or sensor name, characters (the wire protocol's limit).
+MAX_NAME_LEN = 128
 
 _MAGIC = b"GSVW"
 _VERSION = 1
@@ -62,15 +63,17 @@ class _Entry:
 
 
 def _check_name(field: str, value: object) -> str:
-    if not isinstance(value, str):
-        raise TypeError(f"{field} must be a str, got {type(value).__name__}")
-    if len(value) > MAX_NAME_LEN or not NAME_PATTERN.fullmatch(value):
-        raise ValueError(f"{field} must match [A-Za-z0-9_.-]{{1,{MAX_NAME_LEN}}}, got {value!r}")
-    return value
+    """The wire protocol's rule for names (``ValueError`` naming ``field``), checked by the store too."""
+    return check_name(field, value)
 
 
 def _file_name(scene: str, sensor: str, seq: int) -> str:
-    return f"{scene}~{sensor}~{seq:020d}{_SUFFIX}"
+    """``{scene}~{sensor}~{seq:020d}.view``, or a digest of the names when that exceeds 255 bytes."""
+    name = f"{scene}~{sensor}~{seq:020d}{_SUFFIX}"
+    if len(name) <= 255:
+        return name
+    digest = hashlib.blake2b(f"{scene}~{sensor}".encode(), digest_size=16).hexdigest()
+    return f"{scene[:60]}~{digest}~{seq:020d}{_SUFFIX}"
 
 
 def encode_frame(scene: str, sensor: str, seq: int, stored_at: float, payload: bytes) -> bytes:
@@ -218,19 +221,19 @@ class ViewStore:
         return scene, sensor, seq, stored_at, payload
 
     def _scan_headers(self) -> list[_Entry]:
-        """Index entries from the headers only (cheap); full checks happen in :meth:`load`."""
+        """Index entries from the headers and names only (cheap); full checks happen in :meth:`load`."""
         entries = []
         for path in self.directory.glob("*" + _SUFFIX):
             try:
                 with path.open("rb") as f:
                     head = f.read(_HEADER.size)
-                magic, version, ls, ln, seq, stored_at, _ = _HEADER.unpack(head)
-                parts = path.name[: -len(_SUFFIX)].split("~")
-                if magic != _MAGIC or version != _VERSION or len(parts) != 3:
-                    continue
-                entries.append(_Entry(path, parts[0], parts[1], seq, stored_at))
-            except (OSError, struct.error):
+                    magic, version, ls, ln, seq, stored_at, _ = _HEADER.unpack(head)
+                    names = f.read(ls + ln)
+                scene, sensor = names[:ls].decode(), names[ls:].decode()
+            except (OSError, struct.error, UnicodeDecodeError):
                 continue
+            if magic == _MAGIC and version == _VERSION and path.name == _file_name(scene, sensor, seq):
+                entries.append(_Entry(path, scene, sensor, seq, stored_at))
         return entries
 
     def _write_atomic(self, path: Path, frame: bytes) -> None:

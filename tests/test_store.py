@@ -153,7 +153,7 @@ def test_constructor_names_the_bad_bound(tmp_path, kwargs, field):
         (("", "c", 1, b""), "scene"),
         (("s~t", "c", 1, b""), "scene"),
         (("s", "a/b", 1, b""), "sensor"),
-        (("s", "c" * 101, 1, b""), "sensor"),
+        (("s", "c" * 129, 1, b""), "sensor"),
         (("s", "c", -1, b""), "seq"),
         (("s", "c", 2**64, b""), "seq"),
         (("s", "c", True, b""), "seq"),
@@ -185,3 +185,15 @@ def test_frame_round_trips_and_every_truncation_or_bit_flip_is_detected(scene, s
         damaged[bit // 8] ^= 1 << (bit % 8)
         with pytest.raises(ValueError):
             decode_frame(bytes(damaged))
+
+
+def test_longest_names_fit_in_a_file_name(tmp_path):
+    scene, sensor = "s" * 128, "c" * 128
+    clock = Clock()
+    store = make(tmp_path, clock)
+    store.put(scene, sensor, 2**64 - 1, b"x")
+    clock.t += 1
+    store.put(scene, sensor, 5, b"y")
+    (name_a, name_b) = sorted(p.name for p in (tmp_path / "views").iterdir())
+    assert max(len(name_a), len(name_b)) <= 255
+    assert make(tmp_path, clock).load() == [(scene, sensor, 2**64 - 1, b"x"), (scene, sensor, 5, b"y")]
