@@ -148,7 +148,7 @@ def _cosines(p: Prepared, i: np.ndarray, j: np.ndarray):
 def _friction_sq(c: np.ndarray, mu: float, cap: float) -> np.ndarray:
     """Squared friction primary value of one contact from cos alpha: min(tan(alpha) / mu, cap) ** 2."""
     c2 = c * c
-    t2 = (1.0 - c2) / np.maximum(c2, 1e-300) * (1.0 / (mu * mu))
+    t2 = np.maximum(1.0 - c2, 0.0) / np.maximum(c2, 1e-300) * (1.0 / (mu * mu))
     return np.where(c > 0, np.minimum(t2, cap * cap), cap * cap)
 
 
