@@ -1,0 +1,431 @@
+"""The client library: :class:`GraspClient` for robot controllers, :class:`ViewPublisher` for sensors.
+
+Only eclipse-zenoh, msgpack and numpy are needed.  Errors of zenoh are translated here into the tree of
+:mod:`client.errors`.
+
+Discovery: a client watches the liveliness tokens ``{prefix}/alive/*`` of the service instances and sends
+each plan to one instance's own key, choosing round-robin; an instance that gives no reply, or an error
+that belongs to the instance (a crashed worker, a shutdown), is skipped and another is tried while the
+caller's deadline lasts.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import json
+import threading
+import time
+import uuid
+from collections.abc import Sequence
+
+import numpy as np
+import zenoh
+
+from . import keys
+from .errors import (
+    RETRYABLE_CODES,
+    GraspSearchError,
+    InvalidRequestError,
+    NoServiceError,
+    NotGraspableError,
+    PlanTimeoutError,
+    ProtocolError,
+    error_from_reply,
+)
+from .protocol import (
+    MAX_DEADLINE_S,
+    MAX_K,
+    ErrorReply,
+    PlanReply,
+    PlanRequest,
+    StatusReply,
+    StatusRequest,
+    ViewMsg,
+    decode,
+    encode,
+)
+
+__all__ = ["GraspClient", "ViewPublisher", "PlanResult", "SceneStatus", "zenoh_config"]
+
+#: What :meth:`GraspClient.plan` returns: a plan reply with status "ok".
+PlanResult = PlanReply
+#: What :meth:`GraspClient.scene_status` returns.
+SceneStatus = StatusReply
+
+
+def zenoh_config(
+    config: zenoh.Config | str | None = None,
+    *,
+    endpoints: Sequence[str] | None = None,
+    listen: Sequence[str] | None = None,
+    mode: str | None = None,
+    scouting: bool = False,
+) -> zenoh.Config:
+    """A zenoh configuration: from a file path or a given ``zenoh.Config``, or a safe default.
+
+    The default never listens on all interfaces: ``listen`` endpoints are set explicitly (none unless
+    given), ``endpoints`` are connected to, multicast and gossip scouting are off unless ``scouting``.
+    ``mode`` defaults to "client" when connecting only, else "peer".  Explicit arguments override the file.
+    """
+    if isinstance(config, zenoh.Config):
+        c = config
+    elif isinstance(config, str):
+        try:
+            c = zenoh.Config.from_file(config)
+        except Exception as e:  # zenoh raises ZError with the parser's message
+            raise ValueError(f"zenoh config file {config!r} cannot be read: {e}") from None
+    elif config is None:
+        c = zenoh.Config()
+        c.insert_json5("scouting/multicast/enabled", json.dumps(bool(scouting)))
+        c.insert_json5("scouting/gossip/enabled", json.dumps(bool(scouting)))
+        c.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
+        if mode is None:
+            mode = "client" if endpoints and not listen else "peer"
+    else:
+        raise ValueError(f"config must be a zenoh.Config, a file path or None, got {type(config).__name__}")
+    if endpoints is not None:
+        c.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
+    if listen is not None and config is not None:
+        c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if mode is not None:
+        if mode not in ("client", "peer", "router"):
+            raise ValueError(f"mode must be 'client', 'peer' or 'router', got {mode!r}")
+        c.insert_json5("mode", json.dumps(mode))
+    return c
+
+
+def _open(config, endpoints) -> zenoh.Session:
+    try:
+        return zenoh.open(zenoh_config(config, endpoints=endpoints))
+    except zenoh.ZError as e:
+        where = f" {list(endpoints)}" if endpoints else ""
+        raise NoServiceError(f"cannot open a zenoh session to{where}: {e}") from None
+
+
+class _Instances:
+    """The live service instances, kept from liveliness tokens (the callback only edits a set)."""
+
+    def __init__(self, session: zenoh.Session, prefix: str) -> None:
+        self._prefix = prefix
+        self._lock = threading.Lock()
+        self._live: dict[str, None] = {}
+        self._sub = session.liveliness().declare_subscriber(
+            keys.alive_all(prefix), self._on_token, history=True
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        name = keys.parse_alive_key(self._prefix, str(sample.key_expr))
+        if name is None:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._live[name] = None
+            else:
+                self._live.pop(name, None)
+
+    def snapshot(self) -> list[str]:
+        with self._lock:
+            return sorted(self._live)
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
+class GraspClient:
+    """Ask the grasp service for plans and scene status.
+
+    Parameters
+    ----------
+    config : a ``zenoh.Config``, the path of a zenoh config file, or None for a loopback-safe default
+    endpoints : zenoh endpoints to connect to, e.g. ``["tcp/127.0.0.1:7447"]`` (a router or a service)
+    prefix : the cell's key prefix
+    session : an open zenoh session to use instead (not closed by :meth:`close`)
+
+    Raises :class:`NoServiceError` when the session cannot be opened (nothing listens on ``endpoints``).
+    """
+
+    def __init__(
+        self,
+        config: zenoh.Config | str | None = None,
+        *,
+        endpoints: Sequence[str] | None = None,
+        prefix: str = keys.DEFAULT_PREFIX,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        self.prefix = keys.check_prefix(prefix)
+        self._own = session is None
+        self.session = _open(config, endpoints) if session is None else session
+        self._instances = _Instances(self.session, self.prefix)
+        self._rr = itertools.count()
+        self._rr_lock = threading.Lock()
+
+    # -- discovery ------------------------------------------------------------------------------------
+    def instances(self, wait_s: float = 0.0) -> list[str]:
+        """Names of the live service instances, waiting up to ``wait_s`` seconds for one to appear."""
+        end = time.monotonic() + max(wait_s, 0.0)
+        while True:
+            live = self._instances.snapshot()
+            if live or time.monotonic() >= end:
+                return live
+            time.sleep(0.01)
+
+    def _order(self, live: list[str]) -> list[str]:
+        with self._rr_lock:
+            start = next(self._rr)
+        return [live[(start + i) % len(live)] for i in range(len(live))]
+
+    def _query(self, key: str, payload: bytes, timeout_s: float) -> bytes | ErrorReply | None:
+        """One get; the first reply's bytes, an ErrorReply for an error reply, None for no reply."""
+        try:
+            replies = self.session.get(key, payload=payload, timeout=max(timeout_s, 0.001))
+            for reply in replies:
+                if reply.ok is not None:
+                    return reply.ok.payload.to_bytes()
+                data = reply.err.payload.to_bytes()
+                try:
+                    msg = decode(data, expect=ErrorReply)
+                except ProtocolError:
+                    return ErrorReply(code="internal", message=f"undecodable error reply: {data[:200]!r}")
+                return msg
+        except zenoh.ZError as e:
+            return ErrorReply(code="internal", message=f"zenoh: {e}")
+        return None
+
+    def _ask(self, kind: str, scene: str, payload: bytes, deadline_s: float, expect: type):
+        """Send to live instances round-robin until one answers or the deadline passes."""
+        t_end = time.monotonic() + deadline_s
+        tried: list[str] = []
+        last: ErrorReply | None = None
+        seen_any = False
+        while True:
+            left = t_end - time.monotonic()
+            if left <= 0:
+                break
+            live = self.instances(wait_s=min(left, 0.5) if not seen_any else 0.0)
+            if not live:
+                if not seen_any:
+                    raise NoServiceError(f"no grasp service instance is alive under {self.prefix!r}")
+                time.sleep(min(0.05, max(t_end - time.monotonic(), 0.0)))
+                continue
+            fresh = [i for i in self._order(live) if i not in tried]
+            seen_any = True
+            if not fresh:  # every live instance failed once: start over while the deadline lasts
+                tried.clear()
+                time.sleep(min(0.02, max(t_end - time.monotonic(), 0)))
+                continue
+            inst = fresh[0]
+            tried.append(inst)
+            key = (
+                keys.plan_key(self.prefix, inst, scene)
+                if kind == "plan"
+                else keys.status_key(self.prefix, inst, scene)
+            )
+            got = self._query(key, payload, t_end - time.monotonic())
+            if got is None:
+                continue  # no reply: the instance died or is unreachable; try another
+            if isinstance(got, ErrorReply):
+                if got.code in RETRYABLE_CODES:
+                    last = got
+                    continue
+                raise error_from_reply(got.code, got.message, got.field, got.instance or inst)
+            try:
+                return decode(got, expect=expect)
+            except ProtocolError as e:
+                last = ErrorReply(code=e.code, message=f"bad reply from {inst}: {e}", field=e.field)
+                continue
+        if not seen_any:
+            raise NoServiceError(f"no grasp service instance is alive under {self.prefix!r}")
+        if last is not None:
+            raise error_from_reply(last.code, last.message + " (deadline passed while retrying)", last.field)
+        raise PlanTimeoutError(f"no answer for {kind} of scene {scene!r} within {deadline_s:.3f} s")
+
+    # -- public -------------------------------------------------------------------------------------
+    def plan(
+        self,
+        scene: str,
+        *,
+        k: int = 3,
+        target: int | Sequence[float] | np.ndarray | None = None,
+        deadline_s: float = 30.0,
+        gripper: dict[str, float] | None = None,
+        constraints: dict[str, float] | None = None,
+        seed: int | None = None,
+    ) -> PlanResult:
+        """Grasps for one object of ``scene``, best first.
+
+        ``target``: None for the object the service selects, an int selection rank, or a (3,) world point
+        (metres) near the object.  ``deadline_s`` bounds the whole call, retries included.
+
+        Raises :class:`NoServiceError`, :class:`PlanTimeoutError` (a ``TimeoutError``),
+        :class:`InvalidRequestError` (also for bad arguments), :class:`UnknownSceneError`,
+        :class:`NotGraspableError` (with ``rejected`` counts and ``reason``), :class:`ServiceError`.
+        """
+        try:
+            keys.check_name("scene", scene)
+        except ValueError as e:
+            raise InvalidRequestError("invalid_field", str(e), "scene") from None
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 1 <= k <= MAX_K:
+            raise InvalidRequestError(
+                "invalid_field", f"k must be an integer in [1, {MAX_K}], got {k!r}", "k"
+            )
+        if (
+            isinstance(deadline_s, bool)
+            or not isinstance(deadline_s, int | float)
+            or not (0 < deadline_s <= MAX_DEADLINE_S)
+        ):
+            raise InvalidRequestError(
+                "invalid_field",
+                f"deadline_s must be in (0, {MAX_DEADLINE_S}] seconds, got {deadline_s!r}",
+                "deadline_s",
+            )
+        if target is not None and not (isinstance(target, int | np.integer) and not isinstance(target, bool)):
+            p = np.asarray(target, dtype=np.float64).reshape(-1)
+            if p.shape != (3,) or not np.isfinite(p).all():
+                raise InvalidRequestError(
+                    "invalid_field",
+                    f"target must be None, a rank or a finite (3,) point, got {target!r}",
+                    "target",
+                )
+            target = p
+        elif target is not None:
+            if target < 0:
+                raise InvalidRequestError(
+                    "invalid_field", f"target rank must be >= 0, got {target}", "target"
+                )
+            target = int(target)
+        rid = uuid.uuid4().hex[:16]
+
+        def request(budget: float) -> bytes:
+            return encode(
+                PlanRequest(
+                    scene=scene,
+                    k=int(k),
+                    target=target,
+                    deadline_s=budget,
+                    request_id=rid,
+                    gripper=dict(gripper or {}),
+                    constraints=dict(constraints or {}),
+                    seed=seed,
+                )
+            )
+
+        # the service answers within its budget; the client waits a little longer for that answer
+        budget = max(float(deadline_s) * 0.95 - 0.01, float(deadline_s) * 0.5)
+        reply = self._ask("plan", scene, request(budget), float(deadline_s), PlanReply)
+        if reply.status != "ok":
+            raise NotGraspableError(reply.status, reply.reason, reply.rejected, reply)
+        return reply
+
+    def scene_status(self, scene: str, *, timeout_s: float = 5.0) -> SceneStatus:
+        """Which views one live instance holds of ``scene`` (sensors, seq, ages) and its revision."""
+        try:
+            keys.check_name("scene", scene)
+        except ValueError as e:
+            raise InvalidRequestError("invalid_field", str(e), "scene") from None
+        return self._ask("status", scene, encode(StatusRequest(scene=scene)), float(timeout_s), StatusReply)
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (if this client opened it)."""
+        try:
+            self._instances.undeclare()
+        except zenoh.ZError:
+            pass
+        if self._own:
+            self.session.close()
+
+    def __enter__(self) -> GraspClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ViewPublisher:
+    """Publish range views of one sensor into one scene, with congestion control BLOCK.
+
+    Refusals published by service instances on ``{prefix}/errors/*`` for this sensor are kept in
+    :attr:`errors` (the newest last, at most 100).
+    """
+
+    def __init__(
+        self,
+        scene: str,
+        sensor: str,
+        config: zenoh.Config | str | None = None,
+        *,
+        endpoints: Sequence[str] | None = None,
+        prefix: str = keys.DEFAULT_PREFIX,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        self.prefix = keys.check_prefix(prefix)
+        self.scene = keys.check_name("scene", scene)
+        self.sensor = keys.check_name("sensor", sensor)
+        self._own = session is None
+        self.session = _open(config, endpoints) if session is None else session
+        self.key = keys.view_key(self.prefix, scene, sensor)
+        self._pub = self.session.declare_publisher(
+            self.key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+        )
+        self.errors: collections.deque[ErrorReply] = collections.deque(maxlen=100)
+        self._err_sub = self.session.declare_subscriber(keys.errors_all(self.prefix), self._on_error)
+        self._seq = itertools.count(time.time_ns() // 1000)
+
+    def _on_error(self, sample: zenoh.Sample) -> None:
+        try:
+            err = decode(sample.payload.to_bytes(), expect=ErrorReply)
+        except GraspSearchError:
+            return
+        if err.scene == self.scene and err.sensor == self.sensor:
+            self.errors.append(err)
+
+    def publish(
+        self,
+        depth: np.ndarray,
+        fx: float,
+        fy: float,
+        cx: float,
+        cy: float,
+        world_M_sensor: np.ndarray,
+        *,
+        seq: int | None = None,
+        stamp: float | None = None,
+        noise: tuple[float, float] = (0.0005, 0.0012),
+    ) -> int:
+        """Publish one view: ``depth`` (H, W) float32 metres (0 = no return), pinhole intrinsics in pixels,
+        ``world_M_sensor`` (4, 4).  ``seq`` defaults to an increasing counter; returns the seq sent."""
+        s = next(self._seq) if seq is None else int(seq)
+        msg = ViewMsg(
+            sensor_id=self.sensor,
+            depth=np.asarray(depth, dtype=np.float32),
+            fx=float(fx),
+            fy=float(fy),
+            cx=float(cx),
+            cy=float(cy),
+            world_M_sensor=np.asarray(world_M_sensor, dtype=np.float64),
+            seq=s,
+            stamp=time.time() if stamp is None else float(stamp),
+            noise_sigma0=float(noise[0]),
+            noise_k=float(noise[1]),
+        )
+        self.publish_raw(encode(msg))
+        return s
+
+    def publish_raw(self, payload: bytes) -> None:
+        """Put already encoded bytes on this sensor's key (for replaying recorded messages)."""
+        self._pub.put(bytes(payload))
+
+    def close(self) -> None:
+        for ent in (self._err_sub, self._pub):
+            try:
+                ent.undeclare()
+            except zenoh.ZError:
+                pass
+        if self._own:
+            self.session.close()
+
+    def __enter__(self) -> ViewPublisher:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
