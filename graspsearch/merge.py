@@ -52,7 +52,7 @@ class MergeParams:
     min_cos: float = 0.2  #: a surface seen more obliquely than acos(min_cos) from a sensor is not fused
     normal_window: int = 5  #: pixels, box window smoothing the normals used for fusion weights
     stitch: bool = True  #: join the pieces of different views with triangles
-    stitch_radius: float = 0.004  #: metres, largest edge of a stitching triangle
+    stitch_radius: float = 0.004  #: metres, largest edge of a stitching triangle (times the stride)
     workspace: tuple[float, float, float, float, float, float] | None = DEFAULT_WORKSPACE
     """(xmin, xmax, ymin, ymax, zmin, zmax), metres: keep only data points inside (the robot cell's
     work volume; the default is the 40 cm square around the default rig's centre); None keeps all"""
@@ -125,11 +125,11 @@ def check_views(views: Sequence, max_views: int = 3) -> None:
 
 def _smoothed_normals(s: ViewSurface, window: int) -> np.ndarray:
     """(n, 3) unit normals of ``s`` averaged over a ``window`` x ``window`` pixel box."""
-    h, w = s.view.shape
+    h, w = s.grid_shape
     img = np.zeros((h * w, 3))
-    img[s.pixel] = s.normals
+    img[s.grid] = s.normals
     img = uniform_filter(img.reshape(h, w, 3), size=(window, window, 1), mode="constant")
-    n = img.reshape(-1, 3)[s.pixel]
+    n = img.reshape(-1, 3)[s.grid]
     ln = _norm(n)[:, None]
     return np.where(ln > 1e-12, n / np.maximum(ln, 1e-12), s.normals)
 
@@ -153,15 +153,16 @@ def correspondences(
     ray projected on n, shrunk by the bilinear weights.
     """
     v = dst.view
-    h, w = v.shape
+    h, w = dst.grid_shape
+    st = dst.stride
     r, t = v.world_M_sensor[:3, :3], v.world_M_sensor[:3, 3]
     n_src = src.n_vertices
     rel = src.vertices - t  # world vector from dst's sensor to each vertex
     ps = rotate(r.T, rel)  # into dst's sensor frame
     z = ps[:, 2]
     zs = np.where(z > 1e-6, z, 1.0)
-    u = v.fx * ps[:, 0] / zs + v.cx
-    vv = v.fy * ps[:, 1] / zs + v.cy
+    u = (v.fx * ps[:, 0] / zs + v.cx) / st  # grid coordinates
+    vv = (v.fy * ps[:, 1] / zs + v.cy) / st
     inside = (z > 1e-6) & (u >= 0) & (vv >= 0) & (u < w - 1) & (vv < h - 1)
     c00 = np.zeros(n_src, dtype=np.int64)
     c00[inside] = np.floor(vv[inside]).astype(np.int64) * w + np.floor(u[inside]).astype(np.int64)
@@ -173,7 +174,7 @@ def correspondences(
     cc, zc = corners[cand], z[cand]
     fu = u[cand] - np.floor(u[cand])
     fv = vv[cand] - np.floor(vv[cand])
-    dz = v.depth.reshape(-1)[cc].astype(np.float64)  # (k, 4)
+    dz = dst.grid_depth().reshape(-1)[cc].astype(np.float64)  # (k, 4)
     wts = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], axis=1)
     dmax = np.maximum(np.maximum(dz[:, 0], dz[:, 1]), np.maximum(dz[:, 2], dz[:, 3]))
     dmin = np.minimum(np.minimum(dz[:, 0], dz[:, 1]), np.minimum(dz[:, 2], dz[:, 3]))
@@ -371,9 +372,9 @@ def merge_views(views: Sequence[RangeView | ViewSurface], params: MergeParams | 
             kc = kept_pix[i][c.corners]
             red |= c.ok & kc[:, 0] & kc[:, 1] & kc[:, 2] & kc[:, 3]
         kj = ~red
-        h, w = s.view.shape
-        kp = np.zeros(h * w, dtype=bool)
-        kp[s.pixel[kj]] = True
+        gh, gw = s.grid_shape
+        kp = np.zeros(gh * gw, dtype=bool)
+        kp[s.grid[kj]] = True
         kept_pix.append(kp)
         keep.append(kj)
     vs, ns, fs, piece, sview, spix, seen = [], [], [], [], [], [], []
@@ -397,7 +398,8 @@ def merge_views(views: Sequence[RangeView | ViewSurface], params: MergeParams | 
     N = np.concatenate(ns)
     P = np.concatenate(piece)
     if p.stitch and k > 1:
-        F = np.concatenate([F, _stitch(V, N, F, P, p.stitch_radius)])
+        radius = p.stitch_radius * max(s.stride for s in surfaces)
+        F = np.concatenate([F, _stitch(V, N, F, P, radius)])
     tm["retriangulate"] = 1e3 * (time.perf_counter() - t3)
     t4 = time.perf_counter()
     # normals: each view's normals smoothed over a small pixel window (outward, much less noisy than

@@ -56,7 +56,8 @@ class SegmentParams:
     taubin_lambda: float = 0.5
     taubin_mu: float = -0.53
     angle_deg: float = 25.0  #: orientation discontinuity: normals further apart than this
-    max_edge: float = 0.008  #: surface discontinuity: an edge longer than this
+    concave_deg: float = 10.0  #: ... or, across a concave crease (where objects touch), than this
+    max_edge: float = 0.004  #: surface discontinuity: an edge longer than this (about 2 grid steps at 0.6 m)
     min_patch: int = 30  #: patches with fewer vertices are merged into their main neighbour
     convex_frac: float = 0.6  #: adjacent patches merge when this fraction of their crease is convex
     min_crease_edges: int = 4  #: ... and the crease has at least this many edges
@@ -263,7 +264,9 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
     ns = _normals(xs, fo)
     elen = row_norm(vo[ea] - vo[eb])
     cosang = np.einsum("ij,ij->i", ns[ea], ns[eb])
+    concave_e = np.einsum("ij,ij->i", ns[eb] - ns[ea], vo[eb] - vo[ea]) < 0
     smooth = (cosang >= math.cos(math.radians(p.angle_deg))) & (elen <= p.max_edge)
+    smooth &= ~concave_e | (cosang >= math.cos(math.radians(p.concave_deg)))
     patch = _components(m, ea[smooth], eb[smooth])
     n_patch = int(patch.max()) + 1
     tm["patches"] = 1e3 * (time.perf_counter() - t1)

@@ -27,12 +27,15 @@ class TriangulateParams:
     max_jump: float = 0.006  #: metres, largest depth difference within a triangle
     max_jump_rel: float = 0.01  #: plus this fraction of the depth (the pixel footprint grows with range)
     max_view_angle_deg: float = 80.0  #: largest angle between the triangle's normal and its viewing ray
+    stride: int = 2  #: use every stride-th pixel in u and v (1 = every pixel; 2, the default, a quarter)
 
     def __post_init__(self) -> None:
         if not (self.max_jump > 0 and self.max_jump_rel >= 0):
             raise ValueError(
                 f"max_jump must be > 0 and max_jump_rel >= 0, got {self.max_jump}, {self.max_jump_rel}"
             )
+        if isinstance(self.stride, bool) or not isinstance(self.stride, int) or self.stride < 1:
+            raise ValueError(f"stride must be an integer >= 1, got {self.stride!r}")
         if not (0 < self.max_view_angle_deg < 90):
             raise ValueError(f"max_view_angle_deg must be in (0, 90), got {self.max_view_angle_deg}")
 
@@ -49,6 +52,7 @@ class ViewSurface:
     sigma : (n,) float64, metres, standard deviation of each point along its viewing ray
     pixel : (n,) int64, flat pixel index ``v * W + u`` of each vertex in the depth image
     view : the range view it was built from
+    stride : the grid step in pixels (vertices sit at pixels (stride i, stride j))
     """
 
     vertices: np.ndarray
@@ -57,6 +61,7 @@ class ViewSurface:
     sigma: np.ndarray
     pixel: np.ndarray
     view: RangeView
+    stride: int = 1
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -70,12 +75,32 @@ class ViewSurface:
             self._cache["rays"] = d / row_norm(d)[:, None]
         return self._cache["rays"]
 
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """(h, w) of the triangulated grid: the image subsampled by ``stride``."""
+        h, w = self.view.shape
+        s = self.stride
+        return (h + s - 1) // s, (w + s - 1) // s
+
+    @property
+    def grid(self) -> np.ndarray:
+        """(n,) int64 flat index ``j * w + i`` of each vertex in the grid of :attr:`grid_shape`."""
+        if "grid" not in self._cache:
+            s, w_full = self.stride, self.view.shape[1]
+            gw = self.grid_shape[1]
+            self._cache["grid"] = (self.pixel // w_full // s) * gw + (self.pixel % w_full) // s
+        return self._cache["grid"]
+
+    def grid_depth(self) -> np.ndarray:
+        """(h, w) float32 depth of the grid pixels (the view's depth subsampled by ``stride``)."""
+        return self.view.depth[:: self.stride, :: self.stride]
+
     def pixel_map(self) -> np.ndarray:
-        """(H * W,) int64: the vertex index of each pixel, -1 where the pixel is not a vertex."""
+        """(h * w,) int64 over the grid: the vertex index of each grid pixel, -1 where it is not a vertex."""
         if "pixel_map" not in self._cache:
-            h, w = self.view.shape
-            m = np.full(h * w, -1, dtype=np.int64)
-            m[self.pixel] = np.arange(self.n_vertices)
+            gh, gw = self.grid_shape
+            m = np.full(gh * gw, -1, dtype=np.int64)
+            m[self.grid] = np.arange(self.n_vertices)
             self._cache["pixel_map"] = m
         return self._cache["pixel_map"]
 
@@ -93,6 +118,7 @@ class ViewSurface:
             sigma=self.sigma[used],
             pixel=self.pixel[used],
             view=self.view,
+            stride=self.stride,
         )
 
     def transformed(self, world_M_world: np.ndarray) -> ViewSurface:
@@ -112,7 +138,13 @@ class ViewSurface:
             noise=v.noise,
         )
         return ViewSurface(
-            rotate(r, self.vertices) + t, self.faces, rotate(r, self.normals), self.sigma, self.pixel, view
+            rotate(r, self.vertices) + t,
+            self.faces,
+            rotate(r, self.normals),
+            self.sigma,
+            self.pixel,
+            view,
+            self.stride,
         )
 
 
@@ -132,11 +164,12 @@ def triangulate(
     p = params or TriangulateParams()
     if not isinstance(view, RangeView):
         raise ValueError(f"view must be a RangeView, got {type(view).__name__}")
-    h, w = view.shape
-    z = view.depth  # float32: the grid tests run in single precision
+    st = p.stride
+    z = view.depth[::st, ::st]  # float32: the grid tests run in single precision
+    h, w = z.shape
     ok = z > 0
-    uu = ((np.arange(w) - view.cx) / view.fx).astype(np.float32)[None, :]
-    vv = ((np.arange(h) - view.cy) / view.fy).astype(np.float32)[:, None]
+    uu = ((st * np.arange(w) - view.cx) / view.fx).astype(np.float32)[None, :]
+    vv = ((st * np.arange(h) - view.cy) / view.fy).astype(np.float32)[:, None]
     X, Y = z * uu, z * vv  # sensor frame, metres
     # cell corners: a = (v, u), b = (v, u+1), c = (v+1, u), d = (v+1, u+1); triangles (a, c, b), (b, c, d)
     idx = np.arange(h * w, dtype=np.int64).reshape(h, w)
@@ -189,15 +222,18 @@ def triangulate(
         raise ValueError(f"view {view.sensor_id!r} seq {view.seq}: no triangle survives (depth too sparse)")
     used = np.zeros(h * w, dtype=bool)
     used[f.ravel()] = True
-    pixel = np.flatnonzero(used)
+    grid = np.flatnonzero(used)
     remap = np.cumsum(used) - 1
     faces_v = remap[f]
+    gu, gv = st * (grid % w), st * (grid // w)  # image pixel coordinates
+    pixel = gv * view.shape[1] + gu
     r, t = view.world_M_sensor[:3, :3], view.world_M_sensor[:3, 3]
-    zp = z.reshape(-1)[pixel].astype(np.float64)
-    vs = np.stack([X.reshape(-1)[pixel], Y.reshape(-1)[pixel], zp], axis=1).astype(np.float64)
-    vs[:, 0] = zp * ((pixel % w - view.cx) / view.fx)  # full precision for the vertices themselves
-    vs[:, 1] = zp * ((pixel // w - view.cy) / view.fy)
-    ns = acc.reshape(3, -1)[:, pixel].T.astype(np.float64)
+    zp = z.reshape(-1)[grid].astype(np.float64)
+    vs = np.empty((len(grid), 3))
+    vs[:, 0] = zp * ((gu - view.cx) / view.fx)  # full precision for the vertices themselves
+    vs[:, 1] = zp * ((gv - view.cy) / view.fy)
+    vs[:, 2] = zp
+    ns = acc.reshape(3, -1)[:, grid].T.astype(np.float64)
     ns /= np.maximum(row_norm(ns), 1e-18)[:, None]
     return ViewSurface(
         vertices=rotate(r, vs) + t,
@@ -206,4 +242,5 @@ def triangulate(
         sigma=view.noise.sigma(vs[:, 2]),
         pixel=pixel,
         view=view,
+        stride=st,
     )

@@ -20,6 +20,7 @@ Times are wall-clock milliseconds of triangulation, merging, segmentation and th
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -60,6 +61,8 @@ class SceneBenchParams:
     n_truth_samples: int = 20000  #: points sampled on the true object surfaces for coverage
     min_visible: int = 50  #: an object needs this many merged vertices to count as visible
     known_base: bool = False  #: give segmentation the true base plane instead of RANSAC
+    merge: MergeParams | None = None  #: merging parameters (the workspace is set around each heap)
+    segment: SegmentParams | None = None  #: segmentation parameters
 
 
 def workspace(heap: Heap, half: float) -> tuple[float, float, float, float, float, float]:
@@ -146,9 +149,9 @@ def measure_heap(heap: Heap, rng: np.random.Generator, bp: SceneBenchParams) -> 
     rendered = simulate_views(heap, rng, rig)
     views = [v for v, _ in rendered]
     labels = [lab for _, lab in rendered]
-    mp = MergeParams(workspace=workspace(heap, bp.workspace_half))
+    mp = dataclasses.replace(bp.merge or MergeParams(), workspace=workspace(heap, bp.workspace_half))
     seg, merged = scene_objects(
-        views, merge_params=mp, segment_params=SegmentParams(), base_z=heap.base_z if bp.known_base else None
+        views, merge_params=mp, segment_params=bp.segment, base_z=heap.base_z if bp.known_base else None
     )
     return _score(heap, rng, bp, merged, seg, labels)
 
