@@ -43,6 +43,7 @@ __all__ = [
     "load_part",
     "resample",
     "split_long_edges",
+    "collapse_short_edges",
 ]
 
 #: metres per file unit
@@ -218,6 +219,108 @@ def split_long_edges(
     return v, f
 
 
+def _ring_max(values: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Max of ``values`` (n,) over each vertex and its 1-ring given by the edge list ``a``-``b``."""
+    out = values.copy()
+    np.maximum.at(out, a, values[b])
+    np.maximum.at(out, b, values[a])
+    return out
+
+
+def collapse_short_edges(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    min_len: float,
+    max_len: float,
+    *,
+    max_rounds: int = 200,
+    min_cos: float = 0.95,
+    rng: np.random.Generator | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Collapse edges shorter than ``min_len`` to their midpoints, in rounds of independent collapses.
+
+    A round picks, by random priority, the short edges that beat every other short edge touching their
+    end points' closed 1-rings (so no face sees two collapses), and keeps a collapse only when it is
+    topologically safe (the two end points share exactly two neighbours: the link condition), touches no
+    open boundary, makes no edge longer than ``max_len`` and turns no surviving face's normal by more
+    than ``arccos(min_cos)`` (which keeps creases and corners). Removes the fans of many thin triangles
+    that CAD exports put on round faces.
+
+    Returns the new vertices (n', 3) float64 and faces (m', 3) int64 (vertices no face uses are dropped).
+    """
+    rng = rng if rng is not None else np.random.default_rng(0)
+    v = np.asarray(vertices, dtype=np.float64).copy()
+    f = np.asarray(faces, dtype=np.int64).copy()
+    for _ in range(max_rounds):
+        n = len(v)
+        edges, inv = _unique_edges(f, n)
+        a, b = edges[:, 0], edges[:, 1]
+        length = np.linalg.norm(v[a] - v[b], axis=1)
+        counts = np.bincount(inv.ravel(), minlength=len(edges))
+        boundary_v = np.zeros(n, bool)
+        boundary_v[edges[counts != 2].ravel()] = True
+        cand = (length < min_len) & (counts == 2) & ~boundary_v[a] & ~boundary_v[b]
+        if not cand.any():
+            break
+        # link condition: exactly two common neighbours
+        adj = sp.csr_array((np.ones(2 * len(edges)), (np.r_[a, b], np.r_[b, a])), shape=(n, n))
+        ci = np.flatnonzero(cand)
+        common = np.asarray((adj[a[ci]].multiply(adj[b[ci]])).sum(axis=1)).ravel()
+        cand[ci[common != 2]] = False
+        if not cand.any():
+            break
+        prio = np.where(cand, rng.random(len(edges)) + 1.0, 0.0)
+        m = np.zeros(n)
+        np.maximum.at(m, a, prio)
+        np.maximum.at(m, b, prio)
+        m = _ring_max(m, a, b)  # a winner is the best candidate touching its end points' closed 1-rings
+        win = np.flatnonzero(cand & (prio >= np.maximum(m[a], m[b])))
+        if win.size == 0:
+            break
+        owner = np.full(n, -1, np.int64)
+        owner[a[win]] = np.arange(win.size)
+        owner[b[win]] = np.arange(win.size)
+        mid = 0.5 * (v[a[win]] + v[b[win]])
+        ok = np.ones(win.size, bool)
+        # no new edge longer than max_len: distances from the midpoint to the end points' neighbours
+        eo = np.r_[owner[a], owner[b]]
+        other = np.r_[b, a]
+        sel = eo >= 0
+        d = np.linalg.norm(v[other[sel]] - mid[eo[sel]], axis=1)
+        too_long = np.zeros(win.size, bool)
+        too_long[eo[sel][d > max_len]] = True
+        ok &= ~too_long
+        # no surviving face turns more than allowed
+        fo = owner[f]  # (m, 3)
+        touched = (fo >= 0).any(axis=1)
+        w_of_face = fo.max(axis=1)
+        both = ((fo >= 0).sum(axis=1) >= 2) & touched  # the two faces of the collapsed edge vanish
+        tri_old = v[f]
+        tri_new = tri_old.copy()
+        hit = fo >= 0
+        tri_new[hit] = mid[fo[hit]]
+        n_old = np.cross(tri_old[:, 1] - tri_old[:, 0], tri_old[:, 2] - tri_old[:, 0])
+        n_new = np.cross(tri_new[:, 1] - tri_new[:, 0], tri_new[:, 2] - tri_new[:, 0])
+        no, nn = np.linalg.norm(n_old, axis=1), np.linalg.norm(n_new, axis=1)
+        cosang = np.einsum("ij,ij->i", n_old, n_new) / np.maximum(no * nn, 1e-300)
+        bad_face = touched & ~both & ((cosang < min_cos) | (nn <= 1e-300))
+        flipped = np.zeros(win.size, bool)
+        flipped[w_of_face[bad_face]] = True
+        ok &= ~flipped
+        if not ok.any():
+            break
+        keep_w = win[ok]
+        new_index = np.arange(n)
+        new_index[b[keep_w]] = a[keep_w]
+        v[a[keep_w]] = mid[ok]
+        f = new_index[f]
+        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    used = np.zeros(len(v), bool)
+    used[f.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return v[used], remap[f]
+
+
 def _target_spacing(vertices: np.ndarray, faces: np.ndarray, n_target: int) -> float:
     """Edge length of an even triangulation of the surface with ``n_target`` vertices (about 2 n faces)."""
     tri = vertices[faces]
@@ -264,22 +367,23 @@ def resample(
     if n > params.max_vertices:
         # keep the shape with about half the target's vertices, then even it out by splitting
         v, f = _decimate(v, f, params.target_vertices)
-    # splitting to at most L leaves a mean edge of about 0.7 L: start a little above the spacing, then
-    # correct L by the square root of the count's ratio to the target (a few tries, keep the closest)
-    limit, best = 1.3 * spacing, None
+    # even out, as isotropic remeshing does: split edges longer than 4/3 l, collapse those shorter than
+    # 4/5 l; then correct l by the square root of the count's ratio to the target (keep the closest try)
+    ell, best = spacing, None
     for _ in range(4):
-        vs, fs = split_long_edges(v, f, limit)
+        vs, fs = split_long_edges(v, f, 4.0 / 3.0 * ell)
+        vs, fs = collapse_short_edges(vs, fs, 0.8 * ell, 4.0 / 3.0 * ell)
         if best is None or abs(math.log(len(vs) / params.target_vertices)) < abs(
             math.log(len(best[0]) / params.target_vertices)
         ):
-            best = (vs, fs, limit)
+            best = (vs, fs, ell)
         ratio = len(vs) / params.target_vertices
         if 0.8 <= ratio <= 1.25:
             break
-        limit *= math.sqrt(ratio)
-    vs, fs, limit = best
+        ell *= math.sqrt(ratio)
+    vs, fs, ell = best
     msg = (
-        f"resampled from {n} to {len(vs)} vertices (edges split to at most {limit * 1e3:.1f} mm): "
+        f"resampled from {n} to {len(vs)} vertices (edges of about {ell * 1e3:.1f} mm): "
         f"the file was {why}"
     )
     return vs, fs, msg

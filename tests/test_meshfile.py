@@ -150,3 +150,21 @@ def test_enormous_files_are_refused(tmp_path):
         load_part(tmp_path / "b.stl", params=MeshFileParams(max_file_mb=1e-4))
     with pytest.raises(ValueError, match="units must be one of"):
         load_part(tmp_path / "b.stl", units="furlong")
+
+
+def test_cad_cylinder_fans_are_evened_out(tmp_path):
+    # a CAD-style cylinder: 80 mm slivers on the side, fans of thin triangles on the caps
+    c = trimesh.creation.cylinder(radius=0.025, height=0.08, sections=64)
+    c.export(tmp_path / "c.stl")
+    part = load_part(tmp_path / "c.stl")
+    m = part.mesh
+    prm = MeshFileParams()
+    assert 0.8 * prm.target_vertices <= m.n_vertices <= 1.25 * prm.target_vertices
+    e = np.sort(m.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    length = np.linalg.norm(m.vertices[e[:, 0]] - m.vertices[e[:, 1]], axis=1)
+    assert length.max() < 3 * np.median(length)  # no slivers left spanning the part
+    assert (edge_counts(m.faces, m.n_vertices) == 2).all()
+    assert m.to_trimesh().volume == pytest.approx(c.volume, rel=0.01)
+    # the side has rings of vertices all the way up, not only at the two rims
+    side = np.abs(np.hypot(m.vertices[:, 0], m.vertices[:, 1]) - 0.025) < 1e-3
+    assert np.histogram(m.vertices[side, 2], bins=8, range=(0, 0.08))[0].min() >= 20
