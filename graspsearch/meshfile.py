@@ -16,9 +16,10 @@ What :func:`load_part` does, in order, and what it says about it in ``LoadedMesh
 5. resamples when the surface is far denser (more than ``max_vertices``) or coarser (fewer than
    ``min_vertices``, or edges longer than ``max_edge_factor`` times the target spacing, e.g. the few big
    triangles of a CAD export) than the search needs: dense meshes are first decimated (quadric error,
-   Open3D), then every edge longer than the target spacing is split at its midpoint (the split is exact
-   on the surface and keeps the triangulation conforming), until about ``target_vertices`` vertices
-   cover the surface evenly.
+   Open3D); then, as isotropic remeshing does, edges longer than 4/3 of a target length are bisected
+   (longest edge first; exact on the surface, conforming) and edges shorter than 4/5 of it collapsed
+   (safe collapses only, creases kept), the length tuned until about ``target_vertices`` vertices cover
+   the surface evenly.
 
 Frames and units: world frame z up, metres; ``world = file * scale + offset``.
 """
