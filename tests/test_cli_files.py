@@ -98,3 +98,45 @@ def test_plan_files_argument_errors(tmp_path, capsys):
     four = sum((["--depth", f"{i}.png", "--camera", f"{i}.json"] for i in range(4)), [])
     assert main(["plan-files", *four]) == 2
     assert "at most three views" in capsys.readouterr().err
+
+
+def test_publish_sends_the_file_view_over_zenoh(tmp_path, capsys):
+    import socket
+    import time
+
+    import zenoh
+
+    from client import keys, zenoh_config
+    from client.protocol import ViewMsg, decode
+    from graspsearch.rangeview import RangeView
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    depth = np.full((48, 64), 0.8, np.float32)
+    depth[:4] = 0.0
+    pose = np.eye(4)
+    pose[:3, 3] = [0.1, -0.2, 0.9]
+    view = RangeView.create(depth, 60.0, 60.0, 31.5, 23.5, pose, "left", seq=3)
+    d, c = io.write_view(view, tmp_path / "d.png", tmp_path / "c.json")
+    got = []
+    with zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"])) as session:
+        key = keys.view_key(keys.DEFAULT_PREFIX, "bench", "right")
+        sub = session.declare_subscriber(key, lambda smp: got.append(smp.payload.to_bytes()))
+        argv = ["publish", "--scene", "bench", "--depth", str(d), "--camera", str(c), "--sensor", "right"]
+        assert main([*argv, "--connect", f"tcp/127.0.0.1:{port}", "--wait", "0"]) == 0
+        deadline = time.monotonic() + 5.0
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sub.undeclare()
+    assert "published" in capsys.readouterr().out
+    assert len(got) == 1
+    msg = decode(got[0], expect=ViewMsg)
+    assert msg.sensor_id == "right" and msg.seq == 3
+    np.testing.assert_array_equal(msg.depth, view.depth)
+    np.testing.assert_array_equal(msg.world_M_sensor, pose)
+    # a bad camera file is refused before anything is sent
+    (tmp_path / "bad.json").write_text("{}")
+    bad = ["publish", "--scene", "bench", "--depth", str(d), "--camera", str(tmp_path / "bad.json")]
+    assert main(bad) == 2
+    assert "missing keys" in capsys.readouterr().err

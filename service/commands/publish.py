@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -19,6 +20,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seq", type=int, default=None, help="sequence number (default: the camera file's)")
     parser.add_argument("--connect", default=None, metavar="ENDPOINT", help="zenoh endpoint (tcp/HOST:PORT)")
     parser.add_argument("--prefix", default=None, help="key prefix of the robot cell (default: the client's)")
+    parser.add_argument("--wait", type=float, default=0.3, help="seconds to wait for a refusal (default 0.3)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,15 +33,25 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         from client import ViewPublisher
-    except ImportError:
-        print("graspsearch publish: the client library has no ViewPublisher yet", file=sys.stderr)
+        from client.errors import GraspSearchError
+    except ImportError as e:
+        print(f"graspsearch publish: the client library is not available ({e})", file=sys.stderr)
         return 2
     kw = {k: v for k, v in (("connect", args.connect), ("prefix", args.prefix)) if v is not None}
     try:
         with ViewPublisher(args.scene, **kw) as pub:
-            pub.publish(view)
-    except (ValueError, OSError, RuntimeError) as e:
+            seq = pub.publish(view)
+            # a service that refuses the view publishes why; give it a moment to say so
+            deadline = time.monotonic() + max(args.wait, 0.0)
+            while not pub.errors and time.monotonic() < deadline:
+                time.sleep(0.02)
+            refusals = list(pub.errors)
+    except (GraspSearchError, ValueError, OSError, RuntimeError) as e:
         print(f"graspsearch publish: {e}", file=sys.stderr)
         return 2
-    print(f"published {args.depth} as scene {args.scene!r}, sensor {view.sensor_id!r}, seq {view.seq}")
+    for err in refusals:
+        print(f"graspsearch publish: refused by the service: {err.code}: {err.message}", file=sys.stderr)
+    if refusals:
+        return 1
+    print(f"published {args.depth} as scene {args.scene!r}, sensor {view.sensor_id!r}, seq {seq}")
     return 0
