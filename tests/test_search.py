@@ -1,0 +1,186 @@
+"""The tabu search: reaches q_min on every object, near the global maximum, reproducibly; its rules."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scipy.sparse.csgraph as csgraph
+from hypothesis import given
+from hypothesis import strategies as st
+
+from graspsearch.features import QualityParams, quality
+from graspsearch.objects import TEST_OBJECTS, box, cylinder
+from graspsearch.search import (
+    TabuParams,
+    Verdict,
+    axis_bin,
+    exhaustive_search,
+    initial_state,
+    jump_points,
+    tabu_search,
+)
+
+MESHES = {name: f() for name, f in TEST_OBJECTS.items()}
+Q_MAX = {name: exhaustive_search(m)[0] for name, m in MESHES.items()}
+RANDOM = TabuParams(init="random")
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+def test_twenty_random_starts_reach_q_min_near_the_global_maximum(name):
+    mesh = MESHES[name]
+    rng = np.random.default_rng(20)
+    for _ in range(20):
+        res = tabu_search(mesh, params=RANDOM, rng=rng)
+        assert res.status == "ok" and len(res.accepted) == 1
+        g = res.accepted[0]
+        assert g.q >= 0.95
+        assert g.q >= Q_MAX[name] - 0.005
+        # the reported q is the quality of the reported pair, and the pair fits the gripper
+        assert quality(mesh, [g.i], [g.j])[0] == pytest.approx(g.q, rel=1e-12)
+        assert np.linalg.norm(mesh.vertices[g.i] - mesh.vertices[g.j]) <= 0.08
+        assert res.q_best == g.q and res.stats.n_optima >= 1
+
+
+def test_cog_start_is_the_adjacent_pair_closest_to_the_cog_and_is_fast_on_the_aso():
+    mesh = MESHES["aso"]
+    a, b = initial_state(mesh, "cog")
+    d = np.linalg.norm(mesh.vertices - mesh.cog, axis=1)
+    assert a == int(np.argmin(d)) and b in mesh.neighbours(a)
+    assert d[b] == d[mesh.neighbours(a)].min()
+    res = tabu_search(mesh)
+    assert res.states[0].tolist() == [a, b]
+    assert res.status == "ok" and res.n_iter <= 44
+
+
+def test_same_seed_same_search_and_statistics_are_consistent():
+    mesh = MESHES["aso"]
+    r1 = tabu_search(mesh, params=RANDOM, rng=np.random.default_rng(7))
+    r2 = tabu_search(mesh, params=RANDOM, rng=np.random.default_rng(7))
+    assert np.array_equal(r1.states, r2.states) and np.array_equal(r1.q, r2.q)
+    assert r1.accepted == r2.accepted
+    n = mesh.n_vertices
+    s = r1.stats
+    assert len(r1.states) == s.n_iter + 1 == len(r1.trajectory)
+    assert 0 <= s.n_down <= s.n_iter
+    assert s.n_down == int(np.sum(np.diff(r1.q) < 0))
+    assert s.pairs_fraction == pytest.approx(s.n_pairs / (n * (n - 1) / 2))
+    jp = jump_points(mesh)
+    biggest = np.diff(jp.nb_indptr).max() ** 2
+    assert s.n_iter < s.n_pairs <= s.n_iter * biggest + 1
+    # every move goes to a state of the neighbourhood N(p1) x N(p2) of the previous one
+    for (a, b), (c, d) in zip(r1.states[:-1], r1.states[1:], strict=True):
+        na = jp.nb_indices[jp.nb_indptr[a] : jp.nb_indptr[a + 1]]
+        nb = jp.nb_indices[jp.nb_indptr[b] : jp.nb_indptr[b + 1]]
+        assert c in na and d in nb
+    # q of the trajectory is q of its states
+    assert np.allclose(quality(mesh, r1.states[:, 0], r1.states[:, 1]), r1.q, rtol=1e-12)
+
+
+def test_a_mesh_without_a_valid_pair_is_not_graspable_with_a_reason():
+    huge = box(size=(0.2, 0.2, 0.2))  # every opposite pair is wider than the 8 cm opening
+    res = tabu_search(huge, params=TabuParams(max_iter=300))
+    assert res.status == "not_graspable" and res.accepted == ()
+    assert res.n_iter == 300 and res.q_best == 0.0
+    assert res.rejected["below_q_min"] >= 1 and res.rejected["below_q_min"] == res.stats.n_optima
+    assert "q_min=0.95" in res.reason and "300 iterations" in res.reason
+    assert f"{res.rejected['below_q_min']} below q min" in res.reason
+
+
+def test_refused_optima_are_tabu_counted_by_reason_and_detail_is_kept():
+    mesh = MESHES["box"]
+    calls = []
+
+    def check(m, i, j):
+        calls.append((i, j))
+        if len(calls) <= 2:
+            return Verdict(False, "collision", {"n": len(calls)})
+        return Verdict(True, detail={"pose": "here", "pair": (i, j)})
+
+    res = tabu_search(mesh, check=check)
+    assert res.status == "ok" and len(calls) == 3
+    assert res.rejected["collision"] == 2 and res.rejected["unreachable"] == 0
+    assert sum(res.rejected.values()) == res.stats.n_optima - 1
+    assert len({frozenset(c) for c in calls}) == 3  # a refused optimum is never offered again
+    g = res.accepted[0]
+    assert (g.i, g.j) == calls[-1] and g.detail == {"pose": "here", "pair": calls[-1]}
+
+
+def test_a_check_refusing_everything_ends_not_graspable_with_its_reasons():
+    never = lambda m, i, j: Verdict(False, "unreachable")  # noqa: E731
+    res = tabu_search(MESHES["cylinder"], params=TabuParams(max_iter=200), check=never)
+    assert res.status == "not_graspable"
+    assert res.rejected["unreachable"] >= 1 and "unreachable" in res.reason
+
+
+def test_a_check_with_an_unknown_reason_is_refused():
+    with pytest.raises(ValueError, match="reason"):
+        tabu_search(MESHES["box"], check=lambda m, i, j: Verdict(False, "because"))
+
+
+def test_k_grasps_are_distinct_and_ranked():
+    mesh = MESHES["box"]
+    params = TabuParams(k=3)
+    res = tabu_search(mesh, params=params)
+    assert res.status == "ok" and len(res.accepted) == 3
+    qs = [g.q for g in res.accepted]
+    assert qs == sorted(qs, reverse=True) and min(qs) >= 0.95
+    v = mesh.vertices
+    for x in range(3):
+        for y in range(x + 1, 3):
+            a, b = res.accepted[x], res.accepted[y]
+            same = min(
+                max(np.linalg.norm(v[a.i] - v[b.i]), np.linalg.norm(v[a.j] - v[b.j])),
+                max(np.linalg.norm(v[a.i] - v[b.j]), np.linalg.norm(v[a.j] - v[b.i])),
+            )
+            assert same >= params.distinct
+
+
+def test_jump_points_cover_every_vertex_within_three_edges():
+    mesh = MESHES["cylinder"]
+    jp = jump_points(mesh)
+    hops = csgraph.shortest_path(mesh.adjacency().astype(float), unweighted=True)
+    for v in range(mesh.n_vertices):
+        mine = jp.indices[jp.indptr[v] : jp.indptr[v + 1]]
+        assert len(mine) >= 4 and jp.is_jump[mine].all() and v not in mine
+        assert hops[v, mine].max() <= 3
+        # the neighbourhood is v, its 1-ring and its jump points
+        nb = jp.nb_indices[jp.nb_indptr[v] : jp.nb_indptr[v + 1]]
+        assert set(nb.tolist()) == {v, *mesh.neighbours(v).tolist(), *mine.tolist()}
+    assert jump_points(mesh) is jp  # cached
+    assert 0.1 < jp.is_jump.mean() < 0.5  # a resampling, not every vertex
+
+
+@given(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1), st.integers(1, 6))
+def test_axis_bins_fold_opposite_directions(x, y, z, bins):
+    assert axis_bin(x, y, z, bins) == axis_bin(-x, -y, -z, bins)
+    assert 0 <= axis_bin(x, y, z, bins) <= 3 * bins * bins
+
+
+def test_axis_bins_separate_the_coordinate_axes():
+    keys = {axis_bin(*e, 3) for e in np.eye(3)}
+    assert len(keys) == 3 and axis_bin(0.0, 0.0, 0.0, 3) == 27
+
+
+def test_exhaustive_search_is_the_maximum_over_all_pairs_whatever_the_chunk():
+    mesh = cylinder(scale=0.5)
+    i, j = np.triu_indices(mesh.n_vertices, 1)
+    q = quality(mesh, i, j)
+    k = int(np.argmax(q))
+    for chunk in (1, 5000, 1 << 22):
+        assert exhaustive_search(mesh, QualityParams(), chunk=chunk) == (q[k], i[k], j[k])
+
+
+def test_invalid_search_inputs_raise_value_errors_naming_the_field():
+    mesh = MESHES["box"]
+    with pytest.raises(ValueError, match="init"):
+        tabu_search(mesh, init=(3, 3))
+    with pytest.raises(ValueError, match="init"):
+        tabu_search(mesh, init=(0, mesh.n_vertices))
+    with pytest.raises(ValueError, match="rng"):
+        tabu_search(mesh, params=RANDOM)
+    with pytest.raises(ValueError, match="jump"):
+        tabu_search(mesh, jump=jump_points(MESHES["cylinder"]))
+    bad = (("q_min", 1.5), ("t", -1), ("l", 0), ("k", 0), ("init", "middle"), ("r_state", -0.1))
+    for field, value in bad:
+        with pytest.raises(ValueError, match=field):
+            replace(TabuParams(), **{field: value})
