@@ -381,14 +381,14 @@ def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
     return out_v, f
 
 
-def simplify_clustered(mesh: Mesh, cell: float) -> Mesh:
+def simplify_clustered(mesh: Mesh, cell: float, *, cog: np.ndarray | None = None) -> Mesh:
     """A coarser :class:`Mesh` by vertex clustering on a grid of ``cell`` metres.
 
     Each occupied cell becomes one vertex at the mean of its vertices, with the normalised mean of their
     outward normals (so dense, noisy range data gives smoother normals); duplicate faces, faces collapsed
     to an edge and faces wound against their corners' normals are dropped, as are vertices left without a
-    face or whose normals cancel. The base plane and the centre of gravity are kept. Contacts found on it
-    are cell means, not data points.
+    face or whose normals cancel. The base plane and the centre of gravity (unless ``cog`` is given) are
+    kept. Contacts found on it are cell means, not data points.
 
     Raises ``ValueError`` (from :meth:`Mesh.from_arrays`) when nothing is left.
     """
@@ -409,4 +409,5 @@ def simplify_clustered(mesh: Mesh, cell: float) -> Mesh:
     used = np.zeros(len(v), dtype=bool)
     used[f.ravel()] = True
     remap = np.cumsum(used) - 1
-    return Mesh.from_arrays(v[used], remap[f], nrm[used], base_z=mesh.base_z, cog=mesh.cog)
+    c = mesh.cog if cog is None else cog
+    return Mesh.from_arrays(v[used], remap[f], nrm[used], base_z=mesh.base_z, cog=c)

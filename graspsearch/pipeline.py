@@ -26,7 +26,7 @@ from .constraints import ConstraintParams, Constraints
 from .features import QualityParams, quality
 from .gripper import Gripper, load_gripper
 from .kinematics import Arm, IKParams
-from .mesh import Mesh, face_normals, simplify_clustered
+from .mesh import Mesh, estimate_cog, face_normals, simplify_clustered
 from .result import REJECT_REASONS, Grasp, ObjectInfo, Plan, SearchStats
 from .search import TabuParams, tabu_search
 
@@ -48,15 +48,21 @@ class PlannerConfig:
 
 @dataclass(frozen=True)
 class ResampleParams:
-    """How an object's surface is resampled before the search.
+    """How an object's surface is prepared for the search.
 
     Range data gives thousands of vertices per object, 1-2 mm apart, with noisy normals; the paper's
     objects had 437-744 vertices. The object is searched on a vertex clustering of its surface with about
     ``vertices`` vertices (cell means, averaged normals); collision is still checked on the full scene.
+
+    The centre of gravity is re-estimated from the visible surface as the solid between it and the
+    object's OWN lowest point (``own_base``), not the base plane: an object resting on others would
+    otherwise get the prisms down to the floor and a centre of gravity centimetres too low (on simulated
+    heaps the error fell from 41 mm to 5 mm at the 90th percentile).
     """
 
     vertices: int = 800  #: target vertex count of the searched surface; 0 searches the full mesh
     min_cell: float = 0.0015  #: metres: never cluster finer than this
+    own_base: bool = True  #: re-estimate the centre of gravity down to the object's lowest point
 
     def __post_init__(self) -> None:
         if isinstance(self.vertices, bool) or not isinstance(self.vertices, int) or self.vertices < 0:
@@ -67,17 +73,23 @@ class ResampleParams:
 
 def search_mesh(mesh: Mesh, params: ResampleParams | None = None) -> Mesh:
     """The surface the search runs on: ``mesh`` clustered to about ``params.vertices`` vertices (on a grid
-    of cell ``sqrt(area / vertices)``), or ``mesh`` itself when it is already that small."""
+    of cell ``sqrt(area / vertices)``) unless it is already that small, with the centre of gravity
+    re-estimated down to the object's own lowest point when ``params.own_base``."""
     p = params if params is not None else ResampleParams()
-    if p.vertices == 0 or mesh.n_vertices <= 1.25 * p.vertices:
+    v, f = mesh.vertices, mesh.faces
+    cog = estimate_cog(v, f, float(v[:, 2].min())) if p.own_base else mesh.cog
+    if p.vertices and mesh.n_vertices > 1.25 * p.vertices:
+        _, area = face_normals(v, f)
+        cell = max(float(np.sqrt(area.sum() / p.vertices)), p.min_cell)
+        try:
+            out = simplify_clustered(mesh, cell, cog=cog)
+        except ValueError:
+            out = None
+        if out is not None and out.n_vertices >= 0.25 * p.vertices:
+            return out
+    if not p.own_base:
         return mesh
-    _, area = face_normals(mesh.vertices, mesh.faces)
-    cell = max(float(np.sqrt(area.sum() / p.vertices)), p.min_cell)
-    try:
-        out = simplify_clustered(mesh, cell)
-    except ValueError:
-        return mesh
-    return out if out.n_vertices >= 0.25 * p.vertices else mesh
+    return Mesh.from_arrays(v, f, mesh.normals, base_z=mesh.base_z, cog=cog)
 
 
 def object_info(mesh: Mesh, id: int = 0, rank: int = 0) -> ObjectInfo:

@@ -129,3 +129,49 @@ def test_bad_configuration_errors():
         Planner(gripper="/nonexistent/gripper.json")
     with pytest.raises(ValueError, match="k must be"):
         Planner(arm=None).plan_mesh(objects.box(), k=0)
+
+
+@pytest.fixture(scope="module")
+def heap_and_views():
+    from graspsearch.heap import make_heap
+    from graspsearch.sensors import simulate_views
+
+    rng = np.random.default_rng(7)
+    heap = make_heap(4, rng)
+    return heap, [v for v, _ in simulate_views(heap, rng)]
+
+
+def test_pipeline_on_a_fixed_heap_passes_the_independent_check(heap_and_views):
+    from dataclasses import replace
+
+    from graspsearch.bench.grasps import independent_collision_free
+    from graspsearch.search import TabuParams
+
+    heap, views = heap_and_views
+    planner = Planner(tabu=replace(TabuParams(), q_min=0.5))
+    plan = planner.plan(views, k=2, rng=np.random.default_rng(0))
+    assert plan.status == "ok", plan.reason
+    assert set(plan.timings_ms) == {"triangulate", "merge", "segment", "search", "constraints", "total"}
+    assert plan.timings_ms["total"] >= plan.timings_ms["search"] + plan.timings_ms["segment"]
+    assert plan.target == plan.objects[0].id
+    for g in plan.grasps:
+        assert g.object_id == plan.target and g.quality >= 0.5
+        assert independent_collision_free(heap, planner.gripper, g)
+        assert np.linalg.norm(planner.arm.fk(g.joints)[:3, 3] - g.pose[:3, 3]) < 1e-4
+        # the contacts lie on the ground-truth surface of one object (within the reconstruction error)
+        d = [np.abs(trimesh.proximity.signed_distance(o.mesh, g.contacts)).max() for o in heap.objects]
+        assert min(d) < 0.004
+
+
+def test_target_by_rank_and_by_point(heap_and_views):
+    _, views = heap_and_views
+    planner = Planner(arm=None)
+    first = planner.plan(views, k=1, target=1)
+    assert first.target == first.objects[1].id
+    c = first.objects[2].centroid
+    by_point = planner.plan(views, k=1, target=c)
+    assert by_point.target == first.objects[2].id
+    with pytest.raises(ValueError, match="target rank"):
+        planner.plan(views, target=len(first.objects))
+    with pytest.raises(ValueError, match="target must be"):
+        planner.plan(views, target=(np.nan, 0, 0))

@@ -13,20 +13,27 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the heaps (default 0)")
     parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
     parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
+    parser.add_argument("--q-min", type=float, default=None, help="accept optima from this q (default 0.95)")
 
 
 def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from dataclasses import replace
+
     from tqdm import tqdm
 
     from graspsearch.bench.grasps import KEYS
     from graspsearch.bench.grasps import run as bench
+    from graspsearch.pipeline import Planner
+    from graspsearch.search import TabuParams
 
     if args.heaps < 1 or not 1 <= args.min_objects <= args.max_objects:
         print("graspsearch bench grasps: need --heaps >= 1 and 1 <= --min-objects <= --max-objects")
         return 2
+    tabu = TabuParams() if args.q_min is None else replace(TabuParams(), q_min=args.q_min)
     res = bench(
         args.heaps,
+        planner=Planner(tabu=tabu),
         seed=args.seed,
         n_min=args.min_objects,
         n_max=args.max_objects,
