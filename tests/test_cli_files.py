@@ -9,6 +9,7 @@ import pytest
 import trimesh
 
 from graspsearch import io
+from graspsearch.result import REJECT_REASONS
 from service.cli import main
 from service.planfile import load_plan
 
@@ -140,3 +141,16 @@ def test_publish_sends_the_file_view_over_zenoh(tmp_path, capsys):
     bad = ["publish", "--scene", "bench", "--depth", str(d), "--camera", str(tmp_path / "bad.json")]
     assert main(bad) == 2
     assert "missing keys" in capsys.readouterr().err
+
+
+def test_grasp_with_a_small_gripper_says_why_not(box_file, tmp_path, capsys):
+    (tmp_path / "g.json").write_text(json.dumps({"max_opening": 0.045}))  # 35 mm of contacts: box is 50+
+    code = main(["grasp", str(box_file), "--json", "--gripper", str(tmp_path / "g.json"), "--no-arm"])
+    d = json.loads(capsys.readouterr().out)
+    assert code == 1 and d["status"] == "not_graspable" and d["grasps"] == []
+    assert d["reason"] and set(d["rejected"]) == set(REJECT_REASONS)
+    assert main(["grasp", str(box_file), "--gripper", str(tmp_path / "g.json"), "--no-arm"]) == 1
+    assert "not graspable:" in capsys.readouterr().out
+    (tmp_path / "bad.json").write_text(json.dumps({"fingers": 3}))
+    assert main(["grasp", str(box_file), "--gripper", str(tmp_path / "bad.json")]) == 2
+    assert "unknown gripper field" in capsys.readouterr().err
