@@ -1,0 +1,145 @@
+"""Segmentation: separated boxes, touching heaps against ground truth, support order, object meshes."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspsearch.bench.scene import segmentation_scores, truth_labels, workspace
+from graspsearch.heap import Heap, HeapObject, make_heap
+from graspsearch.merge import MergeParams
+from graspsearch.segment import SegmentParams, fit_base_plane, scene_objects, segment
+from graspsearch.sensors import simulate_views
+
+
+def _box(ext, centre, i):
+    b = trimesh.creation.box(extents=ext)
+    b.apply_translation(centre)
+    return HeapObject(id=i, mesh=b, kind="box")
+
+
+def _run(heap, rng, **kw):
+    rendered = simulate_views(heap, rng)
+    seg, merged = scene_objects(
+        [v for v, _ in rendered], merge_params=MergeParams(workspace=workspace(heap, 0.2)), **kw
+    )
+    return seg, merged, truth_labels(merged, [lab for _, lab in rendered])
+
+
+@pytest.fixture(scope="module")
+def two_boxes():
+    heap = Heap(
+        objects=(
+            _box((0.05, 0.04, 0.05), (-0.05, 0.0, 0.025), 1),
+            _box((0.04, 0.06, 0.03), (0.06, 0.02, 0.015), 2),
+        )
+    )
+    return heap, *_run(heap, np.random.default_rng(1))
+
+
+@pytest.fixture(scope="module")
+def stacked():
+    """A small box resting on a large one, and a cylinder standing beside them."""
+    cyl = trimesh.creation.cylinder(radius=0.02, height=0.05, sections=40)
+    cyl.apply_translation((0.0, 0.09, 0.025))
+    heap = Heap(
+        objects=(
+            _box((0.08, 0.07, 0.03), (0.0, 0.0, 0.015), 1),
+            _box((0.04, 0.04, 0.03), (0.005, -0.005, 0.0451), 2),
+            HeapObject(id=3, mesh=cyl, kind="cylinder"),
+        )
+    )
+    return heap, *_run(heap, np.random.default_rng(2))
+
+
+@pytest.mark.parametrize("known_base", [True, False])
+def test_two_separated_boxes_give_two_pure_objects(two_boxes, known_base):
+    heap, seg0, merged, truth = two_boxes
+    seg = segment(merged.mesh, base_z=0.0) if known_base else seg0
+    assert len(seg.objects) == 2
+    for o in seg.objects:
+        t = truth[o.vertex_ids]
+        assert len(set(t.tolist())) == 1 and t[0] in (1, 2)  # purity 1
+    assert {int(truth[o.vertex_ids][0]) for o in seg.objects} == {1, 2}
+    sc = segmentation_scores(seg.labels, truth)
+    assert sc["purity"] == 1.0 and sc["coverage"] > 0.95 and sc["phantoms"] == 0
+    assert abs(seg.base_z) < 1e-3 and seg.base_plane[2] > 0.9999
+    # the base plane's vertices are labelled 0: base-plane points, and the objects' lowest rims
+    base = seg.labels == 0
+    assert base.sum() > 1000 and (truth[base] == 0).mean() > 0.99
+    assert (merged.mesh.vertices[base & (truth != 0), 2] < 0.003).all()
+
+
+@pytest.mark.parametrize("seed", [3, 8])
+def test_touching_heap_meets_purity_and_coverage_bounds(seed):
+    rng = np.random.default_rng(seed)
+    heap = make_heap(6, rng)
+    seg, _, truth = _run(heap, rng)
+    sc = segmentation_scores(seg.labels, truth)
+    assert sc["purity"] >= 0.9 and sc["coverage"] >= 0.8 and sc["phantoms"] <= 1, sc
+    assert sc["n_visible"] >= 5
+
+
+def test_the_object_on_top_is_picked_first(stacked):
+    heap, seg, merged, truth = stacked
+    assert len(seg.objects) == 3
+    major = {o.id: int(np.bincount(np.maximum(truth[o.vertex_ids], 0)).argmax()) for o in seg.objects}
+    top, lower, cyl = (next(o for o in seg.objects if major[o.id] == k) for k in (2, 1, 3))
+    assert seg.objects[0] is top and top.info.rank == 0
+    assert top.info.supported_by == (lower.id,) and lower.info.supports == (top.id,)
+    assert cyl.info.supports == () and cyl.info.supported_by == ()
+    # free objects come first, highest first; the supporting box comes last
+    assert seg.objects[-1] is lower and [o.info.rank for o in seg.objects] == [0, 1, 2]
+
+
+def test_object_meshes_are_scene_submeshes_with_cog_and_base(stacked):
+    heap, seg, merged, truth = stacked
+    scene = seg.scene
+    assert scene is merged.mesh
+    for o in seg.objects:
+        m = o.mesh
+        assert np.array_equal(m.vertices, scene.vertices[o.vertex_ids])
+        assert np.allclose(m.normals, scene.normals[o.vertex_ids], atol=1e-12)
+        assert (seg.labels[o.vertex_ids] == o.id).all()
+        assert m.base_z == pytest.approx(seg.base_z)
+        lo, hi = m.vertices.min(axis=0), m.vertices.max(axis=0)
+        assert (m.cog[:2] >= lo[:2]).all() and (m.cog[:2] <= hi[:2]).all()
+        assert seg.base_z < m.cog[2] < hi[2]
+        assert o.info.n_vertices == m.n_vertices and o.info.top_z == pytest.approx(hi[2])
+        assert len(m.adj_indices) > 0 and m.faces.max() < m.n_vertices
+    # labels: every id in use is an object, the rest is base (0) or unassigned (-1)
+    ids = {o.id for o in seg.objects}
+    assert set(np.unique(seg.labels).tolist()) <= ids | {0, -1}
+    assert seg.by_id(seg.objects[1].id) is seg.objects[1]
+    assert set(seg.timings_ms) >= {"triangulate", "merge", "segment", "total"}
+
+
+def test_ransac_base_plane_is_seeded_and_recovers_a_tilted_plane():
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-0.2, 0.2, (20000, 2))
+    n = np.array([0.05, -0.03, 1.0])
+    n /= np.linalg.norm(n)
+    z = -(n[0] * xy[:, 0] + n[1] * xy[:, 1]) / n[2] + 0.01 + rng.normal(0, 0.0005, len(xy))
+    pts = np.column_stack([xy, z])
+    clutter = rng.uniform([-0.1, -0.1, 0.02], [0.1, 0.1, 0.1], (8000, 3))
+    v = np.vstack([pts, clutter])
+    nrm = np.tile(n, (len(v), 1))
+    a = fit_base_plane(v, nrm)
+    b = fit_base_plane(v, nrm)
+    assert np.array_equal(a, b)
+    assert np.degrees(np.arccos(min(1.0, a[:3] @ n))) < 0.2
+    assert abs(a[3] + 0.01 * n[2]) < 5e-4
+
+
+def test_bad_input_raises():
+    with pytest.raises(ValueError, match="Mesh"):
+        segment(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="angle_deg"):
+        SegmentParams(angle_deg=0)
+    with pytest.raises(ValueError, match="base_z"):
+        segment(make_mesh(), base_z=float("nan"))
+
+
+def make_mesh():
+    from graspsearch.mesh import Mesh
+
+    return Mesh.from_trimesh(trimesh.creation.box(extents=(0.05, 0.05, 0.05)))
