@@ -205,3 +205,67 @@ def test_record_view_names_files_by_sensor_and_seq(tmp_path):
     d, c = io.record_view(view, tmp_path / "rec")
     assert d.name == "left_000007.png" and c.name == "left_000007.json"
     assert io.read_view(d, c).seq == 7
+
+
+def _saved_plan():
+    from graspsearch.gripper import Gripper
+    from graspsearch.planio import SavedPlan
+    from graspsearch.result import Grasp, ObjectInfo, Plan, SearchStats
+
+    rng = np.random.default_rng(4)
+    g = Grasp(
+        object_id=2,
+        vertices=np.array([3, 9]),
+        contacts=rng.normal(size=(2, 3)),
+        normals=rng.normal(size=(2, 3)),
+        quality=0.97,
+        features={"opposite": 0.99, "height": 0.98},
+        primary={"opposite": 0.01, "height": 0.2},
+        pose=_pose(rng),
+        pregrasp=_pose(rng),
+        width=0.051,
+        joints=rng.normal(size=6),
+    )
+    o = ObjectInfo(2, 0, 120, np.zeros(3), np.ones(3), -np.ones(3), np.ones(3), 0.1, supported_by=(1,))
+    plan = Plan("ok", (g,), (o,), 2, {"collision": 3}, "", SearchStats(n_iter=40, ms=2.5), {"total": 9.0})
+    v = rng.normal(size=(50, 3))
+    faces, labels = rng.integers(0, 50, (80, 3)), rng.integers(-1, 4, 50)
+    return SavedPlan(plan, v, faces, labels, Gripper(), {"units": "mm"})
+
+
+@pytest.mark.parametrize("suffix", [".json", ".msgpack"])
+def test_saved_plan_round_trip(tmp_path, suffix):
+    from service.planfile import load_plan, save_plan
+
+    s = _saved_plan()
+    back = load_plan(save_plan(tmp_path / f"p{suffix}", s))
+    g0, g1 = s.plan.grasps[0], back.plan.grasps[0]
+    for name in ("vertices", "contacts", "normals", "pose", "pregrasp", "joints", "pregrasp_joints"):
+        np.testing.assert_array_equal(getattr(g0, name), getattr(g1, name))
+    assert (g1.quality, g1.width, g1.features, g1.primary, g1.object_id) == (
+        g0.quality, g0.width, g0.features, g0.primary, g0.object_id)  # fmt: skip
+    assert back.plan.objects[0].supported_by == (1,) and back.plan.search.n_iter == 40
+    assert back.plan.rejected == {"collision": 3} and back.plan.target == 2
+    np.testing.assert_array_equal(back.vertices, s.vertices)
+    np.testing.assert_array_equal(back.faces, s.faces)
+    np.testing.assert_array_equal(back.labels, s.labels)
+    assert back.gripper == s.gripper and back.meta == {"units": "mm"}
+
+
+def test_saved_plan_errors_name_the_field(tmp_path):
+    from graspsearch import planio
+
+    d = planio.to_jsonable(planio.saved_to_dict(_saved_plan()))
+    for change, what in (
+        (lambda x: x.update(version=2), "version 2 is newer"),
+        (lambda x: x.update(format="other"), "not a saved plan"),
+        (lambda x: x["plan"]["grasps"][0].update(pose=[[1, 0], [0, 1]]), r"grasps\[0\]\.pose must have"),
+        (lambda x: x["plan"]["grasps"][0].pop("quality"), r"grasps\[0\]: missing key quality"),
+        (lambda x: x["scene"].update(faces=[[0, 1, 99]]), "faces index vertices out of range"),
+        (lambda x: x["plan"].update(status="maybe"), "status must be"),
+    ):
+        bad = json.loads(json.dumps(d))
+        change(bad)
+        (tmp_path / "p.json").write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match=what):
+            planio.read_json(tmp_path / "p.json")
