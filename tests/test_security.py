@@ -1,0 +1,235 @@
+"""The secure cell on loopback: TLS only, mutual TLS with per-role certificates, and the router's ACL.
+
+A router runs from ``deploy/zenoh/router-secure.json5`` in a child process (``graspsearch router``); the
+roles are client sessions opened from their ``deploy/zenoh/*-secure.json5`` files. Only the endpoints
+(127.0.0.1 and a free port) and the certificate paths (a temporary directory filled by
+``deploy/make-dev-certs``) are overridden; the TLS settings and the ACL are the shipped ones.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from client import keys
+from service.commands import router
+
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+PREFIX = keys.DEFAULT_PREFIX
+INSTANCE = "inst-1"
+SCENE = "heap-1"
+WAIT_S = 1.0  # how long to wait for a message that must NOT arrive (loopback delivers in < 10 ms)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def make_certs(directory: Path) -> Path:
+    subprocess.run([str(DEPLOY / "make-dev-certs"), str(directory), "--test-extras"], check=True,
+                   capture_output=True, timeout=60)
+    return directory
+
+
+def secure_router_argv(certs: Path, port: int) -> list[str]:
+    """``graspsearch router`` arguments: the shipped secure config, on 127.0.0.1:port, with ``certs``."""
+    return [
+        "--config", str(DEPLOY / "zenoh" / "router-secure.json5"),
+        "--cfg", f"listen/endpoints:{json.dumps([f'tls/127.0.0.1:{port}'])}",
+        "--cfg", f"transport/link/tls/root_ca_certificate:{json.dumps(str(certs / 'ca.crt'))}",
+        "--cfg", f"transport/link/tls/listen_certificate:{json.dumps(str(certs / 'router.crt'))}",
+        "--cfg", f"transport/link/tls/listen_private_key:{json.dumps(str(certs / 'router.key'))}",
+    ]
+
+
+def role_config(role: str, port: int, certs: Path, *, cert: str | None = None, ca: str = "ca",
+                secure: bool = True, endpoint: str | None = None) -> zenoh.Config:
+    """The shipped config of ``role`` pointed at 127.0.0.1:port, presenting certificate ``cert``."""
+    name = f"{role}-secure.json5" if secure else f"{role}.json5"
+    config = zenoh.Config.from_file(str(DEPLOY / "zenoh" / name))
+    proto = "tls" if secure else "tcp"
+    config.insert_json5("connect/endpoints", json.dumps([endpoint or f"{proto}/127.0.0.1:{port}"]))
+    if secure:
+        config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(certs / f"{ca}.crt")))
+        cert = cert or role
+        config.insert_json5("transport/link/tls/connect_certificate", json.dumps(str(certs / f"{cert}.crt")))
+        config.insert_json5("transport/link/tls/connect_private_key", json.dumps(str(certs / f"{cert}.key")))
+    return config
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    """``(port, certs)`` of a secure router running for the whole module."""
+    certs = make_certs(tmp_path_factory.mktemp("certs"))
+    port = free_port()
+    proc, endpoints = router.spawn(secure_router_argv(certs, port))
+    assert endpoints == [f"tls/127.0.0.1:{port}"]
+    yield port, certs
+    proc.terminate()
+    assert proc.wait(timeout=10) == 0
+
+
+@pytest.fixture
+def open_role(cell):
+    """``open_role(role, cert=None)`` opens a client session; all are closed after the test."""
+    port, certs = cell
+    sessions = []
+
+    def open_(role: str, cert: str | None = None) -> zenoh.Session:
+        session = zenoh.open(role_config(role, port, certs, cert=cert))
+        sessions.append(session)
+        return session
+
+    yield open_
+    for s in sessions:
+        s.close()
+
+
+class Instance:
+    """A genuine service instance: views received, queries counted, liveliness token held."""
+
+    def __init__(self, session: zenoh.Session, name: str = INSTANCE, answer: bytes = b"plan") -> None:
+        self.views: list[tuple[str, bytes]] = []
+        self.queries: list[str] = []
+        self.got_view = threading.Event()
+        self.session = session
+        self.sub = session.declare_subscriber(keys.views_all(PREFIX), self._on_view)
+        self.plan = session.declare_queryable(keys.plan_all(PREFIX, name), self._answer(answer))
+        self.status = session.declare_queryable(keys.status_all(PREFIX, name), self._answer(b"status"))
+        self.token = session.liveliness().declare_token(keys.alive_key(PREFIX, name))
+
+    def _on_view(self, sample: zenoh.Sample) -> None:
+        self.views.append((str(sample.key_expr), sample.payload.to_bytes()))
+        self.got_view.set()
+
+    def _answer(self, payload: bytes):
+        def reply(query: zenoh.Query) -> None:
+            self.queries.append(str(query.key_expr))
+            with query:
+                query.reply(query.key_expr, payload)
+
+        return reply
+
+
+def get_ok(session: zenoh.Session, key: str, timeout_s: float = 2.0) -> list[bytes]:
+    """Payloads of the ok replies to a get on ``key`` (no reply at all gives [])."""
+    return [r.ok.payload.to_bytes() for r in session.get(key, timeout=timeout_s) if r.ok is not None]
+
+
+def alive(session: zenoh.Session) -> set[str]:
+    replies = session.liveliness().get(keys.alive_all(PREFIX), timeout=2.0)
+    return {str(r.ok.key_expr) for r in replies if r.ok is not None}
+
+
+def settle(predicate, timeout_s: float = 5.0) -> bool:
+    """Poll ``predicate`` every 20 ms until it holds or ``timeout_s`` passes (declarations propagate)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return predicate()
+
+
+def test_each_role_can_do_its_job(open_role):
+    inst = Instance(open_role("service"))
+    sensor, controller = open_role("sensor"), open_role("controller")
+    refusals: list[bytes] = []
+    got_refusal = threading.Event()
+
+    def on_error(sample):
+        refusals.append(sample.payload.to_bytes())
+        got_refusal.set()
+
+    errors_sub = sensor.declare_subscriber(keys.errors_all(PREFIX), on_error)
+    assert settle(lambda: alive(controller) == {keys.alive_key(PREFIX, INSTANCE)})
+    view = bytes(range(256)) * 4096  # 1 MiB, fragmented
+    sensor.put(keys.view_key(PREFIX, SCENE, "cam_a"), view, congestion_control=zenoh.CongestionControl.BLOCK)
+    assert inst.got_view.wait(5.0)
+    assert inst.views == [(keys.view_key(PREFIX, SCENE, "cam_a"), view)]
+    assert get_ok(controller, keys.plan_key(PREFIX, INSTANCE, SCENE)) == [b"plan"]
+    assert get_ok(controller, keys.status_key(PREFIX, INSTANCE, SCENE)) == [b"status"]
+    time.sleep(0.2)  # the sensor's error subscriber reaches the service's router-side view
+    inst.session.put(keys.errors_key(PREFIX, INSTANCE), b"view refused: bad shape")
+    assert got_refusal.wait(5.0)
+    assert refusals == [b"view refused: bad shape"]
+    del errors_sub
+
+
+def test_a_sensor_cannot_query_plans_or_status(open_role):
+    inst = Instance(open_role("service"))
+    sensor, controller = open_role("sensor"), open_role("controller")
+    assert settle(lambda: get_ok(controller, keys.plan_key(PREFIX, INSTANCE, SCENE), 0.5) == [b"plan"])
+    before = len(inst.queries)
+    assert get_ok(sensor, keys.plan_key(PREFIX, INSTANCE, SCENE), WAIT_S) == []
+    assert get_ok(sensor, keys.status_key(PREFIX, INSTANCE, SCENE), WAIT_S) == []
+    assert alive(sensor) == set()
+    assert len(inst.queries) == before  # the query never reached the service
+
+
+def test_only_sensors_can_publish_views(open_role):
+    inst = Instance(open_role("service"))
+    sensor = open_role("sensor")
+    others = [open_role("controller"), open_role("sensor", "intruder"), open_role("service")]
+    time.sleep(0.3)  # the service's subscriber is known to the router
+    for session in others:
+        session.put(keys.view_key(PREFIX, SCENE, "forged"), b"forged",
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+    sensor.put(keys.view_key(PREFIX, SCENE, "cam_a"), b"genuine",
+               congestion_control=zenoh.CongestionControl.BLOCK)
+    assert inst.got_view.wait(5.0)
+    time.sleep(WAIT_S)  # anything forged would have arrived by now
+    assert inst.views == [(keys.view_key(PREFIX, SCENE, "cam_a"), b"genuine")]
+
+
+@pytest.mark.parametrize("impostor", [("sensor", None), ("controller", None), ("service", "intruder")])
+def test_an_impostor_cannot_answer_plan_queries_or_pose_as_an_instance(open_role, impostor):
+    inst = Instance(open_role("service"))
+    controller = open_role("controller")
+    fake = Instance(open_role(*impostor), name="fake", answer=b"forged plan")
+    forged = Instance(open_role(*impostor), name=INSTANCE, answer=b"forged plan")  # on the genuine keys
+    assert settle(lambda: get_ok(controller, keys.plan_key(PREFIX, INSTANCE, SCENE), 0.5) == [b"plan"])
+    time.sleep(0.3)
+    assert alive(controller) == {keys.alive_key(PREFIX, INSTANCE)}
+    assert get_ok(controller, keys.plan_key(PREFIX, "fake", SCENE), WAIT_S) == []
+    assert get_ok(controller, keys.status_key(PREFIX, "fake", SCENE), WAIT_S) == []
+    for _ in range(5):
+        assert get_ok(controller, keys.plan_key(PREFIX, INSTANCE, SCENE)) == [b"plan"]
+    assert fake.queries == [] and forged.queries == []
+    assert inst.queries  # the genuine one answered
+
+
+@pytest.mark.parametrize(
+    ("case", "overrides"),
+    [
+        ("no client certificate", {"transport/link/tls/connect_certificate": "null",
+                                   "transport/link/tls/connect_private_key": "null",
+                                   "transport/link/tls/enable_mtls": "false"}),
+        ("mutual TLS not enabled on the client", {"transport/link/tls/enable_mtls": "false"}),
+        ("certificate of another CA", {"cert": "other-controller"}),
+        ("router not trusted by the client", {"ca": "other-ca"}),
+        ("plain tcp to the TLS port", {"secure": False}),
+    ],
+)
+def test_a_client_without_a_valid_certificate_cannot_connect(cell, case, overrides):
+    port, certs = cell
+    kwargs = {k: v for k, v in overrides.items() if "/" not in k}
+    config = role_config("controller", port, certs, **kwargs)
+    for key, value in overrides.items():
+        if "/" in key:
+            config.insert_json5(key, value)
+    config.insert_json5("scouting/timeout", "1000")
+    config.insert_json5("connect/timeout_ms", "1000")
+    started = time.monotonic()
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(config).close()
+    assert time.monotonic() - started < 15.0, case
