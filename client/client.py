@@ -342,61 +342,97 @@ class GraspClient:
 
 
 class ViewPublisher:
-    """Publish range views of one sensor into one scene, with congestion control BLOCK.
+    """Publish range views into one scene, with congestion control BLOCK and reliable delivery.
 
-    Refusals published by service instances on ``{prefix}/errors/*`` for this sensor are kept in
-    :attr:`errors` (the newest last, at most 100).
+    ``sensor`` fixes the sensor name; when None, each view's own ``sensor_id`` names its key.  ``connect``
+    is a shorthand for one endpoint.  Refusals published by service instances on ``{prefix}/errors/*`` for
+    this scene are kept in :attr:`errors` (the newest last, at most 100).
     """
 
     def __init__(
         self,
         scene: str,
-        sensor: str,
+        sensor: str | None = None,
         config: zenoh.Config | str | None = None,
         *,
         endpoints: Sequence[str] | None = None,
+        connect: str | None = None,
         prefix: str = keys.DEFAULT_PREFIX,
         session: zenoh.Session | None = None,
     ) -> None:
         self.prefix = keys.check_prefix(prefix)
         self.scene = keys.check_name("scene", scene)
-        self.sensor = keys.check_name("sensor", sensor)
+        self.sensor = None if sensor is None else keys.check_name("sensor", sensor)
+        if connect is not None:
+            endpoints = [*(endpoints or []), connect]
         self._own = session is None
         self.session = _open(config, endpoints) if session is None else session
-        self.key = keys.view_key(self.prefix, scene, sensor)
-        self._pub = self.session.declare_publisher(
-            self.key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
-        )
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()
         self.errors: collections.deque[ErrorReply] = collections.deque(maxlen=100)
         self._err_sub = self.session.declare_subscriber(keys.errors_all(self.prefix), self._on_error)
         self._seq = itertools.count(time.time_ns() // 1000)
+        if self.sensor is not None:
+            self._publisher(self.sensor)
+
+    def _publisher(self, sensor: str) -> zenoh.Publisher:
+        with self._lock:
+            pub = self._pubs.get(sensor)
+            if pub is None:
+                pub = self.session.declare_publisher(
+                    keys.view_key(self.prefix, self.scene, sensor),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE,
+                )
+                self._pubs[sensor] = pub
+            return pub
 
     def _on_error(self, sample: zenoh.Sample) -> None:
         try:
             err = decode(sample.payload.to_bytes(), expect=ErrorReply)
         except GraspSearchError:
             return
-        if err.scene == self.scene and err.sensor == self.sensor:
+        if err.scene == self.scene and (self.sensor is None or err.sensor == self.sensor):
             self.errors.append(err)
 
     def publish(
         self,
-        depth: np.ndarray,
-        fx: float,
-        fy: float,
-        cx: float,
-        cy: float,
-        world_M_sensor: np.ndarray,
+        depth,
+        fx: float | None = None,
+        fy: float | None = None,
+        cx: float | None = None,
+        cy: float | None = None,
+        world_M_sensor: np.ndarray | None = None,
         *,
         seq: int | None = None,
         stamp: float | None = None,
         noise: tuple[float, float] = (0.0005, 0.0012),
+        sensor: str | None = None,
     ) -> int:
-        """Publish one view: ``depth`` (H, W) float32 metres (0 = no return), pinhole intrinsics in pixels,
-        ``world_M_sensor`` (4, 4).  ``seq`` defaults to an increasing counter; returns the seq sent."""
+        """Publish one view; returns the seq sent.
+
+        Either pass a view object as ``depth`` (anything with ``depth, fx, fy, cx, cy, world_M_sensor,
+        sensor_id, seq, stamp`` and ``noise.sigma0, noise.k``, e.g. the library's range view), or the
+        fields: ``depth`` (H, W) float32 metres (0 = no return), pinhole intrinsics in pixels,
+        ``world_M_sensor`` (4, 4) float64.  ``seq`` defaults to an increasing counter.
+        """
+        if hasattr(depth, "depth") and hasattr(depth, "world_M_sensor"):
+            v = depth
+            nz = getattr(v, "noise", None)
+            noise = (float(nz.sigma0), float(nz.k)) if nz is not None else noise
+            sensor = sensor or getattr(v, "sensor_id", None)
+            seq = int(v.seq) if seq is None else seq
+            stamp = float(v.stamp) if stamp is None and getattr(v, "stamp", 0.0) else stamp
+            depth, fx, fy, cx, cy, world_M_sensor = v.depth, v.fx, v.fy, v.cx, v.cy, v.world_M_sensor
+        name = sensor or self.sensor
+        if name is None:
+            raise ValueError("sensor must be given (to the publisher, or as the view's sensor_id)")
+        keys.check_name("sensor", name)
+        if any(x is None for x in (fx, fy, cx, cy, world_M_sensor)):
+            raise ValueError("fx, fy, cx, cy and world_M_sensor are required with a bare depth image")
         s = next(self._seq) if seq is None else int(seq)
         msg = ViewMsg(
-            sensor_id=self.sensor,
+            sensor_id=name,
             depth=np.asarray(depth, dtype=np.float32),
             fx=float(fx),
             fy=float(fy),
@@ -408,15 +444,18 @@ class ViewPublisher:
             noise_sigma0=float(noise[0]),
             noise_k=float(noise[1]),
         )
-        self.publish_raw(encode(msg))
+        self.publish_raw(encode(msg), sensor=name)
         return s
 
-    def publish_raw(self, payload: bytes) -> None:
-        """Put already encoded bytes on this sensor's key (for replaying recorded messages)."""
-        self._pub.put(bytes(payload))
+    def publish_raw(self, payload: bytes, *, sensor: str | None = None) -> None:
+        """Put already encoded bytes on a sensor's key (replaying recorded messages, or testing)."""
+        name = sensor or self.sensor
+        if name is None:
+            raise ValueError("sensor must be given")
+        self._publisher(keys.check_name("sensor", name)).put(bytes(payload))
 
     def close(self) -> None:
-        for ent in (self._err_sub, self._pub):
+        for ent in (self._err_sub, *self._pubs.values()):
             try:
                 ent.undeclare()
             except zenoh.ZError:

@@ -40,7 +40,10 @@ __all__ = [
     "StatusReply",
     "ErrorReply",
     "encode",
+    "encode_body",
     "decode",
+    "error_reply",
+    "as_json",
 ]
 
 #: (major, minor) written by this module.
@@ -748,8 +751,13 @@ Message = ViewMsg | PlanRequest | PlanReply | StatusRequest | StatusReply | Erro
 
 def encode(msg: Message) -> bytes:
     """The wire bytes of a message (a msgpack map with version and type)."""
-    d = {"v": list(PROTOCOL_VERSION), "t": msg.TYPE}
-    d.update(msg.body())
+    return encode_body(msg.TYPE, msg.body())
+
+
+def encode_body(type_name: str, body: dict) -> bytes:
+    """The wire bytes of a message given as its type name and field dict (``msg.body()``)."""
+    d = {"v": list(PROTOCOL_VERSION), "t": type_name}
+    d.update(body)
     return msgpack.packb(d, use_bin_type=True)
 
 
@@ -804,3 +812,18 @@ def error_reply(err: ProtocolError | Exception, **context: str) -> ErrorReply:
     if isinstance(err, ProtocolError):
         return ErrorReply(code=err.code, message=str(err), field=err.field, **context)
     return ErrorReply(code="internal", message=f"{type(err).__name__}: {err}", **context)
+
+
+def as_json(msg: object) -> Any:
+    """A JSON-ready copy of a message: dataclasses as dicts, arrays as nested lists, tuples as lists."""
+    if hasattr(msg, "__dataclass_fields__"):
+        return {f.name: as_json(getattr(msg, f.name)) for f in fields(msg)}
+    if isinstance(msg, np.ndarray):
+        return msg.tolist()
+    if isinstance(msg, dict):
+        return {str(k): as_json(v) for k, v in msg.items()}
+    if isinstance(msg, list | tuple):
+        return [as_json(v) for v in msg]
+    if isinstance(msg, np.generic):
+        return msg.item()
+    return msg

@@ -14,6 +14,9 @@ import sys
 #: subcommand -> module path.  ``bench`` has subcommands of its own.
 COMMANDS: dict[str, str] = {
     "demo": "service.commands.demo",
+    "serve": "service.commands.serve",
+    "sensors": "service.commands.sensors",
+    "plan": "service.commands.plan",
     "grasp": "service.commands.grasp",
     "plan-files": "service.commands.plan_files",
     "render": "service.commands.render",
@@ -22,6 +25,7 @@ COMMANDS: dict[str, str] = {
 }
 
 BENCHMARKS: dict[str, str] = {
+    "service": "service.commands.bench_service",
     "table1": "service.commands.bench_table1",
     "search": "service.commands.bench_search",
     "grasps": "service.commands.bench_grasps",
@@ -29,6 +33,10 @@ BENCHMARKS: dict[str, str] = {
 }
 
 _HELP: dict[str, str] = {
+    "serve": "run a zenoh grasp service instance (workers, views in, plans out)",
+    "sensors": "simulate the three sensors of a heap and publish their views",
+    "plan": "ask the service for grasps and print them as a table or JSON",
+    "service": "service latency, overhead over the library, cached plans, throughput",
     "demo": "run the main job on an embedded default and print the grasps",
     "grasp": "grasps on a part from a mesh file (obj, stl, ply, off, glb) resting on a base plane",
     "plan-files": "plan on up to three depth images + camera files, locally, without a service",

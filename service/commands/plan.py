@@ -1,0 +1,78 @@
+"""`graspsearch plan --scene NAME [--json]`: ask the service for grasps and print them.
+
+The table shows, per grasp: rank, quality, finger opening, the two contacts and the approach direction
+(tool z), world frame, metres.  ``--json`` prints the whole plan reply.  Exit status: 0 with grasps,
+3 when not graspable (the reason and the rejection counts are printed), 1 on any other error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scene", required=True, help="scene name")
+    parser.add_argument("--k", type=int, default=3, help="grasps to ask for (default 3)")
+    parser.add_argument(
+        "--target", default=None, help="object: a selection rank, or x,y,z of a point near it"
+    )
+    parser.add_argument("--deadline", type=float, default=30.0, help="seconds (default 30)")
+    parser.add_argument("--json", action="store_true", help="print the plan reply as JSON")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint (repeatable)")
+    parser.add_argument("--zenoh-config", metavar="FILE", help="zenoh config file")
+    parser.add_argument("--prefix", default=None, help="key prefix of the robot cell")
+
+
+def parse_target(text: str | None):
+    if text is None:
+        return None
+    parts = text.split(",")
+    if len(parts) == 1:
+        return int(parts[0])
+    if len(parts) == 3:
+        return [float(p) for p in parts]
+    raise ValueError(f"--target must be a rank or x,y,z, got {text!r}")
+
+
+def format_table(reply) -> str:
+    """The grasps of a plan reply as a text table."""
+    lines = [
+        f"scene {reply.scene!r} revision {reply.revision}, object {reply.target}, {len(reply.grasps)} grasps"
+        f" ({'cached' if reply.cached else 'computed'} by {reply.instance} in {reply.service_ms:.0f} ms)",
+        f"{'#':>2} {'quality':>7} {'width_mm':>8}  {'contact 1 (m)':<26}{'contact 2 (m)':<26}approach",
+    ]
+    for i, g in enumerate(reply.grasps):
+        c1, c2 = (", ".join(f"{x:+.3f}" for x in c) for c in g.contacts)
+        a = ", ".join(f"{x:+.2f}" for x in g.pose[:3, 2])
+        lines.append(f"{i:>2} {g.quality:7.3f} {g.width * 1e3:8.1f}  ({c1}) ({c2}) ({a})")
+    t = reply.timings_ms
+    lines.append("library ms: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()))
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from client import GraspClient, GraspSearchError, NotGraspableError
+    from client.keys import DEFAULT_PREFIX
+    from client.protocol import as_json
+
+    try:
+        target = parse_target(args.target)
+        with GraspClient(
+            args.zenoh_config, endpoints=args.connect, prefix=args.prefix or DEFAULT_PREFIX
+        ) as c:
+            reply = c.plan(args.scene, k=args.k, target=target, deadline_s=args.deadline)
+    except NotGraspableError as e:
+        if args.json and e.reply is not None:
+            print(json.dumps(as_json(e.reply), indent=1))
+        else:
+            print(f"not graspable: {e.reason}", file=sys.stderr)
+            for k, v in e.rejected.items():
+                print(f"  rejected {k}: {v}", file=sys.stderr)
+        return 3
+    except (GraspSearchError, ValueError) as e:
+        print(f"graspsearch plan: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+    print(json.dumps(as_json(reply), indent=1) if args.json else format_table(reply))
+    return 0

@@ -1,0 +1,61 @@
+"""`graspsearch sensors --scene NAME --seed N`: simulate the three sensors of a heap and publish their views.
+
+The heap is made from the seed (``make_heap``), the views are ray-cast by the library's simulated range
+sensors and published through the client's ``ViewPublisher`` (congestion control BLOCK).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scene", required=True, help="scene name")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the heap and the sensor noise")
+    parser.add_argument("--objects", type=int, default=5, help="objects in the heap (default 5)")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint (repeatable)")
+    parser.add_argument("--zenoh-config", metavar="FILE", help="zenoh config file")
+    parser.add_argument("--prefix", default=None, help="key prefix of the robot cell")
+    parser.add_argument("--repeat", type=int, default=1, help="publish the views this many times")
+    parser.add_argument("--period", type=float, default=1.0, help="seconds between repeats")
+
+
+def simulated_views(seed: int, n_objects: int = 5):
+    """(heap, [RangeView, ...]) of the simulated heap of ``seed`` (the demo and the benchmark use it)."""
+    import numpy as np
+
+    from graspsearch.heap import make_heap
+    from graspsearch.sensors import simulate_views
+
+    heap = make_heap(n_objects, np.random.default_rng(seed))
+    return heap, [v for v, _ in simulate_views(heap, np.random.default_rng(seed + 1))]
+
+
+def run(args: argparse.Namespace) -> int:
+    from client import GraspSearchError, ViewPublisher
+    from client.keys import DEFAULT_PREFIX
+
+    try:
+        _, views = simulated_views(args.seed, args.objects)
+    except ValueError as e:
+        print(f"graspsearch sensors: {e}", file=sys.stderr)
+        return 2
+    try:
+        with ViewPublisher(
+            args.scene, None, args.zenoh_config, endpoints=args.connect, prefix=args.prefix or DEFAULT_PREFIX
+        ) as pub:
+            for i in range(max(args.repeat, 1)):
+                for v in views:
+                    seq = pub.publish(v, seq=time.time_ns() // 1000)
+                    print(f"published scene {args.scene!r} sensor {v.sensor_id!r} seq {seq} {v.depth.shape}")
+                if i + 1 < args.repeat:
+                    time.sleep(args.period)
+            time.sleep(0.2)  # let the last puts leave before the session closes
+            for err in pub.errors:
+                print(f"refused by {err.instance}: [{err.code}] {err.message}", file=sys.stderr)
+    except (GraspSearchError, ValueError) as e:
+        print(f"graspsearch sensors: {e}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,159 @@
+"""Configuration of the grasp service: a JSON or TOML file, then command-line flags over it.
+
+Example file (TOML)::
+
+    prefix = "graspsearch/cell"
+    instance = "svc-a"
+    listen = ["tcp/127.0.0.1:7447"]
+    connect = []
+    workers = 2
+    gripper = "/etc/graspsearch/gripper.json"
+    urdf = "/etc/graspsearch/arm.urdf"
+    tool_frame = "tool0"
+    [planner]            # per-stage parameter overrides: stage -> {field: value}
+    tabu = { max_iter = 3000 }
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import tomllib
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from client import keys
+
+__all__ = ["ServiceConfig", "load_config", "add_arguments", "from_args"]
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """Everything ``graspsearch serve`` needs; plain values only (sent to the worker processes)."""
+
+    prefix: str = keys.DEFAULT_PREFIX  #: key prefix of the robot cell
+    instance: str = ""  #: this instance's name (default: host name and process id)
+    mode: str = "peer"  #: zenoh mode: "peer" or "client" (to a router)
+    listen: tuple[str, ...] = (
+        "tcp/127.0.0.1:7447",
+    )  #: zenoh listen endpoints (explicit: never all interfaces)
+    connect: tuple[str, ...] = ()  #: zenoh endpoints to connect to (a router)
+    zenoh_config: str | None = None  #: a zenoh config file; listen/connect/mode given here override it
+    workers: int = 2  #: worker processes running the pipeline
+    gripper: str | None = None  #: gripper JSON file (None: the shipped default)
+    urdf: str | None = None  #: arm URDF text or path (None: the shipped default arm)
+    tool_frame: str = "tool0"  #: URDF frame the gripper is mounted on
+    world_M_base: tuple | None = None  #: (4, 4) nested lists, the arm base pose; None for the default
+    reachability: bool = True  #: False skips the arm (collision only)
+    planner: dict[str, dict[str, Any]] = field(default_factory=dict)  #: stage -> parameter overrides
+    max_message_bytes: int = 72 * 1024 * 1024  #: largest view message accepted, bytes
+    max_scenes: int = 256  #: scenes held at most (the least recently updated is dropped)
+    cache_per_scene: int = 8  #: distinct plan requests cached per scene revision
+    store: str | None = None  #: directory of the durable view store (None: views are kept in memory only)
+    store_max_age_s: float = 24 * 3600.0  #: views older than this are not reloaded
+    store_max_per_scene: int = 16  #: views kept per scene in the store
+    retry_crashed: int = 1  #: re-runs of a job whose worker died, before refusing it
+    log_level: str = "info"  #: debug, info, warning, error
+
+    def __post_init__(self) -> None:
+        keys.check_prefix(self.prefix)
+        if self.instance:
+            keys.check_name("instance", self.instance)
+        else:
+            host = "".join(c if c.isalnum() or c in "_.-" else "-" for c in socket.gethostname())[:64]
+            object.__setattr__(self, "instance", f"{host or 'svc'}-{os.getpid()}")
+        if self.mode not in ("peer", "client"):
+            raise ValueError(f"mode must be 'peer' or 'client', got {self.mode!r}")
+        for name in ("listen", "connect"):
+            v = getattr(self, name)
+            if isinstance(v, str) or not all(isinstance(e, str) and "/" in e for e in v):
+                raise ValueError(
+                    f"{name} must be a list of zenoh endpoints like 'tcp/127.0.0.1:7447', got {v!r}"
+                )
+            object.__setattr__(self, name, tuple(v))
+        for name, lo in (
+            ("workers", 1),
+            ("max_message_bytes", 1024),
+            ("max_scenes", 1),
+            ("cache_per_scene", 1),
+            ("store_max_per_scene", 1),
+            ("retry_crashed", 0),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if not (
+            isinstance(self.store_max_age_s, int | float)
+            and math.isfinite(self.store_max_age_s)
+            and self.store_max_age_s > 0
+        ):
+            raise ValueError(f"store_max_age_s must be a positive number, got {self.store_max_age_s!r}")
+        if self.log_level not in ("debug", "info", "warning", "error"):
+            raise ValueError(f"log_level must be debug, info, warning or error, got {self.log_level!r}")
+        if not isinstance(self.planner, dict) or not all(isinstance(v, dict) for v in self.planner.values()):
+            raise ValueError("planner must map stage names to tables of parameter overrides")
+
+
+def load_config(path: str) -> dict[str, Any]:
+    """The settings of a JSON (``.json``) or TOML file, checked against :class:`ServiceConfig`'s fields."""
+    try:
+        with open(path, "rb") as f:
+            data = json.load(f) if path.endswith(".json") else tomllib.load(f)
+    except (OSError, ValueError) as e:  # tomllib.TOMLDecodeError and json.JSONDecodeError are ValueErrors
+        raise ValueError(f"config file {path!r} cannot be read: {e}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {path!r} must hold a table of settings")
+    known = {f.name for f in fields(ServiceConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"config file {path!r}: unknown settings {unknown} (known: {sorted(known)})")
+    return data
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of ``graspsearch serve`` (each overrides the config file)."""
+    a = parser.add_argument
+    a("--config", metavar="FILE", help="service config file (.toml or .json)")
+    a("--prefix", help=f"key prefix of the robot cell (default {keys.DEFAULT_PREFIX})")
+    a("--instance", help="this instance's name (default: host name and process id)")
+    a("--mode", choices=("peer", "client"), help="zenoh mode (default peer)")
+    a("--listen", action="append", metavar="ENDPOINT", help="zenoh listen endpoint (repeatable)")
+    a("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeatable)")
+    a("--zenoh-config", metavar="FILE", help="zenoh config file (TLS, ACL, router); flags override it")
+    a("--workers", type=int, help="worker processes (default 2)")
+    a("--gripper", metavar="FILE", help="gripper JSON file")
+    a("--urdf", metavar="FILE", help="arm URDF file")
+    a("--tool-frame", help="URDF frame the gripper is mounted on")
+    a("--no-reachability", action="store_true", default=None, help="skip the arm (collision only)")
+    a("--store", metavar="DIR", help="persist accepted views here and reload them at start-up")
+    a("--log-level", choices=("debug", "info", "warning", "error"))
+
+
+def from_args(args: argparse.Namespace) -> ServiceConfig:
+    """A :class:`ServiceConfig` from the config file named by ``--config`` with the flags over it."""
+    data: dict[str, Any] = load_config(args.config) if getattr(args, "config", None) else {}
+    flags = {
+        "prefix": args.prefix,
+        "instance": args.instance,
+        "mode": args.mode,
+        "listen": args.listen,
+        "connect": args.connect,
+        "zenoh_config": args.zenoh_config,
+        "workers": args.workers,
+        "gripper": args.gripper,
+        "urdf": args.urdf,
+        "tool_frame": args.tool_frame,
+        "reachability": False if args.no_reachability else None,
+        "store": args.store,
+        "log_level": args.log_level,
+    }
+    data.update({k: v for k, v in flags.items() if v is not None})
+    if args.zenoh_config and args.listen is None and "listen" not in data:
+        data["listen"] = ()  # the zenoh file says where to listen
+    try:
+        return ServiceConfig(**data)
+    except TypeError as e:
+        raise ValueError(f"bad configuration: {e}") from None
