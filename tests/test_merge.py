@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from graspsearch.bench.scene import SceneBenchParams, _score, truth_labels, workspace
+from graspsearch.bench.scene import SceneBenchParams, score_scene, truth_labels, workspace
 from graspsearch.heap import make_heap
 from graspsearch.merge import MergeParams, merge_views
 from graspsearch.rangeview import RangeView
@@ -32,7 +32,7 @@ def _scores(scene, params):
     heap, views, labels = scene
     mp = dataclasses.replace(params, workspace=workspace(heap, 0.2))
     seg, m = scene_objects(views, merge_params=mp)
-    return _score(heap, np.random.default_rng(0), SceneBenchParams(), m, seg, labels)
+    return score_scene(heap, np.random.default_rng(0), SceneBenchParams(), m, seg, labels)
 
 
 def test_merging_three_noisy_views_lowers_the_error_in_overlaps_and_covers_more(scene):

@@ -31,7 +31,15 @@ from graspsearch.merge import MergeParams, MergeResult
 from graspsearch.segment import Segmentation, SegmentParams, scene_objects
 from graspsearch.sensors import default_rig, simulate_views
 
-__all__ = ["SceneBenchParams", "measure_heap", "run_scene_bench", "segmentation_scores", "truth_labels"]
+__all__ = [
+    "KEYS",
+    "SceneBenchParams",
+    "measure_heap",
+    "score_scene",
+    "run_scene_bench",
+    "segmentation_scores",
+    "truth_labels",
+]
 
 KEYS = (
     "heaps",
@@ -153,10 +161,18 @@ def measure_heap(heap: Heap, rng: np.random.Generator, bp: SceneBenchParams) -> 
     seg, merged = scene_objects(
         views, merge_params=mp, segment_params=bp.segment, base_z=heap.base_z if bp.known_base else None
     )
-    return _score(heap, rng, bp, merged, seg, labels)
+    return score_scene(heap, rng, bp, merged, seg, labels)
 
 
-def _score(heap, rng, bp, merged: MergeResult, seg: Segmentation, labels) -> dict[str, float]:
+def score_scene(
+    heap: Heap,
+    rng: np.random.Generator,
+    bp: SceneBenchParams,
+    merged: MergeResult,
+    seg: Segmentation,
+    labels: list[np.ndarray],
+) -> dict[str, float]:
+    """The measurements of one heap from its merge and segmentation results and label images."""
     dist = _distance_scene(heap)
     sm = heap.scene_mesh()
     samples = sample_surface(np.asarray(sm.vertices), np.asarray(sm.faces), bp.n_truth_samples, rng)

@@ -13,6 +13,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the heaps (default 0)")
     parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
     parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
+    parser.add_argument(
+        "--stride",
+        type=int,
+        default=None,
+        help="triangulate every STRIDE-th pixel (default: the library's, 2)",
+    )
+    parser.add_argument("--known-base", action="store_true", help="give segmentation the true base plane")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -22,11 +29,23 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from graspsearch.bench.scene import KEYS, SceneBenchParams, run_scene_bench
+    from graspsearch.merge import MergeParams
+    from graspsearch.triangulate import TriangulateParams
 
     if args.heaps < 1 or not 1 <= args.min_objects <= args.max_objects:
         print("graspsearch bench scene: need --heaps >= 1 and 1 <= --min-objects <= --max-objects")
         return 2
-    bp = SceneBenchParams(n_min=args.min_objects, n_max=args.max_objects, seed=args.seed)
+    if args.stride is not None and args.stride < 1:
+        print("graspsearch bench scene: need --stride >= 1")
+        return 2
+    merge = MergeParams(triangulate=TriangulateParams(stride=args.stride)) if args.stride else None
+    bp = SceneBenchParams(
+        n_min=args.min_objects,
+        n_max=args.max_objects,
+        seed=args.seed,
+        known_base=args.known_base,
+        merge=merge,
+    )
     with tqdm(total=args.heaps, desc="heaps", unit="heap") as bar:
         res = run_scene_bench(args.heaps, bp, progress=lambda i: bar.update(1))
     for key in KEYS:
