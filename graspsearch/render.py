@@ -49,6 +49,7 @@ class RenderParams:
     line_px: int = 2  #: thickness of gripper outlines, pixels
     muted: float = 0.55  #: how far non-target objects are blended towards grey, 0..1
     floor: bool = True  #: draw a floor quad at the base plane
+    legend: bool = True  #: print each grasp's rank colour and quality top left
     background: tuple[int, int, int] = (250, 250, 250)
 
     def __post_init__(self) -> None:
@@ -175,6 +176,7 @@ def render_arrays(
     contacts: np.ndarray | None = None,
     target: int | None = None,
     base_z: float | None = None,
+    qualities: np.ndarray | None = None,
     params: RenderParams | None = None,
 ) -> np.ndarray:
     """Render a labelled surface and gripper outlines to an RGB image.
@@ -192,6 +194,7 @@ def render_arrays(
     contacts : (k, 2, 3) float64 contact points to mark, or ``None``
     target : label of the object to highlight; ``None`` highlights nothing (every object in full colour)
     base_z : height of the floor quad; the lowest vertex when ``None``
+    qualities : (k,) grasp qualities, printed in a legend top left (none when ``None``)
     params : framing and style
 
     Returns
@@ -308,7 +311,44 @@ def render_arrays(
             _draw_points(out, cuv, cz, np.full_like(ccol, 20), t_hit, prm.line_px + 5, tol=0.004)
             _draw_points(out, cuv, cz, np.full_like(ccol, 255), t_hit, prm.line_px + 3, tol=0.004)
             _draw_points(out, cuv, cz, ccol, t_hit, prm.line_px + 1, tol=0.004)
+    if prm.legend and qualities is not None and len(qualities):
+        _legend(out, np.asarray(qualities, dtype=np.float64))
     return out
+
+
+#: A 3 x 5 pixel font for the legend: digits, '.', 'q', '=', ' ' (rows top to bottom, 3 bits each).
+_FONT = {
+    "0": (7, 5, 5, 5, 7), "1": (2, 6, 2, 2, 7), "2": (7, 1, 7, 4, 7), "3": (7, 1, 7, 1, 7),
+    "4": (5, 5, 7, 1, 1), "5": (7, 4, 7, 1, 7), "6": (7, 4, 7, 5, 7), "7": (7, 1, 1, 1, 1),
+    "8": (7, 5, 7, 5, 7), "9": (7, 5, 7, 1, 7), ".": (0, 0, 0, 0, 2), "q": (0, 7, 5, 7, 1),
+    "=": (0, 7, 0, 7, 0), " ": (0, 0, 0, 0, 0),
+}  # fmt: skip
+
+
+def _text_mask(text: str, scale: int) -> np.ndarray:
+    """(5 scale, 4 scale len(text)) bool: ``text`` in the legend font (one loop over characters)."""
+    rows = np.array([_FONT.get(c, _FONT[" "]) for c in text], dtype=np.int64).reshape(-1, 5)  # (n, 5)
+    bits = (rows[:, :, None] >> np.array([2, 1, 0])) & 1  # (n, 5, 3)
+    glyphs = np.concatenate([bits, np.zeros((len(text), 5, 1), np.int64)], axis=2)  # 1 px spacing
+    mask = glyphs.transpose(1, 0, 2).reshape(5, -1).astype(bool)
+    return np.kron(mask, np.ones((scale, scale), bool))
+
+
+def _legend(img: np.ndarray, qualities: np.ndarray) -> None:
+    """Draw, top left, one line per grasp: a swatch of its colour and its quality (in place)."""
+    scale = max(2, img.shape[0] // 240)
+    y = 2 * scale
+    for r, q in enumerate(qualities):  # k grasps, a handful
+        colour = _RANK_COLOURS[min(r, len(_RANK_COLOURS) - 1)]
+        mask = _text_mask(f"{r + 1} q={q:.3f}", scale)
+        h, w = mask.shape
+        x0 = 2 * scale + 3 * scale
+        if y + h + scale > img.shape[0] or x0 + w > img.shape[1]:
+            break
+        img[y : y + h, 2 * scale : 2 * scale + 2 * scale] = colour
+        region = img[y : y + h, x0 : x0 + w]
+        region[mask] = (30, 30, 30)
+        y += h + 2 * scale
 
 
 def _draw_points(
@@ -378,9 +418,11 @@ def render_plan(
     if target is not None and labels is not None and not (np.asarray(labels) == target).any():
         target = None  # e.g. a single part whose labels are all 0 while the grasp says object 1
     base_z = getattr(scene_mesh, "base_z", None)
+    qualities = np.array([float(getattr(g, "quality", 0.0)) for g in gs])
     img = render_arrays(
-        v, f, labels, poses, widths, gripper, contacts=contacts, target=target, base_z=base_z, params=prm
-    )
+        v, f, labels, poses, widths, gripper, contacts=contacts, target=target, base_z=base_z,
+        qualities=qualities, params=prm,
+    )  # fmt: skip
     if path is not None:
         write_png(path, img)
     return img

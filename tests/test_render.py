@@ -38,7 +38,7 @@ def _grasp():
 def test_outline_pixels_lie_where_the_gripper_projects(tmp_path):
     mesh, labels = _scene()
     g, grip = _grasp(), Gripper()
-    prm = RenderParams(width=320, height=240)
+    prm = RenderParams(width=320, height=240, legend=False)
     img = render_plan(mesh, labels, [g], grip, tmp_path / "a.png", params=prm)
     assert img.shape == (240, 320, 3) and img.dtype == np.uint8
     np.testing.assert_array_equal(io.read_png(tmp_path / "a.png"), img)
@@ -86,3 +86,14 @@ def test_bad_parameters_name_the_field():
         render_plan(mesh, labels[:-1], [], None)
     with pytest.raises(ValueError, match="a gripper is needed"):
         render_plan(mesh, labels, [_grasp()], None)
+
+
+def test_legend_prints_each_grasp_in_its_colour():
+    mesh, labels = _scene()
+    g = _grasp()
+    g.quality = 0.987
+    img = render_plan(mesh, labels, [g], Gripper(), params=RenderParams(width=320, height=240))
+    swatch = img[4:14, 4:8]  # scale 2: the first line's swatch
+    assert np.all(np.abs(swatch.astype(int) - RED) <= 2)
+    text = img[4:14, 10:90]
+    assert (text.max(axis=2) < 40).sum() > 40  # dark glyph pixels next to it
