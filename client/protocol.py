@@ -224,7 +224,7 @@ def _check_pose(r: _Reader, key: str) -> np.ndarray:
     if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
         raise r._bad(key, "is not rigid: last row must be [0, 0, 0, 1]")
     rot = m[:3, :3]
-    if np.abs(rot.T @ rot - np.eye(3)).max() > 1e-2 or np.linalg.det(rot) < 0:
+    if np.abs(rot).max() > 1.01 or np.abs(rot.T @ rot - np.eye(3)).max() > 1e-2 or np.linalg.det(rot) < 0:
         raise r._bad(key, "is not rigid: rotation part is not a proper orthonormal matrix")
     return m
 

@@ -1,0 +1,338 @@
+"""The wire protocol: exact round trips, and a decoder that refuses every malformed message by name."""
+
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from client import keys
+from client.errors import ERROR_CODES, ProtocolError
+from client.protocol import (
+    MAX_K,
+    ErrorReply,
+    GraspMsg,
+    ObjectMsg,
+    PlanReply,
+    PlanRequest,
+    SearchStatsMsg,
+    SensorStatus,
+    StatusReply,
+    StatusRequest,
+    ViewMsg,
+    as_json,
+    decode,
+    encode,
+)
+
+
+def view(h=6, w=8, seq=3) -> ViewMsg:
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.5, 1.0, (h, w)).astype(np.float32)
+    depth[0, 0] = 0
+    pose = np.eye(4)
+    pose[:3, 3] = (0.1, -0.2, 0.9)
+    return ViewMsg("cam-1", depth, 525.0, 526.0, 319.5, 239.5, pose, seq=seq, stamp=1.5e9, noise_k=0.002)
+
+
+def grasp() -> GraspMsg:
+    pose = np.eye(4)
+    pose[:3, 3] = (0.0, 0.1, 0.05)
+    return GraspMsg(
+        object_id=2,
+        vertices=np.array([4, 9]),
+        contacts=np.array([[0.0, 0.08, 0.05], [0.0, 0.12, 0.05]]),
+        normals=np.array([[0.0, -1.0, 0.0], [0.0, 1.0, 0.0]]),
+        quality=0.91,
+        features={"opposite": 0.99, "height": 0.5},
+        primary={"opposite": 0.01, "height": 0.02},
+        pose=pose,
+        pregrasp=pose,
+        width=0.05,
+        joints=np.arange(6.0) / 10,
+        pregrasp_joints=np.arange(6.0) / 20,
+    )
+
+
+def plan_reply() -> PlanReply:
+    obj = ObjectMsg(2, 0, 500, np.ones(3), np.ones(3), np.zeros(3), np.ones(3) * 2, 0.1, (1,), ())
+    return PlanReply(
+        scene="heap-1",
+        status="ok",
+        grasps=(grasp(),),
+        objects=(obj,),
+        target=2,
+        rejected={"collision": 3, "unreachable": 1},
+        search=SearchStatsMsg(n_iter=100, n_pairs=900, pairs_fraction=0.01, q_best=0.91, ms=12.0),
+        timings_ms={"merge": 10.0, "total": 50.0},
+        revision=3,
+        views=(("a", 1), ("b", 2)),
+        instance="svc-1",
+        request_id="r1",
+        service_ms=55.0,
+    )
+
+
+def same(a, b) -> bool:
+    """Structural equality of two messages (arrays compared exactly)."""
+    ja, jb = as_json(a), as_json(b)
+    return ja == jb
+
+
+def raw(msg) -> dict:
+    return msgpack.unpackb(encode(msg), raw=False)
+
+
+def pack(d: dict) -> bytes:
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def refused(data, code: str, field: str | None = None, **kw) -> ProtocolError:
+    with pytest.raises(ProtocolError) as ei:
+        decode(data, **kw)
+    assert ei.value.code == code, (ei.value.code, str(ei.value))
+    assert ei.value.code in ERROR_CODES
+    if field is not None:
+        assert ei.value.field == field, (ei.value.field, str(ei.value))
+        assert field in str(ei.value)
+    return ei.value
+
+
+# -- round trips ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "msg",
+    [
+        view(),
+        PlanRequest("heap-1"),
+        PlanRequest("heap-1", k=5, target=2, deadline_s=0.5, request_id="x", gripper={"max_opening": 0.07}),
+        PlanRequest("heap-1", target=np.array([0.1, 0.2, 0.3]), constraints={"n_fan": 8.0}, seed=7),
+        plan_reply(),
+        PlanReply(scene="s", status="not_graspable", rejected={"collision": 4}, reason="all refused"),
+        StatusRequest("s"),
+        StatusReply("s", 4, (SensorStatus("a", 3, 1.0, 0.5, (480, 640)),), True, "i"),
+        ErrorReply("unknown_scene", "scene 'x' is unknown", "scene", "x", "", "r", "i"),
+    ],
+    ids=lambda m: type(m).__name__,
+)
+def test_every_message_round_trips_exactly(msg):
+    back = decode(encode(msg))
+    assert type(back) is type(msg)
+    assert same(back, msg)
+
+
+def test_view_arrays_keep_dtype_shape_and_bits():
+    v = view(480, 640)
+    back = decode(encode(v))
+    assert back.depth.dtype == np.float32 and back.depth.shape == (480, 640)
+    assert np.array_equal(back.depth, v.depth)
+    assert back.world_M_sensor.dtype == np.float64 and np.array_equal(back.world_M_sensor, v.world_M_sensor)
+
+
+# -- versions and envelope ------------------------------------------------------------------------------
+def test_newer_minor_version_and_unknown_fields_are_accepted():
+    d = raw(view())
+    d["v"] = [1, 7]
+    d["colour"] = {"dtype": "<f4", "shape": [1], "data": b"\0\0\0\0"}
+    back = decode(pack(d))
+    assert same(back, view())
+
+
+def test_unknown_major_version_is_refused():
+    d = raw(view())
+    d["v"] = [2, 0]
+    err = refused(pack(d), "unsupported_version", "v")
+    assert "2" in str(err)
+
+
+@pytest.mark.parametrize(
+    "data, code, field",
+    [
+        (b"", "bad_message", ""),
+        (b"\xc1\xff\x00", "bad_message", ""),
+        (pack([1, 2, 3]), "bad_message", ""),
+        (pack({"t": "view"}), "bad_message", "v"),
+        (pack({"v": "1.0", "t": "view"}), "bad_message", "v"),
+        (pack({"v": [1, 0], "t": "teapot"}), "bad_message", "t"),
+        (pack({"v": [1, 0]}), "bad_message", "t"),
+        (pack({"v": [1, 0], "t": "view"}), "invalid_field", "view.depth"),
+    ],
+)
+def test_bad_envelopes_are_refused(data, code, field):
+    refused(data, code, field)
+
+
+def test_payload_must_be_bytes_and_bounded():
+    refused("text", "bad_message")
+    refused(encode(view(64, 64)), "too_large", max_bytes=1000)
+
+
+def test_expected_type_is_enforced():
+    refused(encode(view()), "wrong_type", "t", expect=PlanRequest)
+    assert isinstance(decode(encode(view()), expect=(ViewMsg, PlanRequest)), ViewMsg)
+
+
+# -- field validation ------------------------------------------------------------------------------------
+def mutate_view(**changes) -> bytes:
+    d = raw(view())
+    for k, v in changes.items():
+        if v is KeyError:
+            del d[k]
+        else:
+            d[k] = v
+    return pack(d)
+
+
+def arr(a: np.ndarray, dtype: str | None = None, shape=None) -> dict:
+    dt = dtype or a.dtype.str
+    return {"dtype": dt, "shape": list(a.shape if shape is None else shape), "data": a.tobytes()}
+
+
+@pytest.mark.parametrize(
+    "changes, code, field",
+    [
+        ({"depth": arr(np.ones((6, 8)))}, "invalid_field", "view.depth.dtype"),  # float64
+        ({"depth": arr(np.ones(48, np.float32))}, "invalid_field", "view.depth.shape"),  # 1-D
+        ({"depth": arr(np.ones((1, 8), np.float32))}, "invalid_field", "view.depth"),  # too small
+        ({"depth": arr(np.ones((6, 8), np.float32), shape=[6, 9])}, "invalid_field", "view.depth.data"),
+        (
+            {"depth": arr(np.ones((6, 8), np.float32), shape=[100000, 100000])},
+            "too_large",
+            "view.depth.shape",
+        ),
+        ({"depth": arr(np.ones((6, 8), np.float32), shape=[-6, -8])}, "invalid_field", "view.depth.shape"),
+        ({"depth": arr(np.full((6, 8), np.nan, np.float32))}, "invalid_field", "view.depth"),
+        ({"depth": arr(np.full((6, 8), -1.0, np.float32))}, "invalid_field", "view.depth"),
+        ({"depth": arr(np.zeros((6, 8), np.float32))}, "invalid_field", "view.depth"),
+        ({"depth": "pixels"}, "bad_message", "view.depth"),
+        ({"world_M_sensor": arr(np.full((4, 4), np.nan))}, "invalid_field", "view.world_M_sensor"),
+        ({"world_M_sensor": arr(np.eye(3))}, "invalid_field", "view.world_M_sensor.shape"),
+        ({"world_M_sensor": arr(np.eye(4) * 2)}, "invalid_field", "view.world_M_sensor"),
+        ({"world_M_sensor": arr(np.diag([1.0, 1.0, -1.0, 1.0]))}, "invalid_field", "view.world_M_sensor"),
+        ({"fx": 0.0}, "invalid_field", "view.fx"),
+        ({"fy": float("inf")}, "invalid_field", "view.fy"),
+        ({"cx": "a"}, "invalid_field", "view.cx"),
+        ({"cy": KeyError}, "invalid_field", "view.cy"),
+        ({"seq": -1}, "invalid_field", "view.seq"),
+        ({"seq": 1.5}, "invalid_field", "view.seq"),
+        ({"sensor_id": "a/b"}, "invalid_field", "view.sensor_id"),
+        ({"sensor_id": 7}, "invalid_field", "view.sensor_id"),
+        ({"stamp": float("nan")}, "invalid_field", "view.stamp"),
+        ({"noise_sigma0": 0.0, "noise_k": 0.0}, "invalid_field", "view.noise_sigma0"),
+        ({"noise_k": -0.1}, "invalid_field", "view.noise_k"),
+    ],
+)
+def test_bad_view_fields_are_refused_by_name(changes, code, field):
+    refused(mutate_view(**changes), code, field)
+
+
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        ({"k": 10**9}, "plan_request.k"),
+        ({"k": 0}, "plan_request.k"),
+        ({"k": True}, "plan_request.k"),
+        ({"deadline_s": -1.0}, "plan_request.deadline_s"),
+        ({"deadline_s": 0.0}, "plan_request.deadline_s"),
+        ({"deadline_s": 1e9}, "plan_request.deadline_s"),
+        ({"scene": "../etc"}, "plan_request.scene"),
+        ({"target": -1}, "plan_request.target"),
+        ({"target": "top"}, "plan_request.target"),
+        ({"target": arr(np.array([1.0, np.nan, 0.0]))}, "plan_request.target"),
+        ({"target": arr(np.zeros(4))}, "plan_request.target.shape"),
+        ({"gripper": {"max_opening": "wide"}}, "plan_request.gripper.max_opening"),
+        ({"constraints": [1, 2]}, "plan_request.constraints"),
+        ({"seed": -3}, "plan_request.seed"),
+    ],
+)
+def test_absurd_plan_requests_are_refused_by_name(changes, field):
+    d = raw(PlanRequest("heap-1"))
+    d.update(changes)
+    err = refused(pack(d), _code_for(changes), field)
+    assert field in str(err)
+
+
+def _code_for(changes) -> str:
+    v = next(iter(changes.values()))
+    return "bad_message" if isinstance(v, list) else "invalid_field"
+
+
+def test_k_bound_is_the_documented_one():
+    assert decode(encode(PlanRequest("s", k=MAX_K))).k == MAX_K
+    d = raw(PlanRequest("s"))
+    d["k"] = MAX_K + 1
+    refused(pack(d), "invalid_field", "plan_request.k")
+
+
+def test_plan_reply_validates_nested_grasps():
+    d = raw(plan_reply())
+    d["grasps"][0]["pose"] = arr(np.full((4, 4), np.inf))
+    refused(pack(d), "invalid_field", "plan_reply.grasps[0].pose")
+    d = raw(plan_reply())
+    d["grasps"][0]["quality"] = 1.5
+    refused(pack(d), "invalid_field", "plan_reply.grasps[0].quality")
+    d = raw(plan_reply())
+    d["status"] = "maybe"
+    refused(pack(d), "invalid_field", "plan_reply.status")
+
+
+def test_unknown_error_code_from_a_newer_peer_reads_as_internal():
+    d = raw(ErrorReply("internal", "x"))
+    d["code"] = "solar_flare"
+    assert decode(pack(d)).code == "internal"
+
+
+# -- fuzz -----------------------------------------------------------------------------------------------
+VALID = [
+    encode(view()),
+    encode(PlanRequest("s", target=np.zeros(3))),
+    encode(plan_reply()),
+    encode(StatusRequest("s")),
+]
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=2048))
+def test_random_bytes_never_escape_as_another_exception(data):
+    try:
+        decode(data)
+    except ProtocolError as e:
+        assert e.code in ERROR_CODES and str(e)
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.sampled_from(range(len(VALID))),
+    st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1, max_size=8),
+)
+def test_mutated_messages_decode_or_are_refused_with_a_code(i, flips):
+    data = bytearray(VALID[i])
+    for pos, val in flips:
+        data[pos % len(data)] = val
+    try:
+        msg = decode(bytes(data))
+    except ProtocolError as e:
+        assert e.code in ERROR_CODES and str(e)
+    else:  # whatever survives is a fully valid message: it re-encodes and decodes to itself
+        assert same(decode(encode(msg)), msg)
+
+
+def test_key_expressions_follow_the_contract():
+    p = keys.DEFAULT_PREFIX
+    assert keys.view_key(p, "heap-1", "cam.0") == "graspsearch/cell/scenes/heap-1/views/cam.0"
+    assert keys.plan_key(p, "svc_a", "heap-1") == "graspsearch/cell/svc/svc_a/plan/heap-1"
+    assert keys.status_key(p, "svc_a", "heap-1") == "graspsearch/cell/svc/svc_a/status/heap-1"
+    assert keys.alive_key(p, "svc_a") == "graspsearch/cell/alive/svc_a"
+    assert keys.errors_key(p, "svc_a") == "graspsearch/cell/errors/svc_a"
+    assert keys.views_all(p) == "graspsearch/cell/scenes/*/views/*"
+    assert keys.parse_view_key(p, keys.view_key(p, "a", "b")) == ("a", "b")
+    assert keys.parse_scene_key(p, keys.status_key(p, "i", "s")) == ("i", "status", "s")
+    assert keys.parse_alive_key(p, keys.alive_key(p, "i")) == "i"
+    assert keys.parse_view_key(p, "graspsearch/cell/scenes/a/views/b/c") is None
+    assert keys.parse_view_key(p, "other/cell/scenes/a/views/b") is None
+    for bad in ("", "a/b", "a*", "a b", "x" * 129, None):
+        with pytest.raises(ValueError, match="scene"):
+            keys.view_key(p, bad, "s")
+    with pytest.raises(ValueError, match="prefix"):
+        keys.view_key("a//b", "s", "t")
