@@ -146,10 +146,13 @@ def _cosines(p: Prepared, i: np.ndarray, j: np.ndarray):
 
 
 def _friction_sq(c: np.ndarray, mu: float, cap: float) -> np.ndarray:
-    """Squared friction primary value of one contact from cos alpha: min(tan(alpha) / mu, cap) ** 2."""
-    c2 = c * c
-    t2 = np.maximum(1.0 - c2, 0.0) / np.maximum(c2, 1e-300) * (1.0 / (mu * mu))
-    return np.where(c > 0, np.minimum(t2, cap * cap), cap * cap)
+    """Squared friction primary value of a contact from cos alpha: ``min(tan(alpha) / mu, cap) ** 2``.
+
+    ``tan(alpha)**2 = 1 / cos(alpha)**2 - 1``; clamping cos alpha from below at the angle where
+    ``tan(alpha) / mu = cap`` applies the cap (and covers alpha >= 90 deg) in one call.
+    """
+    c = np.minimum(np.maximum(c, 1.0 / math.sqrt(1.0 + (cap * mu) ** 2)), 1.0)
+    return (1.0 / (c * c) - 1.0) * (1.0 / (mu * mu))
 
 
 def pair_energy(p: Prepared, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -162,18 +165,19 @@ def pair_energy(p: Prepared, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     ti = p.table[i]
     tj = p.table[j]
     d = tj[..., 0:3] - ti[..., 0:3]
-    l2 = (d * d).sum(-1)
+    add = np.add.reduce
+    l2 = add(d * d, axis=-1)
     inv = 1.0 / np.sqrt(np.maximum(l2, 1e-24))
     length = l2 * inv
-    c1 = (ti[..., 3:6] * d).sum(-1) * -inv
-    c2 = (tj[..., 3:6] * d).sum(-1) * inv
-    a1 = np.arccos(np.clip(c1, -1.0, 1.0))
-    a2 = np.arccos(np.clip(c2, -1.0, 1.0))
+    c1 = add(ti[..., 3:6] * d, axis=-1) * -inv
+    c2 = add(tj[..., 3:6] * d, axis=-1) * inv
+    a1 = np.arccos(np.maximum(np.minimum(c1, 1.0), -1.0))
+    a2 = np.arccos(np.maximum(np.minimum(c2, 1.0), -1.0))
     e = (a1 * a1 + a2 * a2) * (1.0 / q.sigma_opposite**2)
     w = np.maximum(np.maximum(length - q.max_opening, q.min_opening - length), 0.0)
     e += w * w * (1.0 / q.sigma_opening**2)
     e += _friction_sq(np.minimum(c1, c2), q.mu, q.friction_cap) * (1.0 / q.sigma_friction**2)
-    rd = (ti[..., 6:9] * d).sum(-1)
+    rd = add(ti[..., 6:9] * d, axis=-1)
     e += np.maximum(ti[..., 9] - rd * rd / np.maximum(l2, 1e-24), 0.0) * (1.0 / q.sigma_torque**2)
     e += ti[..., 10] + tj[..., 10]
     hs = np.maximum(ti[..., 11], tj[..., 11])

@@ -294,20 +294,24 @@ def axis_bin(x: float, y: float, z: float, bins: int) -> int:
     if big == 0.0:
         return 3 * bins * bins
     half = 0.5 * bins
-    cu = min(int((u / big + 1.0) * half), bins - 1)
-    cw = min(int((w / big + 1.0) * half), bins - 1)
+    h = half / big  # (u / big + 1) * bins / 2, in [0, bins]
+    cu = int(u * h + half)
+    cw = int(w * h + half)
+    if cu >= bins:
+        cu = bins - 1
+    if cw >= bins:
+        cw = bins - 1
     return (face * bins + cu) * bins + cw
 
 
 def _move_key(vl: list, a: int, b: int, na: int, nb: int, bins: int) -> int:
-    """Move attributes of the move (a, b) -> (na, nb) as one int: (centre-translation bin, line bin)."""
+    """Move attributes of the move (a, b) -> (na, nb) as one int: (centre-translation bin, line bin).
+
+    ``vl`` is the vertex list (Python floats); the bins are :func:`axis_bin`'s.
+    """
     pa, pb, qa, qb = vl[a], vl[b], vl[na], vl[nb]
-    t = axis_bin(
-        0.5 * (qa[0] + qb[0] - pa[0] - pb[0]),
-        0.5 * (qa[1] + qb[1] - pa[1] - pb[1]),
-        0.5 * (qa[2] + qb[2] - pa[2] - pb[2]),
-        bins,
-    )
+    sx, sy, sz = qa[0] + qb[0] - pa[0] - pb[0], qa[1] + qb[1] - pa[1] - pb[1], qa[2] + qb[2] - pa[2] - pb[2]
+    t = axis_bin(sx, sy, sz, bins)
     line = axis_bin(qb[0] - qa[0], qb[1] - qa[1], qb[2] - qa[2], bins)
     return t * (3 * bins * bins + 1) + line
 
@@ -426,29 +430,31 @@ def tabu_search(
         else:
             na = ring_idx[ring_ptr[a] : ring_ptr[a + 1]]
             nb = ring_idx[ring_ptr[b] : ring_ptr[b + 1]]
-        ii = np.repeat(na, len(nb))
-        jj = np.tile(nb, len(na))
-        q = np.exp(-pair_energy(prep, ii, jj))
-        keys = np.minimum(ii, jj) * n + np.maximum(ii, jj)
+        kb = len(nb)
+        ii, jj = na[:, None], nb[None, :]  # the pairs N(a) x N(b) as a broadcast (ka, kb) grid
+        q = np.exp(-pair_energy(prep, ii, jj)).ravel()
+        keys = (np.minimum(ii, jj) * n + np.maximum(ii, jj)).ravel()
         seen.append(keys)
         cur_key = a * n + b if a < b else b * n + a
-        valid = (ii != jj) & (keys != cur_key)
+        valid = (ii != jj).ravel() & (keys != cur_key)
         if forbidden:
             valid &= ~(keys[:, None] == forbidden_arr[None, :]).any(axis=1)
         for ra, rb in regions:
-            valid &= ~((ra[ii] & rb[jj]) | (ra[jj] & rb[ii]))
+            valid &= ~((ra[ii] & rb[jj]) | (ra[jj] & rb[ii])).ravel()
         qv = np.where(valid, q, -1.0)
         m = int(np.argmax(qv))
+        na_l, nb_l = na.tolist(), nb.tolist()
         if qv[m] > q_best:
             # (C) a new optimum
             q_best = float(qv[m])
             since = 0
-            na_, nb_ = int(ii[m]), int(jj[m])
+            na_, nb_ = na_l[m // kb], nb_l[m % kb]
             move = _move_key(vl, a, b, na_, nb_, bins)
         else:
             # (D) tabu filter and frequency diversification, best-first: the state-visit penalty only
             # lowers q_next, so candidates are taken in order of q - vertex penalty until none can win
-            qn0 = np.where(valid, q - r_vertex * (vertex_visits[ii] + vertex_visits[jj]), -np.inf)
+            pen = (vertex_visits[na][:, None] + vertex_visits[nb][None, :]).ravel()
+            qn0 = np.where(valid, q - r_vertex * pen, -np.inf)
             order = np.argsort(-qn0)
             qn0_l, keys_l = qn0.tolist(), keys.tolist()
             best_val, m, m_tabu, best_tabu = -np.inf, -1, -1, -np.inf
@@ -459,7 +465,7 @@ def tabu_search(
                 val = ub - r_state * state_visits.get(keys_l[c], 0)
                 if val <= best_val:
                     continue
-                mk = _move_key(vl, a, b, int(ii[c]), int(jj[c]), bins)
+                mk = _move_key(vl, a, b, na_l[c // kb], nb_l[c % kb], bins)
                 if params.t and mk in recent:
                     if val > best_tabu:
                         m_tabu, best_tabu, mk_tabu = c, val, mk
@@ -469,7 +475,7 @@ def tabu_search(
                 if m_tabu < 0:
                     break  # no move left at all (a mesh of a handful of vertices)
                 m, move = m_tabu, mk_tabu  # aspiration: every move is tabu
-            na_, nb_ = int(ii[m]), int(jj[m])
+            na_, nb_ = na_l[m // kb], nb_l[m % kb]
             since += 1
         if params.t:
             recent.append(move)

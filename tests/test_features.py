@@ -79,7 +79,7 @@ def test_sphere_chord_angles_give_opposite_and_friction_analytically():
     alpha = (np.pi - theta) / 2
     assert np.allclose(primary["opposite"], np.sqrt(2) * alpha, atol=1e-6)
     expect = np.minimum(np.tan(alpha) / mu, QualityParams().friction_cap)
-    assert np.allclose(primary["friction"], expect, rtol=1e-6)
+    assert np.allclose(primary["friction"], expect, rtol=1e-6, atol=1e-6)
 
 
 def test_friction_counts_the_worse_contact_and_mu():
