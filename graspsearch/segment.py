@@ -4,7 +4,9 @@
    least squares. Vertices on it (or below it) are not objects.
 2. Patches: the object vertices are smoothed (Taubin, only to measure orientation) and the mesh edges are
    cut at surface discontinuities (an edge longer than ``max_edge``: a gap) and at orientation
-   discontinuities (normals more than ``angle_deg`` apart). Connected components are the patches.
+   discontinuities (normals more than ``angle_deg`` apart, or more than the smaller ``concave_deg``
+   across a concave crease: smoothing rounds the crease where two objects touch over several edges, so
+   each edge turns by less than a sharp crease would). Connected components are the patches.
 3. Objects: over-segmentation (the paper's "phantom" objects) is undone by merging tiny patches into
    their neighbour and merging adjacent patches whose common crease is convex (the edges of one object
    bend outwards, the creases where two objects touch bend inwards). Fragments still too small to be an
@@ -27,9 +29,11 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from graspsearch.merge import MergeParams, MergeResult, check_views, merge_views
 from graspsearch.mesh import Mesh
 from graspsearch.rangeview import row_norm
 from graspsearch.result import ObjectInfo
+from graspsearch.triangulate import ViewSurface, triangulate
 
 __all__ = [
     "SegmentParams",
@@ -402,22 +406,23 @@ def _build_objects(mesh: Mesh, labels: np.ndarray, snorm: np.ndarray, plane: np.
 def scene_objects(
     views: Sequence,
     *,
-    merge_params=None,
+    merge_params: MergeParams | None = None,
     segment_params: SegmentParams | None = None,
     base_z: float | None = None,
-) -> tuple[Segmentation, object]:
+) -> tuple[Segmentation, MergeResult]:
     """Range views to ranked objects: triangulate -> merge -> segment.
 
+    ``views`` are up to ``merge_params.max_views`` range views (or already triangulated surfaces).
     Returns ``(segmentation, merge_result)``; ``segmentation.timings_ms`` holds ``triangulate``,
-    ``merge``, ``segment`` and ``total`` in milliseconds.
+    ``merge``, ``segment`` and the pipeline's ``total`` in milliseconds (and segmentation's own steps).
     """
-    from graspsearch.merge import MergeParams, check_views, merge_views
-    from graspsearch.triangulate import triangulate
-
     mp = merge_params or MergeParams()
     check_views(views, mp.max_views)
     t0 = time.perf_counter()
-    surfaces = [triangulate(v, mp.triangulate, workspace=mp.workspace) for v in views]
+    surfaces = [
+        v if isinstance(v, ViewSurface) else triangulate(v, mp.triangulate, workspace=mp.workspace)
+        for v in views
+    ]
     t1 = time.perf_counter()
     merged = merge_views(surfaces, mp)
     t2 = time.perf_counter()

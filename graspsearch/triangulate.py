@@ -5,6 +5,10 @@ has no return, when it spans a depth jump, or when it is seen nearly edge-on fro
 a surface discontinuity: an occluding contour or a gap). The triangles are wound so that their normals
 point towards the sensor, which for a surface seen from outside is the outward normal.
 
+The grid may skip pixels (``TriangulateParams.stride``): the default 2 keeps every second pixel in u and
+v (a quarter of the data points, about 2 mm apart at 0.6 m), which is what keeps three 640x480 views
+under the pipeline's 400 ms on two cores; ``stride=1`` triangulates every pixel.
+
 Frames and units: world frame z up, metres.
 """
 
