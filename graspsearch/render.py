@@ -6,10 +6,14 @@ A virtual pinhole camera looks at the objects from above and aside. Open3D's
 barycentric coordinates and face normal; everything else is numpy: each pixel takes the label of the
 triangle's nearest vertex, is shaded by a head light and a key light, the target object keeps its full
 colour while the others are muted and it gets a dark outline; a floor quad with a faint 5 cm checker
-shows the base plane. Each grasp's three gripper boxes (two fingers, palm; see
-:meth:`graspsearch.gripper.Gripper.box_corners`) are projected and their edges rasterised, solid where
-they are in front of the surface, faint where it hides them; the contacts are marked with dots. Rank 0
-(the best grasp) is drawn in red, the others in blues.
+shows the base plane (faces labelled 0, the reconstructed base plane, are left out unless
+``RenderParams.base_faces``: casting rays costs in proportion to the triangles, and the plane is most of
+them). The camera frames every object and the grippers.
+
+Each grasp's three gripper boxes (two fingers, palm; see :meth:`graspsearch.gripper.Gripper.box_corners`)
+are projected and their edges rasterised, solid where they are in front of the surface, faint where it
+hides them; the contacts are marked with dots. Rank 0 (the best grasp) is drawn in red, the others in
+blues; a legend top left gives each one's quality.
 
 Camera frame as everywhere: x right, y down, z forward; ``world_M_camera`` maps it into the world
 (z up, metres).
@@ -50,6 +54,7 @@ class RenderParams:
     muted: float = 0.55  #: how far non-target objects are blended towards grey, 0..1
     floor: bool = True  #: draw a floor quad at the base plane
     legend: bool = True  #: print each grasp's rank colour and quality top left
+    base_faces: bool = False  #: draw faces labelled 0 (the base plane); else the floor quad stands for them
     background: tuple[int, int, int] = (250, 250, 250)
 
     def __post_init__(self) -> None:
@@ -224,8 +229,8 @@ def render_arrays(
         else np.zeros((0, 3, 8, 3))
     )
 
-    # -- framing: the target object (or every object) and the grippers ------------------------------
-    focus = v[lab == target] if target is not None and (lab == target).any() else v[lab > 0]
+    # -- framing: every object and the grippers -------------------------------------------------------
+    focus = v[lab > 0]
     if len(focus) == 0:
         focus = v
     pts = np.concatenate([focus, corners.reshape(-1, 3)]) if len(focus) or corners.size else np.zeros((1, 3))
@@ -240,6 +245,13 @@ def render_arrays(
 
     # -- ray casting ---------------------------------------------------------------------------------
     w, h = prm.width, prm.height
+    # only what can be in the picture: faces near the framed sphere (the floor quad shows the rest)
+    if len(f):
+        d = np.linalg.norm(v[f].mean(axis=1) - centre, axis=1)
+        keep = d < 4.0 * max(radius, 0.05)
+        if not prm.base_faces and prm.floor:
+            keep &= ~(lab[f] == 0).all(axis=1)
+        f = f[keep]
     scene = o3d.t.geometry.RaycastingScene()
     if len(f):
         scene.add_triangles(

@@ -46,7 +46,7 @@ def test_outline_pixels_lie_where_the_gripper_projects(tmp_path):
     assert red.sum() > 200
     # recompute the camera the renderer framed and project the gripper's corners
     corners = grip.box_corners(g.pose, g.width).reshape(-1, 3)
-    pts = np.concatenate([mesh[0][labels == 1], corners])
+    pts = np.concatenate([mesh[0], corners])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     k, world_M_camera = look_at((lo + hi) / 2, 0.5 * np.linalg.norm(hi - lo), prm)
     uv, _ = _project(corners, k, np.linalg.inv(world_M_camera))
@@ -58,7 +58,7 @@ def test_outline_pixels_lie_where_the_gripper_projects(tmp_path):
 
 def test_target_keeps_its_colour_and_others_are_muted():
     mesh, labels = _scene()
-    prm = RenderParams(width=320, height=240, margin=3.0)  # framed on the target: zoom out to see the sphere
+    prm = RenderParams(width=320, height=240)
     img = render_plan(mesh, labels, [], None, target=1, params=prm).astype(float)
     unmuted = render_plan(mesh, labels, [], None, target=1, params=replace(prm, muted=0.0)).astype(float)
 
