@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+import trimesh
 
-from graspsearch.heap import Heap
+from graspsearch.heap import Heap, make_heap
 from graspsearch.rangeview import NoiseModel, RangeView, apply_rigid, rotate, row_norm
 from graspsearch.sensors import default_rig, render_view
 
@@ -116,3 +117,38 @@ def test_rotation_helpers_match_matrix_products():
     assert np.allclose(rotate(q, p), p @ q.T)
     assert np.allclose(apply_rigid(m, p), p @ q.T + m[:3, 3])
     assert np.allclose(row_norm(p), np.linalg.norm(p, axis=1))
+
+
+def test_default_rig_is_three_sensors_120_degrees_apart_looking_at_the_centre():
+    rig = default_rig(center=(0.1, -0.05, 0.0))
+    assert [s.name for s in rig] == ["sensor0", "sensor1", "sensor2"]
+    c = np.array([0.1, -0.05, 0.0])
+    az = []
+    for s in rig:
+        assert (s.width, s.height) == (640, 480)
+        m = s.world_M_sensor
+        assert np.allclose(m[:3, :3].T @ m[:3, :3], np.eye(3)) and np.linalg.det(m[:3, :3]) > 0
+        eye = m[:3, 3]
+        axis = m[:3, 2]
+        # the optical axis passes through the centre, from above
+        assert np.linalg.norm(np.cross(axis, c - eye)) < 1e-9 and axis @ (c - eye) > 0 and eye[2] > 0.3
+        assert m[2, 0] == pytest.approx(0.0, abs=1e-12)  # image rows horizontal
+        az.append(np.degrees(np.arctan2(eye[1] - c[1], eye[0] - c[0])))
+    a = np.sort(az)
+    gaps = np.diff(np.r_[a, a[0] + 360])
+    assert np.allclose(gaps, 120.0)
+
+
+def test_label_image_names_the_object_each_pixel_sees():
+    heap = make_heap(4, np.random.default_rng(6))
+    spec = default_rig(noise=NoiseModel(sigma0=1e-9, k=0.0))[2]
+    view, labels = render_view(heap, spec, np.random.default_rng(0))
+    pts = view.points_world()
+    assert set(np.unique(labels).tolist()) <= {0, 1, 2, 3, 4} and (labels == 0).any()
+    for o in heap.objects:
+        sel = labels == o.id
+        if not sel.any():
+            continue
+        _, dist, _ = trimesh.proximity.closest_point(o.mesh, pts[sel])
+        assert dist.max() < 1e-4
+    assert np.abs(pts[labels == 0][:, 2]).max() < 2e-5
