@@ -3,9 +3,9 @@
 The document is :func:`graspsearch.planio.saved_to_dict`'s tree. JSON is written by the library
 (:mod:`graspsearch.planio`); msgpack is written here, because the library knows nothing of msgpack: array
 leaves become ``{"__nd__": True, "dtype", "shape", "data"}`` with little-endian raw bytes (the wire
-protocol's convention for arrays), every other leaf is written as it is. A plan reply on the wire carries
-the plan but not the scene surface a picture needs, so a saved plan is its own document rather than a wire
-message.
+protocol's convention for arrays; integer arrays as int32 when they fit), every other leaf as it is.
+A plan reply on the wire carries the plan but not the scene surface a picture needs, so a saved plan is
+its own document rather than a wire message.
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ _MAX_BYTES = 1 << 30
 def _pack_tree(x):
     if isinstance(x, np.ndarray):
         a = np.ascontiguousarray(x)
+        if a.dtype.kind in "iu" and a.size and -(2**31) <= a.min() and a.max() < 2**31:
+            a = a.astype(np.int32)  # face indices and labels: half the bytes
         a = a.astype(a.dtype.newbyteorder("<"), copy=False)
         return {"__nd__": True, "dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
     if isinstance(x, dict):
