@@ -1,0 +1,312 @@
+"""End to end on loopback: simulated sensors publish, the real pipeline plans in the service's workers."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+from conftest import free_port, start_service
+
+from client import GraspClient, PlanTimeoutError, ServiceError, UnknownSceneError, ViewPublisher, keys
+from client.client import zenoh_config
+from client.errors import NoServiceError
+from client.protocol import ErrorReply, PlanRequest, decode, encode
+from service.convert import view_to_msg
+
+PREFIX = "test/cell"
+
+
+def publish(endpoint: str, scene: str, views, prefix: str = PREFIX) -> list[int]:
+    with ViewPublisher(scene, endpoints=[endpoint], prefix=prefix) as pub:
+        seqs = [pub.publish(v, seq=time.time_ns() // 1000) for v in views]
+        time.sleep(0.1)
+    return seqs
+
+
+def wait_revision(client: GraspClient, scene: str, revision: int, timeout_s: float = 10.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            st = client.scene_status(scene)
+            if st.revision >= revision:
+                return st
+        except UnknownSceneError:
+            pass
+        time.sleep(0.05)
+    raise AssertionError(f"scene {scene} did not reach revision {revision}")
+
+
+@pytest.fixture(scope="module")
+def client(service):
+    with GraspClient(endpoints=[service.endpoint], prefix=PREFIX) as c:
+        assert c.instances(wait_s=5.0) == [service.instance]
+        yield c
+
+
+@pytest.fixture(scope="module")
+def library_plans(heap_views):
+    """What the library computes on the same views, in this process: {seed: Plan}."""
+    from graspsearch.pipeline import Planner
+
+    planner = Planner()
+    return {
+        seed: planner.plan(views, k=3, rng=np.random.default_rng(0))
+        for seed, (_, views) in heap_views.items()
+    }
+
+
+@pytest.fixture(scope="module")
+def two_scenes(service, client, heap_views):
+    """Scenes "heap-a" (seed 1) and "heap-b" (seed 2), published at the same time."""
+    seqs = {}
+    threads = [
+        threading.Thread(
+            target=lambda n=n, s=s: seqs.__setitem__(n, publish(service.endpoint, n, heap_views[s][1]))
+        )
+        for n, s in (("heap-a", 1), ("heap-b", 2))
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for name in seqs:
+        wait_revision(client, name, 3)
+    return seqs
+
+
+def test_plan_matches_the_library_on_the_same_views(client, two_scenes, library_plans, heap_views):
+    reply = client.plan("heap-a", k=3, deadline_s=120)
+    lib = library_plans[1]
+    assert reply.status == lib.status == "ok"
+    assert reply.target == lib.target
+    assert len(reply.grasps) == len(lib.grasps) >= 1
+    for g, h in zip(reply.grasps, lib.grasps, strict=True):
+        assert g.object_id == h.object_id
+        np.testing.assert_allclose(g.contacts, h.contacts, atol=1e-9)
+        np.testing.assert_allclose(g.pose, h.pose, atol=1e-9)
+        assert g.quality == pytest.approx(h.quality, abs=1e-12)
+        assert g.width == pytest.approx(h.width, abs=1e-12)
+        np.testing.assert_allclose(g.joints, h.joints, atol=1e-9)
+        assert set(g.features) == set(h.features)
+    assert [o.id for o in reply.objects] == [o.id for o in lib.objects]
+    assert reply.rejected == lib.rejected
+    assert set(reply.timings_ms) >= {"merge", "segment", "search", "total"}
+    sensors = sorted(v.sensor_id for v in heap_views[1][1])
+    assert [s for s, _ in reply.views] == sensors
+    assert sorted(q for _, q in reply.views) == sorted(two_scenes["heap-a"])
+    assert reply.instance == client.instances()[0] and not reply.cached
+
+
+def test_repeated_plan_is_cached_and_a_new_view_invalidates_it(service, client, two_scenes, heap_views):
+    first = client.plan("heap-b", deadline_s=120)
+    again = client.plan("heap-b", deadline_s=120)
+    assert not first.cached and again.cached
+    assert again.revision == first.revision
+    np.testing.assert_array_equal(again.grasps[0].contacts, first.grasps[0].contacts)
+    st = client.scene_status("heap-b")
+    assert st.cached and st.revision == first.revision
+    publish(service.endpoint, "heap-b", heap_views[2][1][:1])
+    st = wait_revision(client, "heap-b", first.revision + 1)
+    assert not st.cached
+
+
+def test_two_scenes_stay_apart(client, two_scenes, library_plans):
+    a, b = client.scene_status("heap-a"), client.scene_status("heap-b")
+    assert {v.seq for v in a.views} == set(two_scenes["heap-a"])
+    assert {v.seq for v in b.views} >= set(two_scenes["heap-b"]) - {min(two_scenes["heap-b"])}
+    assert not {v.seq for v in a.views} & {v.seq for v in b.views}
+    plan_b = client.plan("heap-b", deadline_s=120)
+    lib_b = library_plans[2]
+    np.testing.assert_allclose(
+        [o.centroid for o in plan_b.objects], [o.centroid for o in lib_b.objects], atol=0.02
+    )
+    assert plan_b.grasps[0].object_id == lib_b.grasps[0].object_id
+
+
+def errors_listener(service):
+    got: list[ErrorReply] = []
+    s = zenoh.open(zenoh_config(endpoints=[service.endpoint]))
+    sub = s.declare_subscriber(
+        keys.errors_key(PREFIX, service.instance),
+        lambda smp: got.append(decode(smp.payload.to_bytes(), expect=ErrorReply)),
+    )
+    return s, sub, got
+
+
+def test_malformed_views_are_refused_logged_published_and_service_goes_on(
+    service, client, two_scenes, heap_views
+):
+    session, sub, got = errors_listener(service)
+    time.sleep(0.2)
+    good = view_to_msg(heap_views[1][1][0])
+    raw = msgpack.unpackb(encode(good), raw=False)
+    wrong_shape = dict(raw, depth=dict(raw["depth"], shape=[640 * 480]))
+    nan_pose = dict(raw, world_M_sensor=dict(raw["world_M_sensor"], data=np.full((4, 4), np.nan).tobytes()))
+    big = np.ones((1200, 1000), np.float32)  # 4.8 MB: beyond the fixture's 4 MB limit
+    oversized = dict(raw, depth={"dtype": "<f4", "shape": [1200, 1000], "data": big.tobytes()})
+    before = client.scene_status("heap-a").revision
+    cases = [
+        (b"\x93\x01\x02", "bad_message", ""),
+        (msgpack.packb(wrong_shape), "invalid_field", "view.depth.shape"),
+        (msgpack.packb(nan_pose), "invalid_field", "view.world_M_sensor"),
+        (msgpack.packb(oversized), "too_large", ""),
+    ]
+    with ViewPublisher("heap-a", good.sensor_id, endpoints=[service.endpoint], prefix=PREFIX) as pub:
+        time.sleep(0.2)
+        for payload, _, _ in cases:
+            pub.publish_raw(payload)
+        end = time.monotonic() + 10
+        while len(pub.errors) < len(cases) and time.monotonic() < end:
+            time.sleep(0.05)
+        seen = list(pub.errors)
+    assert [(e.code, e.field) for e in seen] == [(c, f) for _, c, f in cases]
+    assert all(
+        e.scene == "heap-a" and e.sensor == good.sensor_id and e.instance == service.instance for e in seen
+    )
+    assert [(e.code, e.field) for e in got] == [(c, f) for _, c, f in cases]
+    refusals = [r for r in service.log_lines() if r["event"] == "view_refused"]
+    assert [(r["code"], r["field"]) for r in refusals[-len(cases) :]] == [(c, f) for _, c, f in cases]
+    assert client.scene_status("heap-a").revision == before
+    assert client.plan("heap-a", deadline_s=120).status == "ok"  # cached or not, it still serves
+    del sub
+    session.close()
+
+
+def test_unknown_scene_gets_an_error_naming_it(client):
+    with pytest.raises(UnknownSceneError, match="no-such-scene") as ei:
+        client.plan("no-such-scene", deadline_s=5)
+    assert ei.value.code == "unknown_scene" and ei.value.field == "scene"
+
+
+def test_query_past_its_deadline_gets_an_error_reply(service, client, two_scenes, heap_views):
+    publish(service.endpoint, "heap-a", heap_views[1][1][1:2])  # a new revision: nothing cached
+    wait_revision(client, "heap-a", client.scene_status("heap-a").revision)
+    req = PlanRequest("heap-a", deadline_s=0.05, request_id="late", seed=12345)
+    key = keys.plan_key(PREFIX, service.instance, "heap-a")
+    t0 = time.monotonic()
+    replies = list(client.session.get(key, payload=encode(req), timeout=10.0))
+    dt = time.monotonic() - t0
+    assert len(replies) == 1 and replies[0].err is not None
+    err = decode(replies[0].err.payload.to_bytes(), expect=ErrorReply)
+    assert (
+        err.code == "deadline_exceeded"
+        and err.field == "plan_request.deadline_s"
+        and err.request_id == "late"
+    )
+    assert dt < 1.0
+    with pytest.raises(PlanTimeoutError, match="deadline"):
+        client.plan("heap-a", deadline_s=0.2, seed=999)
+
+
+def test_bad_plan_request_is_refused_with_the_field(service, client):
+    key = keys.plan_key(PREFIX, service.instance, "heap-a")
+    d = msgpack.unpackb(encode(PlanRequest("heap-a")), raw=False)
+    d["k"] = 10**9
+    replies = list(client.session.get(key, payload=msgpack.packb(d), timeout=5.0))
+    err = decode(replies[0].err.payload.to_bytes(), expect=ErrorReply)
+    assert (err.code, err.field) == ("invalid_field", "plan_request.k")
+    replies = list(client.session.get(key, payload=encode(PlanRequest("other")), timeout=5.0))
+    err = decode(replies[0].err.payload.to_bytes(), expect=ErrorReply)
+    assert (err.code, err.field) == ("invalid_field", "plan_request.scene")
+
+
+def test_client_raises_no_service_when_nothing_runs():
+    with pytest.raises(NoServiceError):
+        GraspClient(endpoints=[f"tcp/127.0.0.1:{free_port()}"], prefix=PREFIX)
+    port = free_port()
+    lone = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        with GraspClient(endpoints=[f"tcp/127.0.0.1:{port}"], prefix=PREFIX) as c:
+            t0 = time.monotonic()
+            with pytest.raises(NoServiceError, match="no grasp service"):
+                c.plan("heap-a", deadline_s=5)
+            assert time.monotonic() - t0 < 2.0
+    finally:
+        lone.close()
+
+
+def test_worker_killed_mid_job_is_survived(heap_views):
+    rs = start_service(prefix="test/kill", workers=1)
+    try:
+        with GraspClient(endpoints=[rs.endpoint], prefix="test/kill") as c:
+            c.instances(wait_s=5)
+            publish(rs.endpoint, "k", heap_views[1][1], prefix="test/kill")
+            wait_revision(c, "k", 3)
+            pids = list(rs.svc._pool._processes)
+            out = {}
+            t = threading.Thread(target=lambda: out.setdefault("r", c.plan("k", deadline_s=120)))
+            t.start()
+            time.sleep(0.4)  # the job is running in the worker
+            os.kill(pids[0], signal.SIGKILL)
+            t.join(130)
+            assert out["r"].status == "ok" and not out["r"].cached
+            assert rs.svc.counters["crashes"] == 1
+            assert any(r["event"] == "job_retried" for r in rs.log_lines())
+            assert list(rs.svc._pool._processes) != pids
+    finally:
+        rs.svc.stop()
+
+
+def test_sigterm_answers_or_refuses_what_is_in_flight(heap_views, tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "serve",
+            "--listen",
+            ep,
+            "--workers",
+            "1",
+            "--prefix",
+            "test/term",
+            "--instance",
+            "term",
+        ],
+        stderr=open(tmp_path / "serve.log", "w"),
+        env=env,
+    )
+    try:
+        end = time.monotonic() + 60
+        while True:  # the subprocess listens once its worker is ready
+            try:
+                c = GraspClient(endpoints=[ep], prefix="test/term")
+                break
+            except NoServiceError:
+                assert time.monotonic() < end and proc.poll() is None
+                time.sleep(0.2)
+        with c:
+            assert c.instances(wait_s=10) == ["term"]
+            publish(ep, "t", heap_views[2][1], prefix="test/term")
+            wait_revision(c, "t", 3)
+            out = {}
+
+            def ask():
+                try:
+                    out["r"] = c.plan("t", deadline_s=60)
+                except ServiceError as e:
+                    out["e"] = e
+
+            th = threading.Thread(target=ask)
+            th.start()
+            time.sleep(0.3)
+            proc.send_signal(signal.SIGTERM)
+            th.join(70)
+            assert ("r" in out and out["r"].status == "ok") or out["e"].code == "shutting_down"
+            assert proc.wait(30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    log = (tmp_path / "serve.log").read_text()
+    assert '"event": "stopping"' in log and '"event": "stopped"' in log
