@@ -143,3 +143,10 @@ def make_mesh():
     from graspsearch.mesh import Mesh
 
     return Mesh.from_trimesh(trimesh.creation.box(extents=(0.05, 0.05, 0.05)))
+
+
+def test_an_empty_base_plane_has_no_objects():
+    heap = Heap(objects=())
+    seg, merged, truth = _run(heap, np.random.default_rng(9))
+    assert seg.objects == () and (truth == 0).all()
+    assert (seg.labels == 0).mean() > 0.999 and abs(seg.base_z) < 1e-3
