@@ -223,6 +223,8 @@ def render_arrays(
         raise ValueError(f"labels must have one entry per vertex ({len(v)}), got {lab.shape}")
     if labels is None and len(v):
         lab[:] = 1
+    if target is not None and not (lab == target).any():
+        target = None  # e.g. a single part (labels all 1) whose grasps name object 0: nothing to single out
     corners = (
         np.stack([gripper.box_corners(p, float(w)) for p, w in zip(poses, widths, strict=True)])  # k grasps
         if len(poses)
@@ -427,8 +429,6 @@ def render_plan(
     contacts = np.array([g.contacts for g in gs], dtype=np.float64).reshape(-1, 2, 3) if gs else None
     if target is None and gs and hasattr(gs[0], "object_id"):
         target = int(gs[0].object_id)
-    if target is not None and labels is not None and not (np.asarray(labels) == target).any():
-        target = None  # e.g. a single part whose labels are all 0 while the grasp says object 1
     base_z = getattr(scene_mesh, "base_z", None)
     qualities = np.array([float(getattr(g, "quality", 0.0)) for g in gs])
     img = render_arrays(

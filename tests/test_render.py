@@ -97,3 +97,16 @@ def test_legend_prints_each_grasp_in_its_colour():
     assert np.all(np.abs(swatch.astype(int) - RED) <= 2)
     text = img[4:14, 10:90]
     assert (text.max(axis=2) < 40).sum() > 40  # dark glyph pixels next to it
+
+
+def test_a_part_without_labels_is_drawn_in_full_colour():
+    mesh, _ = _scene()
+    g = _grasp()
+    g.object_id = 0  # what plan_mesh answers for a part
+    prm = RenderParams(width=160, height=120, legend=False)
+    img = render_plan(mesh, None, [g], Gripper(), params=prm).astype(float)
+    ref = render_plan(mesh, None, [g], Gripper(), params=replace(prm, muted=0.0)).astype(float)
+    np.testing.assert_array_equal(img, ref)  # nothing muted
+    c1 = label_colours(np.array([1]))[0]
+    hue = img / np.maximum(img.max(axis=2, keepdims=True), 1)
+    assert (np.linalg.norm(hue - c1 / c1.max(), axis=2) < 0.05).sum() > 100
