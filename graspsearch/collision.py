@@ -31,8 +31,8 @@ class CollisionParams:
     """Margins of the collision check, metres."""
 
     plane_margin: float = 0.002  #: every gripper box must stay this far above the base plane
-    cell: float = 0.003  #: the scene is simplified by vertex clustering on a grid this fine (0: not at all)
-    inflate: float = 0.001  #: every gripper box grows by this on each side (covers the simplification)
+    cell: float = 0.004  #: the scene is simplified by vertex clustering on a grid this fine (0: not at all)
+    inflate: float = 0.0015  #: every gripper box grows by this on each side (covers the simplification)
 
     def __post_init__(self) -> None:
         for name in ("plane_margin", "cell", "inflate"):

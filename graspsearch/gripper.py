@@ -43,7 +43,7 @@ class Gripper:
     min_opening: float = 0.0  #: narrowest distance between the finger pads
     max_opening: float = 0.085  #: widest distance between the finger pads
     clearance: float = 0.01  #: the fingers open this much wider than the contact distance (total)
-    finger_length: float = 0.047  #: along tool z, root to tip
+    finger_length: float = 0.06  #: along tool z, root to tip
     finger_width: float = 0.022  #: along tool x
     finger_thickness: float = 0.012  #: along tool y
     pad_from_tip: float = 0.012  #: distance from the finger tip back to the pad centre (tool origin)
