@@ -184,10 +184,9 @@ class GraspClient:
                     return reply.ok.payload.to_bytes()
                 data = reply.err.payload.to_bytes()
                 try:
-                    msg = decode(data, expect=ErrorReply)
+                    return decode(data, expect=ErrorReply)
                 except ProtocolError:
-                    return ErrorReply(code="internal", message=f"undecodable error reply: {data[:200]!r}")
-                return msg
+                    return None  # an error of zenoh itself (e.g. b"Timeout"), not of the service: no reply
         except zenoh.ZError as e:
             return ErrorReply(code="internal", message=f"zenoh: {e}")
         return None

@@ -1,0 +1,229 @@
+"""Client logic against scripted instances: round-robin, failover within the deadline, typed errors.
+
+The scripted instances are plain zenoh queryables and liveliness tokens on the documented keys; they test
+the client's choice of instance and its error translation only (the real service is in test_service.py).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+
+import numpy as np
+import pytest
+import zenoh
+from conftest import free_port
+
+from client import (
+    GraspClient,
+    InvalidRequestError,
+    NoServiceError,
+    NotGraspableError,
+    PlanTimeoutError,
+    ServiceError,
+    UnknownSceneError,
+    keys,
+)
+from client.client import zenoh_config
+from client.errors import ERROR_CODES, error_from_reply
+from client.protocol import ErrorReply, PlanReply, PlanRequest, decode, encode
+
+PREFIX = "test/fake"
+
+
+class Instance:
+    """A scripted instance: ``behaviour(request) -> bytes | ErrorReply | None`` (None: finalise silently)."""
+
+    def __init__(self, session: zenoh.Session, name: str, behaviour) -> None:
+        self.name = name
+        self.calls: list[PlanRequest] = []
+        self.behaviour = behaviour
+        self._q = session.declare_queryable(keys.plan_all(PREFIX, name), self._on_query)
+        self._token = session.liveliness().declare_token(keys.alive_key(PREFIX, name))
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        req = decode(query.payload.to_bytes(), expect=PlanRequest)
+        self.calls.append(req)
+        out = self.behaviour(req)
+        with query:
+            if isinstance(out, ErrorReply):
+                query.reply_err(encode(out))
+            elif out is not None:
+                query.reply(query.key_expr, out)
+
+    def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._q.undeclare()
+            self._token = None
+
+
+def ok_reply(name: str):
+    return lambda req: encode(
+        PlanReply(scene=req.scene, status="ok", instance=name, request_id=req.request_id)
+    )
+
+
+@pytest.fixture()
+def cell():
+    """A peer session listening on a free port (instances live here) and a client connected to it."""
+    port = free_port()
+    host = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    made: list[Instance] = []
+
+    def add(name, behaviour):
+        made.append(Instance(host, name, behaviour))
+        return made[-1]
+
+    c = GraspClient(endpoints=[f"tcp/127.0.0.1:{port}"], prefix=PREFIX)
+    yield c, add
+    c.close()
+    for i in made:
+        i.close()
+    host.close()
+
+
+def wait_instances(c: GraspClient, n: int) -> list[str]:
+    end = time.monotonic() + 5
+    while len(c.instances()) < n and time.monotonic() < end:
+        time.sleep(0.01)
+    return c.instances()
+
+
+def test_queries_are_spread_round_robin(cell):
+    c, add = cell
+    a, b = add("a", ok_reply("a")), add("b", ok_reply("b"))
+    assert wait_instances(c, 2) == ["a", "b"]
+    got = Counter(c.plan("s", deadline_s=5).instance for _ in range(6))
+    assert got == {"a": 3, "b": 3}
+    assert len(a.calls) == len(b.calls) == 3
+
+
+def test_a_silent_instance_is_skipped_within_the_deadline(cell):
+    c, add = cell
+    add("a", lambda req: None)  # finalises the query without a reply, like an instance that died mid-query
+    add("b", ok_reply("b"))
+    wait_instances(c, 2)
+    for _ in range(4):
+        assert c.plan("s", deadline_s=5).instance == "b"
+
+
+def test_retryable_errors_move_on_and_others_are_raised(cell):
+    c, add = cell
+    add("a", lambda req: ErrorReply("worker_crashed", "died twice", instance="a"))
+    add("b", ok_reply("b"))
+    wait_instances(c, 2)
+    assert {c.plan("s", deadline_s=5).instance for _ in range(4)} == {"b"}
+
+
+@pytest.mark.parametrize(
+    "code, exc",
+    [
+        ("unknown_scene", UnknownSceneError),
+        ("invalid_field", InvalidRequestError),
+        ("deadline_exceeded", PlanTimeoutError),
+        ("stale_view", ServiceError),
+    ],
+)
+def test_error_replies_become_typed_errors(cell, code, exc):
+    c, add = cell
+    add("a", lambda req: ErrorReply(code, f"because {code}", field="plan_request.k", instance="a"))
+    wait_instances(c, 1)
+    with pytest.raises(exc, match=code):
+        c.plan("s", deadline_s=5)
+
+
+def test_not_graspable_carries_counts_and_reason(cell):
+    c, add = cell
+    reply = PlanReply(
+        scene="s", status="not_graspable", rejected={"collision": 5, "unreachable": 2}, reason="why"
+    )
+    add("a", lambda req: encode(reply))
+    wait_instances(c, 1)
+    with pytest.raises(NotGraspableError) as ei:
+        c.plan("s", deadline_s=5)
+    assert ei.value.rejected == {"collision": 5, "unreachable": 2}
+    assert ei.value.reason == "why" and ei.value.status == "not_graspable"
+    assert "collision=5" in str(ei.value)
+
+
+def test_every_instance_silent_ends_in_a_timeout_at_the_deadline(cell):
+    c, add = cell
+    add("a", lambda req: time.sleep(0.3))  # answers nothing, slowly
+    wait_instances(c, 1)
+    t0 = time.monotonic()
+    with pytest.raises(PlanTimeoutError):
+        c.plan("s", deadline_s=1.0)
+    assert 0.9 < time.monotonic() - t0 < 1.6
+
+
+def test_request_carries_the_arguments_and_a_budget_inside_the_deadline(cell):
+    c, add = cell
+    a = add("a", ok_reply("a"))
+    wait_instances(c, 1)
+    c.plan("s", k=5, target=[0.1, 0.2, 0.3], deadline_s=2.0, gripper={"max_opening": 0.07}, seed=4)
+    req = a.calls[-1]
+    assert req.scene == "s" and req.k == 5 and req.seed == 4 and req.gripper == {"max_opening": 0.07}
+    np.testing.assert_array_equal(req.target, [0.1, 0.2, 0.3])
+    assert 1.0 <= req.deadline_s < 2.0
+    c.plan("s", target=2, deadline_s=2.0)
+    assert a.calls[-1].target == 2
+
+
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        ({"scene": "a/b"}, "scene"),
+        ({"k": 0}, "k"),
+        ({"k": 10**9}, "k"),
+        ({"deadline_s": -1.0}, "deadline_s"),
+        ({"target": [0.0, float("nan"), 0.0]}, "target"),
+        ({"target": -2}, "target"),
+    ],
+)
+def test_bad_arguments_are_refused_before_sending(cell, kw, field):
+    c, add = cell
+    a = add("a", ok_reply("a"))
+    wait_instances(c, 1)
+    args = {"scene": "s", **kw}
+    with pytest.raises(InvalidRequestError) as ei:
+        c.plan(args.pop("scene"), **args)
+    assert ei.value.field == field and isinstance(ei.value, ValueError)
+    assert a.calls == []
+
+
+def test_instances_follow_liveliness(cell):
+    c, add = cell
+    a = add("a", ok_reply("a"))
+    assert wait_instances(c, 1) == ["a"]
+    a.close()
+    end = time.monotonic() + 5
+    while c.instances() and time.monotonic() < end:
+        time.sleep(0.01)
+    assert c.instances() == []
+    with pytest.raises(NoServiceError):
+        c.plan("s", deadline_s=1.0)
+
+
+def test_concurrent_plans_from_threads_all_answered(cell):
+    c, add = cell
+    add("a", ok_reply("a"))
+    add("b", ok_reply("b"))
+    wait_instances(c, 2)
+    results: list[str] = []
+    ths = [
+        threading.Thread(target=lambda: results.append(c.plan("s", deadline_s=5).instance)) for _ in range(20)
+    ]
+    for t in ths:
+        t.start()
+    for t in ths:
+        t.join()
+    assert len(results) == 20 and set(results) == {"a", "b"}
+
+
+def test_every_error_code_maps_to_a_documented_class():
+    for code in ERROR_CODES:
+        e = error_from_reply(code, "m", "f", "i")
+        assert isinstance(e, ServiceError | PlanTimeoutError)
+        assert code in str(e)
