@@ -31,6 +31,20 @@ def heap_views():
     return {seed: simulated_views(seed) for seed in (1, 2)}
 
 
+@pytest.fixture(scope="session")
+def library_plans(heap_views):
+    """What the library computes on the same views, in this process: {seed: Plan} (k=3, rng seed 0)."""
+    import numpy as np
+
+    from graspsearch.pipeline import Planner
+
+    planner = Planner()
+    return {
+        seed: planner.plan(views, k=3, rng=np.random.default_rng(0))
+        for seed, (_, views) in heap_views.items()
+    }
+
+
 class RunningService:
     """A started :class:`service.server.Service` with its endpoint and its captured JSON log lines."""
 

@@ -52,18 +52,6 @@ def client(service):
 
 
 @pytest.fixture(scope="module")
-def library_plans(heap_views):
-    """What the library computes on the same views, in this process: {seed: Plan}."""
-    from graspsearch.pipeline import Planner
-
-    planner = Planner()
-    return {
-        seed: planner.plan(views, k=3, rng=np.random.default_rng(0))
-        for seed, (_, views) in heap_views.items()
-    }
-
-
-@pytest.fixture(scope="module")
 def two_scenes(service, client, heap_views):
     """Scenes "heap-a" (seed 1) and "heap-b" (seed 2), published at the same time."""
     seqs = {}
