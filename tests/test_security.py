@@ -9,8 +9,10 @@ roles are client sessions opened from their ``deploy/zenoh/*-secure.json5`` file
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -18,13 +20,15 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from client import keys
+from client import GraspClient, keys
+from client.errors import NoServiceError
 from service.commands import router
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 PREFIX = keys.DEFAULT_PREFIX
 INSTANCE = "inst-1"
 SCENE = "heap-1"
+ROLES = ("service", "sensor", "controller")
 WAIT_S = 1.0  # how long to wait for a message that must NOT arrive (loopback delivers in < 10 ms)
 
 
@@ -233,3 +237,75 @@ def test_a_client_without_a_valid_certificate_cannot_connect(cell, case, overrid
     with pytest.raises(zenoh.ZError):
         zenoh.open(config).close()
     assert time.monotonic() - started < 15.0, case
+
+
+def shipped_copy(role: str, port: int, certs: Path, out: Path) -> Path:
+    """The shipped secure config of ``role`` with only the router address and the certificate directory
+    replaced (for commands that take a config file)."""
+    text = (DEPLOY / "zenoh" / f"{role}-secure.json5").read_text()
+    assert text.count("tls/graspsearch-router:7447") == 1 and "/etc/graspsearch/certs/" in text
+    text = text.replace("tls/graspsearch-router:7447", f"tls/127.0.0.1:{port}")
+    path = out / f"{role}-secure.json5"
+    path.write_text(text.replace("/etc/graspsearch/certs/", f"{certs}/"))
+    return path
+
+
+class Serve:
+    """``graspsearch serve`` in a child process; waits for its "serving" log line."""
+
+    def __init__(self, config: Path, store: Path, instance: str) -> None:
+        env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE", OMP_NUM_THREADS="1")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "serve", "--mode", "client", "--instance", instance,
+             "--workers", "1", "--zenoh-config", str(config), "--store", str(store)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+        self.lines: list[str] = []
+        self.serving = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+        if not self.serving.wait(120):
+            self.stop()
+            raise RuntimeError("graspsearch serve did not start:\n" + "".join(self.lines[-20:]))
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.lines.append(line)
+            if '"event": "serving"' in line:
+                self.serving.set()
+
+    def stop(self) -> int:
+        self.proc.terminate()
+        return self.proc.wait(timeout=60)
+
+
+def test_the_real_service_sensors_and_client_work_through_the_secure_router(cell, tmp_path):
+    """``graspsearch serve`` and ``graspsearch sensors`` with their shipped secure configs, GraspClient
+    with the controller's; a client holding the sensor's certificate finds no instance; after a restart
+    the instance answers from its view store without the sensors publishing again."""
+    port, certs = cell
+    files = {role: shipped_copy(role, port, certs, tmp_path) for role in ROLES}
+    store = tmp_path / "views"
+    serve = Serve(files["service"], store, "real-a")
+    try:
+        sensors = subprocess.run(
+            [sys.executable, "-m", "service.cli", "sensors", "--scene", SCENE, "--seed", "3",
+             "--zenoh-config", str(files["sensor"])],
+            capture_output=True, text=True, timeout=300, env=dict(os.environ, OMP_WAIT_POLICY="PASSIVE"))
+        assert sensors.returncode == 0, sensors.stderr
+        with GraspClient(str(files["controller"])) as client:
+            assert client.instances(wait_s=5.0) == ["real-a"]
+            plan = client.plan(SCENE, k=2, deadline_s=120.0)
+            assert plan.status == "ok" and 1 <= len(plan.grasps) <= 2 and plan.instance == "real-a"
+            assert len(plan.views) == 3
+        with GraspClient(str(files["sensor"])) as wrong:
+            assert wrong.instances(wait_s=WAIT_S) == []
+            with pytest.raises(NoServiceError):
+                wrong.plan(SCENE, k=1, deadline_s=WAIT_S)
+        assert serve.stop() == 0
+        assert len(list(store.glob("*.view"))) == 3
+        serve = Serve(files["service"], store, "real-a")
+        with GraspClient(str(files["controller"])) as client:
+            assert client.instances(wait_s=5.0) == ["real-a"]
+            again = client.plan(SCENE, k=2, deadline_s=120.0)
+        assert again.status == "ok" and sorted(again.views) == sorted(plan.views)
+    finally:
+        serve.stop()
