@@ -99,8 +99,9 @@ class Prepared:
     r2 : (n,) float64, ``|cog - v|**2``
     e_conc : (n,) float64, ``max(concavity, 0)**2 / sigma_concavity**2`` (the concavity energy per vertex)
     h_short : (n,) float64, ``max(0, height_ref - h)``, object heights (h: height above the base)
-    table : (n, 12) float64, the columns v, nrm, r, r2, e_conc, h_short side by side, so that one
-        gather per contact fetches all a pair needs
+    table : (n, 12) float64, the columns v, nrm, r, r2, e_conc and the height energy
+        ``h_short**2 / sigma_height**2`` side by side, so that one gather per contact fetches all a pair
+        needs (the height energy of a pair is the larger of its contacts')
     """
 
     params: QualityParams
@@ -127,7 +128,7 @@ def prepare(mesh: Mesh, params: QualityParams = QualityParams()) -> Prepared:
     r2 = np.einsum("ij,ij->i", r, r)
     e_conc = conc**2 / params.sigma_concavity**2
     h_short = np.maximum(params.height_ref - h, 0.0)
-    table = np.column_stack([v, mesh.normals, r, r2, e_conc, h_short])
+    table = np.column_stack([v, mesh.normals, r, r2, e_conc, h_short**2 / params.sigma_height**2])
     out = Prepared(
         params=params, v=v, nrm=mesh.normals, r=r, r2=r2, e_conc=e_conc, h_short=h_short, table=table
     )
@@ -166,22 +167,32 @@ def pair_energy(p: Prepared, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     tj = p.table[j]
     d = tj[..., 0:3] - ti[..., 0:3]
     add = np.add.reduce
-    l2 = add(d * d, axis=-1)
-    inv = 1.0 / np.sqrt(np.maximum(l2, 1e-24))
+    l2 = np.maximum(add(d * d, axis=-1), 1e-24)
+    inv = 1.0 / np.sqrt(l2)
+    # cos alpha of both contacts stacked on a leading axis, so each following call serves both
+    c = np.empty((2,) + l2.shape)
+    add(ti[..., 3:6] * d, axis=-1, out=c[0])
+    add(tj[..., 3:6] * d, axis=-1, out=c[1])
+    c[0] *= -1.0
+    c *= inv
+    np.minimum(c, 1.0, out=c)
+    np.maximum(c, -1.0, out=c)
+    a = np.arccos(c)
+    a *= a
+    e = add(a, axis=0) * (1.0 / q.sigma_opposite**2)
     length = l2 * inv
-    c1 = add(ti[..., 3:6] * d, axis=-1) * -inv
-    c2 = add(tj[..., 3:6] * d, axis=-1) * inv
-    a1 = np.arccos(np.maximum(np.minimum(c1, 1.0), -1.0))
-    a2 = np.arccos(np.maximum(np.minimum(c2, 1.0), -1.0))
-    e = (a1 * a1 + a2 * a2) * (1.0 / q.sigma_opposite**2)
-    w = np.maximum(np.maximum(length - q.max_opening, q.min_opening - length), 0.0)
+    w = np.maximum(length - q.max_opening, 0.0)
+    if q.min_opening > 0:
+        w = np.maximum(w, q.min_opening - length)
     e += w * w * (1.0 / q.sigma_opening**2)
-    e += _friction_sq(np.minimum(c1, c2), q.mu, q.friction_cap) * (1.0 / q.sigma_friction**2)
+    # friction of the worse contact, as _friction_sq (c is already <= 1)
+    cm = np.maximum(np.minimum(c[0], c[1]), 1.0 / math.sqrt(1.0 + (q.friction_cap * q.mu) ** 2))
+    cm *= cm
+    e += (1.0 / cm - 1.0) * (1.0 / (q.mu * q.sigma_friction) ** 2)
     rd = add(ti[..., 6:9] * d, axis=-1)
-    e += np.maximum(ti[..., 9] - rd * rd / np.maximum(l2, 1e-24), 0.0) * (1.0 / q.sigma_torque**2)
+    e += np.maximum(ti[..., 9] - rd * rd / l2, 0.0) * (1.0 / q.sigma_torque**2)
     e += ti[..., 10] + tj[..., 10]
-    hs = np.maximum(ti[..., 11], tj[..., 11])
-    e += hs * hs * (1.0 / q.sigma_height**2)
+    e += np.maximum(ti[..., 11], tj[..., 11])
     return e
 
 

@@ -294,9 +294,8 @@ def axis_bin(x: float, y: float, z: float, bins: int) -> int:
     if big == 0.0:
         return 3 * bins * bins
     half = 0.5 * bins
-    h = half / big  # (u / big + 1) * bins / 2, in [0, bins]
-    cu = int(u * h + half)
-    cw = int(w * h + half)
+    cu = int((u / big + 1.0) * half)  # in [0, bins]: |u| <= |big|
+    cw = int((w / big + 1.0) * half)
     if cu >= bins:
         cu = bins - 1
     if cw >= bins:
