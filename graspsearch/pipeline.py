@@ -158,6 +158,8 @@ class Planner:
         well inside the reach)
     arm : True to build the arm from ``urdf``/``tool_frame``/``world_M_base``, an :class:`Arm` (its tool
         frame must already be the gripper's), or None / False to skip reachability
+    fallback : with ``target=None``, when the selected object is not graspable, try up to this many of the
+        next objects that nothing rests on (in rank order) and grasp the first graspable one
     quality, tabu, constraints, collision, ik, resample, merge, segment : each stage's parameters; the
         quality's opening range is always taken from the gripper (``[min_opening, max_opening -
         clearance]``)
@@ -182,6 +184,7 @@ class Planner:
         collision: CollisionParams | None = None,
         ik: IKParams | None = None,
         resample: ResampleParams | None = None,
+        fallback: int = 2,
         merge=None,
         segment=None,
     ) -> None:
@@ -193,6 +196,9 @@ class Planner:
         self.constraint_params = constraints if constraints is not None else ConstraintParams()
         self.collision_params = collision if collision is not None else CollisionParams()
         self.resample = resample if resample is not None else ResampleParams()
+        if isinstance(fallback, bool) or not isinstance(fallback, int) or fallback < 0:
+            raise ValueError(f"fallback must be an integer >= 0, got {fallback!r}")
+        self.fallback = fallback
         self.merge_params = merge
         self.segment_params = segment
         if isinstance(arm, Arm):
@@ -308,8 +314,9 @@ class Planner:
         ----------
         views : :class:`graspsearch.rangeview.RangeView` (or already triangulated surfaces)
         k : at most this many grasps, ranked by quality
-        target : None for the selected object (rank 0), an int selection rank, or a (3,) world point
-            (the object nearest to it)
+        target : None for the selected object (rank 0; when it is not graspable, the next objects
+            nothing rests on, up to ``fallback`` of them: ``Plan.target`` says which one the grasps are
+            for), an int selection rank, or a (3,) world point (the object nearest to it)
         rng : generator for the search's start and the IK restarts (default: seeded 0, deterministic)
 
         Raises
@@ -340,18 +347,45 @@ class Planner:
             reason = "segmentation found no object on the base plane"
             empty = dict.fromkeys(REJECT_REASONS, 0)
             return Plan("no_objects", (), (), None, empty, reason, SearchStats(), timings)
-        chosen = self._select(seg.objects, target)
-        others = [o.mesh for o in seg.objects if o is not chosen]
+        if target is None:
+            # the selected object first, then the next objects nothing rests on (the paper marks a
+            # non-graspable object and the robot picks another)
+            free = [o for o in seg.objects[1:] if not o.info.supports]
+            candidates = [seg.objects[0], *free[: self.fallback]]
+        else:
+            candidates = [self._select(seg.objects, target)]
         # the base plane is checked exactly as a plane: its triangles stay out of the BVH
         scene = seg.scene
         faces = scene.faces[~(seg.labels[scene.faces] == 0).all(axis=1)]
-        crop = self._crop(chosen.mesh)
+        plans = []
+        for chosen in candidates:
+            crop = self._crop(chosen.mesh)
 
-        def collider() -> SceneCollider:
-            return SceneCollider(scene.vertices, faces, seg.base_z, self.collision_params, crop=crop)
+            def collider(crop=crop) -> SceneCollider:
+                return SceneCollider(scene.vertices, faces, seg.base_z, self.collision_params, crop=crop)
 
-        away = _away(chosen.mesh, others)
-        return self._plan_object(chosen.mesh, collider, chosen.id, objects, k, away, rng, timings, t_start)
+            away = _away(chosen.mesh, [o.mesh for o in seg.objects if o is not chosen])
+            t = dict(timings)
+            plans.append(
+                self._plan_object(chosen.mesh, collider, chosen.id, objects, k, away, rng, t, t_start)
+            )
+            if plans[-1].status == "ok":
+                break
+        for key in ("search", "constraints"):
+            plans[-1].timings_ms[key] = sum(pl.timings_ms[key] for pl in plans)
+        if len(plans) == 1:
+            return plans[0]
+        last = plans[-1]
+        tried = "; ".join(f"object {pl.target}: {pl.reason}" for pl in plans if pl.status != "ok")
+        if last.status == "ok":
+            return replace(
+                last, reason=f"selected object(s) not graspable, grasping the next free one ({tried})"
+            )
+        first = plans[0]
+        rejected = {r: sum(pl.rejected[r] for pl in plans) for r in REJECT_REASONS}
+        return replace(
+            first, rejected=rejected, reason=f"no free object graspable ({tried})", timings_ms=last.timings_ms
+        )
 
     def plan_mesh(
         self,

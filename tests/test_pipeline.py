@@ -175,3 +175,18 @@ def test_target_by_rank_and_by_point(heap_and_views):
         planner.plan(views, target=len(first.objects))
     with pytest.raises(ValueError, match="target must be"):
         planner.plan(views, target=(np.nan, 0, 0))
+
+
+def test_fallback_grasps_the_next_free_object_only_when_the_selected_one_fails(heap_and_views):
+    _, views = heap_and_views
+    strict = Planner(arm=None, fallback=0).plan(views, k=1)
+    assert strict.target == strict.objects[0].id
+    plan = Planner(arm=None, fallback=2).plan(views, k=1)
+    if strict.status == "ok":
+        assert plan.target == strict.target and plan.status == "ok"
+    else:
+        free = [o.id for o in plan.objects[1:] if not o.supports][:2]
+        assert plan.target in [strict.target, *free]
+        assert f"object {strict.target}:" in plan.reason
+    with pytest.raises(ValueError, match="fallback"):
+        Planner(arm=None, fallback=-1)
