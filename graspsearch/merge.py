@@ -19,6 +19,7 @@ Frames and units: world frame z up, metres.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -58,8 +59,8 @@ class MergeParams:
     work volume; the default is the 40 cm square around the default rig's centre); None keeps all"""
     max_views: int = 3  #: the paper uses up to three views
     icp: bool = False  #: refine the poses of views 1.. against view 0 by point-to-plane ICP
-    icp_voxels: tuple[float, ...] = (0.008, 0.004, 0.002)  #: metres, coarse to fine
-    icp_iterations: int = 30  #: per scale
+    icp_gates: tuple[float, ...] = (0.01, 0.01, 0.005, 0.005, 0.003, 0.002, 0.002, 0.001)
+    """metres, the correspondence gate of each ICP step (added to the noise gate)"""
     icp_min_height: float = 0.005  #: ICP uses points this far above the base plane (the heap)
     base_z: float | None = None  #: the base plane height when known (else estimated for ICP)
     triangulate: TriangulateParams = field(default_factory=TriangulateParams)
@@ -70,6 +71,10 @@ class MergeParams:
         if self.gate_sigma <= 0 or self.gate_abs < 0:
             raise ValueError(
                 f"gate_sigma must be > 0 and gate_abs >= 0, got {self.gate_sigma}, {self.gate_abs}"
+            )
+        if not self.icp_gates or min(self.icp_gates) <= 0:
+            raise ValueError(
+                f"icp_gates must be a non-empty tuple of positive metres, got {self.icp_gates!r}"
             )
         if self.workspace is not None and len(self.workspace) != 6:
             raise ValueError(
@@ -210,39 +215,70 @@ def _crop(s: ViewSurface, ws) -> ViewSurface:
     return s if keep.all() else s.select(keep)
 
 
-def _icp(surfaces: list[ViewSurface], p: MergeParams) -> list[np.ndarray]:
-    """Corrections (4, 4) that align views 1.. to view 0 on the heap (point-to-plane, coarse to fine)."""
-    import open3d as o3d
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of the rotation vector ``w`` (radians)."""
+    th = float(np.linalg.norm(w))
+    if th < 1e-15:
+        return np.eye(3)
+    k = w / th
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * kx + (1 - math.cos(th)) * kx @ kx
 
+
+def _icp(surfaces: list[ViewSurface], p: MergeParams) -> list[np.ndarray]:
+    """Corrections (4, 4) of views 1.. (view 0 is the reference): projective point-to-plane ICP.
+
+    Each view is registered on the heap (its points ``icp_min_height`` above the base plane) onto the
+    other views, those already corrected in their corrected place. Correspondences are the ones the
+    fusion uses (:func:`correspondences`: the other surface along the other sensor's ray, similar
+    orientation, within a gate), so a point seen by only one sensor is never pulled onto a neighbouring
+    surface, which is what biases nearest-neighbour ICP between sensors 120 degrees apart. Each step
+    solves the 6x6 weighted normal equations of ``n . (w x (p - c) + t) = d`` for all pairs at once;
+    the gate shrinks from ``icp_gates[0]`` to the last one.
+    """
     allz = np.concatenate([s.vertices[:, 2] for s in surfaces])
     base = p.base_z if p.base_z is not None else float(np.median(allz[allz <= np.percentile(allz, 30)]))
-
-    def cloud(s: ViewSurface) -> o3d.geometry.PointCloud:
-        keep = s.vertices[:, 2] > base + p.icp_min_height
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(s.vertices[keep]))
-        pc.normals = o3d.utility.Vector3dVector(s.normals[keep])
-        return pc
-
-    target = cloud(surfaces[0])
-    out = [np.eye(4)]
-    est = o3d.pipelines.registration.TransformationEstimationPointToPlane()
-    for s in surfaces[1:]:
-        source = cloud(s)
+    sn = [_smoothed_normals(s, p.normal_window) for s in surfaces]
+    out = [np.eye(4) for _ in surfaces]
+    cur = list(surfaces)
+    cur_n = list(sn)
+    for j in range(1, len(surfaces)):  # one registration per view
+        heap = surfaces[j].vertices[:, 2] > base + p.icp_min_height
+        if heap.sum() < 10:
+            continue
+        src0 = surfaces[j].select(heap)
+        n0 = _smoothed_normals(src0, p.normal_window)
+        centre = src0.vertices.mean(axis=0)
         m = np.eye(4)
-        for vox in p.icp_voxels:  # a few scales, not a loop over points
-            src_d, tgt_d = source.voxel_down_sample(vox), target.voxel_down_sample(vox)
-            tgt_d.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * vox, max_nn=30))
-            tgt_d.orient_normals_towards_camera_location(surfaces[0].view.world_M_sensor[:3, 3])
-            res = o3d.pipelines.registration.registration_icp(
-                src_d,
-                tgt_d,
-                2.5 * vox,
-                m,
-                est,
-                o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=p.icp_iterations),
-            )
-            m = np.asarray(res.transformation)
-        out.append(m)
+        for gate in p.icp_gates:  # a fixed schedule of Gauss-Newton steps
+            src = src0.transformed(m)
+            nrm = rotate(m[:3, :3], n0)
+            pg = dataclasses.replace(p, gate_abs=gate)
+            a = np.zeros((6, 6))
+            b = np.zeros(6)
+            for i in range(len(surfaces)):
+                if i == j:
+                    continue
+                c = correspondences(src, nrm, cur[i], cur_n[i], pg)
+                sel = c.ok
+                if sel.sum() < 6:
+                    continue
+                pts, nn, d = src.vertices[sel] - centre, nrm[sel], c.d[sel]
+                ci = np.abs(np.einsum("ij,ij->i", src.rays()[sel], nn))
+                w = 1.0 / (c.var[sel] + (src.sigma[sel] * ci) ** 2)
+                jac = np.hstack([np.cross(pts, nn), nn])  # (k, 6)
+                a += jac.T @ (jac * w[:, None])
+                b += jac.T @ (w * d)
+            if not np.isfinite(a).all() or np.linalg.matrix_rank(a) < 6:
+                break
+            x = np.linalg.solve(a, b)
+            step = np.eye(4)
+            step[:3, :3] = _rodrigues(x[:3])
+            step[:3, 3] = centre + x[3:] - step[:3, :3] @ centre
+            m = step @ m
+        out[j] = m
+        cur[j] = surfaces[j].transformed(m)
+        cur_n[j] = rotate(m[:3, :3], sn[j])
     return out
 
 

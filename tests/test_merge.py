@@ -28,8 +28,9 @@ def merged(scene):
     return merge_views(views, MergeParams(workspace=workspace(heap, 0.2)))
 
 
-def _scores(scene, params):
-    heap, views, labels = scene
+def _scores(scene, params, views=None):
+    heap, scene_views, labels = scene
+    views = scene_views if views is None else views
     mp = dataclasses.replace(params, workspace=workspace(heap, 0.2))
     seg, m = scene_objects(views, merge_params=mp)
     return score_scene(heap, np.random.default_rng(0), SceneBenchParams(), m, seg, labels)
@@ -104,9 +105,16 @@ def test_icp_recovers_a_perturbed_pose(scene):
         [views[0], bad, views[2]], MergeParams(workspace=workspace(heap, 0.2), icp=True, base_z=0.0)
     )
     fixed = res.corrections[1] @ err  # should be the identity
-    assert np.linalg.norm(fixed[:3, 3]) < 0.001
+    assert np.linalg.norm(fixed[:3, 3]) < 0.0005
     ang = np.degrees(np.arccos(np.clip((np.trace(fixed[:3, :3]) - 1) / 2, -1, 1)))
     assert ang < 0.15
+    # the merged surface then covers the true surfaces as with the true poses; without ICP it does not
+    true = _scores(scene, MergeParams())["merged_coverage"]
+    fixed_cov = _scores(scene, MergeParams(icp=True, base_z=0.0), [views[0], bad, views[2]])[
+        "merged_coverage"
+    ]
+    off_cov = _scores(scene, MergeParams(), [views[0], bad, views[2]])["merged_coverage"]
+    assert fixed_cov >= 0.98 * true and off_cov < 0.95 * true
     assert np.allclose(res.corrections[0], np.eye(4))
 
 
