@@ -1,7 +1,8 @@
 """Merging up to three triangulated range views into one surface (paper section 3).
 
-1. Optional registration refinement: multi-scale point-to-plane ICP of each view onto the first, on the
-   heap only (points above the base plane, which would otherwise let the views slide).
+1. Optional registration refinement: projective point-to-plane ICP of each view onto the others (view 0
+   is the reference), on the heap only (points above the base plane, which would otherwise let the views
+   slide), with the same gated correspondences as the fusion; the corrections are reported.
 2. Minimum-variance fusion: every vertex of a view is projected into each other view; where that view
    has a surface there (bilinear in its range grid, no depth jump, similar orientation, within a gate of
    the combined noise) the two surfaces measure the same place. Along the vertex's smoothed normal n, the
