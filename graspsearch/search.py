@@ -388,8 +388,8 @@ def tabu_search(
     vl = mesh._cache.get("vertex_list")
     if vl is None:
         vl = mesh._cache["vertex_list"] = v.tolist()
-    nb_ptr, nb_idx = jp.nb_indptr.tolist(), jp.nb_indices
-    ring_ptr, ring_idx = jp.ring_indptr.tolist(), jp.ring_indices
+    nb_ptr, nb_idx = jp.nb_indptr, jp.nb_indices
+    ring_ptr, ring_idx = jp.ring_indptr, jp.ring_indices
     q_jump = params.q_min if params.jumps_until_q_min else np.inf
     bins = params.bins
     lo_open, hi_open = quality_params.min_opening, quality_params.max_opening
