@@ -68,7 +68,7 @@ class SceneCollider:
     faces : (m, 3) int, triangles; may be empty (then only the plane is an obstacle)
     base_z : height of the base plane, metres
     params : :class:`CollisionParams` (the scene is simplified to ``params.cell`` first)
-    crop : ((3,), (3,)) world box (lo, hi): only faces with a corner inside it are kept, or None
+    crop : ((3,), (3,)) world box (lo, hi): only faces whose bounding box meets it are kept, or None
     """
 
     def __init__(
@@ -92,8 +92,8 @@ class SceneCollider:
         self.base_z = float(base_z)
         if crop is not None and len(f):
             lo, hi = (np.asarray(c, dtype=np.float64).reshape(3) for c in crop)
-            inside = np.all((v >= lo) & (v <= hi), axis=1)
-            f = f[inside[f].any(axis=1)]
+            tri = v[f]
+            f = f[np.all((tri.min(axis=1) <= hi) & (tri.max(axis=1) >= lo), axis=1)]
         if self.params.cell > 0 and len(f):
             v, f = cluster_vertices(v, f, self.params.cell)
         self.n_faces = len(f)
@@ -171,3 +171,27 @@ class SceneCollider:
         if rest.size:
             out[rest] = self.hits_scene(gripper, m[rest], width, sweep)
         return out
+
+    def capsules_hit(self, starts: np.ndarray, ends: np.ndarray, radius: float) -> bool:
+        """Whether any capsule of ``radius`` metres around the segments ``starts[i] -> ends[i]`` ((k, 3)
+        each, world frame) touches a scene triangle or dips below the base plane; used for the arm's
+        links. Non-finite segments count as touching."""
+        a = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
+        b = np.asarray(ends, dtype=np.float64).reshape(-1, 3)
+        if not (np.isfinite(a).all() and np.isfinite(b).all()):
+            return True
+        if np.minimum(a[:, 2], b[:, 2]).min() - radius < self.base_z + self.params.plane_margin:
+            return True
+        if self._scene is None:
+            return False
+        d = b - a
+        length = np.linalg.norm(d, axis=1)
+        for k in np.flatnonzero(length > 1e-9):
+            z = d[k] / length[k]
+            x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+            x /= np.linalg.norm(x)
+            r = np.column_stack([x, np.cross(z, x), z])
+            obj = fcl.CollisionObject(fcl.Capsule(radius, length[k]), fcl.Transform(r, 0.5 * (a[k] + b[k])))
+            if fcl.collide(obj, self._scene, self._request, fcl.CollisionResult()):
+                return True
+        return False

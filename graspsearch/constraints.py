@@ -41,15 +41,16 @@ class ConstraintParams:
     max_rise: float = 0.0  #: skip approaches whose tool z points upwards more than this (cosine)
     min_separation_deg: float = 8.0  #: drop a candidate this close to an earlier one
     max_ik_tries: int = 4  #: collision-free approaches handed to IK per contact pair at most
-    arm_above_plane: float = 0.02  #: metres: every joint beyond the shoulder stays this far above the base
     max_joint_step: float = 1.0  #: radians: pre-grasp and grasp joints may differ by at most this per joint
+    link_radius: float = 0.045  #: metres: the arm's links from the shoulder to the flange as capsules
+    check_links: bool = True  #: check those capsules against the scene and the base plane
 
     def __post_init__(self) -> None:
         for name in ("n_fan", "max_ik_tries"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"constraints.{name} must be an integer >= 1, got {v!r}")
-        for name in ("max_rise", "min_separation_deg", "arm_above_plane", "max_joint_step"):
+        for name in ("max_rise", "min_separation_deg", "link_radius", "max_joint_step"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v)):
                 raise ValueError(f"constraints.{name} must be a finite number, got {v!r}")
@@ -191,7 +192,8 @@ class Constraints:
         return self._mean_normal[key]
 
     def _reach(self, pose: np.ndarray, pre: np.ndarray):
-        """IK at the grasp and the pre-grasp pose; (ok, q, q_pre, err)."""
+        """IK at the grasp and the pre-grasp pose, then the arm's links against the scene;
+        (ok, q, q_pre, err)."""
         arm, p = self.arm, self.params
         r = arm.ik(pose, rng=self.rng)
         if not r.ok:
@@ -199,10 +201,13 @@ class Constraints:
         r_pre = arm.ik(pre, seed=r.q, rng=self.rng, restarts=0)
         if not r_pre.ok or np.abs(r_pre.q - r.q).max() > p.max_joint_step:
             return False, None, None, r.pos_err
-        floor = self.collider.base_z + p.arm_above_plane
-        for q in (r.q, r_pre.q):
-            if arm.joint_positions(q)[2:-1, 2].min() < floor:
-                return False, None, None, r.pos_err
+        if p.check_links:
+            flange = self.gripper.tool_M_flange()[:3, 3]
+            for q, m in ((r.q, pose), (r_pre.q, pre)):
+                # DH frame origins from the shoulder on, then the flange: the links as a polyline
+                pts = np.vstack([arm.joint_positions(q)[1:-1], m[:3, :3] @ flange + m[:3, 3]])
+                if self.collider.capsules_hit(pts[:-1], pts[1:], p.link_radius):
+                    return False, None, None, r.pos_err
         return True, r.q, r_pre.q, r.pos_err
 
     def check_pair(self, contacts: np.ndarray, mesh: Mesh | None = None) -> Verdict:

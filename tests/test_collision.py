@@ -118,3 +118,13 @@ def test_crop_keeps_only_the_neighbourhood():
     assert sc.n_faces == len(near.faces)
     m = _down((1.0, 0, 0.035))
     assert not sc.collides(G, m, 0.045)[0]
+
+
+def test_capsules_for_arm_links():
+    sc = SceneCollider.from_meshes([_box((0.1, 0.1, 0.1), (0, 0, 0.3))], 0.0)
+    through = sc.capsules_hit(np.array([[-0.2, 0, 0.3]]), np.array([[0.2, 0, 0.3]]), 0.02)
+    beside = sc.capsules_hit(np.array([[-0.2, 0.1, 0.3]]), np.array([[0.2, 0.1, 0.3]]), 0.02)
+    grazing = sc.capsules_hit(np.array([[-0.2, 0.065, 0.3]]), np.array([[0.2, 0.065, 0.3]]), 0.02)
+    low = sc.capsules_hit(np.array([[0.5, 0, 0.01]]), np.array([[0.6, 0, 0.01]]), 0.02)
+    bad = sc.capsules_hit(np.array([[np.nan, 0, 0.3]]), np.array([[0.6, 0, 0.3]]), 0.02)
+    assert (through, beside, grazing, low, bad) == (True, False, True, True, True)

@@ -190,3 +190,15 @@ def test_fallback_grasps_the_next_free_object_only_when_the_selected_one_fails(h
         assert f"object {strict.target}:" in plan.reason
     with pytest.raises(ValueError, match="fallback"):
         Planner(arm=None, fallback=-1)
+
+
+def test_arm_links_blocked_by_a_wall_make_the_grasp_unreachable(planner):
+    from graspsearch.constraints import ConstraintParams
+
+    # a wall between the arm's base (behind -x) and the object, well above and behind the gripper's reach
+    wall = _box((0.02, 1.2, 0.75), (-0.2, 0.0, 0.25 + 0.375))
+    m = objects.box()
+    blocked = planner.plan_mesh(m, k=1, obstacles=[wall])
+    assert blocked.status == "not_graspable" and blocked.rejected["unreachable"] >= 1
+    unchecked = Planner(constraints=ConstraintParams(check_links=False)).plan_mesh(m, k=1, obstacles=[wall])
+    assert unchecked.status == "ok"
