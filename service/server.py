@@ -115,6 +115,7 @@ class _Job:
     args: tuple
     pendings: list[_Pending] = field(default_factory=list)
     attempts: int = 0
+    submitted: float = 0.0  # monotonic, last submission
 
 
 class Service:
@@ -466,6 +467,7 @@ class Service:
 
     def _submit(self, job: _Job) -> None:
         job.attempts += 1
+        job.submitted = time.monotonic()
         gen = self._pool_gen
         try:
             fut = self._pool.submit(worker.plan_job, *job.args)
@@ -503,7 +505,7 @@ class Service:
             res = ("error", "internal", f"{type(e).__name__}: {e}", "")
         self._jobs.pop(job.key, None)
         if res[0] == "ok":
-            _, body, ms = res
+            _, body, ms, job_ms = res
             body.update(revision=job.revision, views=[[s, q] for s, q in job.views])
             st = self._scenes.get(job.scene)
             if st is not None and st.revision == job.revision:
@@ -518,6 +520,8 @@ class Service:
                 status=body["status"],
                 grasps=len(body["grasps"]),
                 library_ms=round(ms, 1),
+                job_ms=round(job_ms, 1),
+                round_trip_ms=round((time.monotonic() - job.submitted) * 1e3, 1),
             )
             for p in job.pendings:
                 self._answer(p, body, cached=False)

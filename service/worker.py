@@ -5,8 +5,8 @@ numeric libraries' threads BEFORE numpy or Open3D is imported, then builds the l
 plain configuration (a dict of :class:`service.config.ServiceConfig` fields: paths, names, numbers).
 :func:`plan_job` decodes the wire views, runs the pipeline and returns a plain tuple:
 
-- ``("ok", body, ms)``: ``body`` the plan reply's field dict (:meth:`client.protocol.PlanReply.body`),
-  ``ms`` the library's wall time in milliseconds;
+- ``("ok", body, ms, job_ms)``: ``body`` the plan reply's field dict (:meth:`client.protocol.PlanReply.body`),
+  ``ms`` the library's wall time and ``job_ms`` the whole job's (decoding included), milliseconds;
 - ``("error", code, message, field)``: a stable error code of :data:`client.errors.ERROR_CODES`.
 
 This module imports only the standard library at import time: the heavy imports happen in the worker.
@@ -40,6 +40,11 @@ def init_worker(config: dict[str, Any]) -> None:
     _state["config"] = dict(config)
     _state["planners"] = {}
     _state["base"] = _build_planner({}, {})
+    # import every stage and the wire code now, so the first plan does not pay for it
+    import graspsearch.collision  # noqa: F401
+    import graspsearch.merge  # noqa: F401
+    import graspsearch.segment  # noqa: F401
+    import service.convert  # noqa: F401
 
 
 def _stage_params(stage: str, overrides: dict[str, Any]):
@@ -142,6 +147,7 @@ def plan_job(
 
     from .convert import plan_to_reply, view_from_msg
 
+    t_job = time.perf_counter()
     try:
         rviews = [view_from_msg(decode(b, expect=ViewMsg)) for b in views]
     except ValueError as e:  # ProtocolError is a ValueError too
@@ -159,4 +165,5 @@ def plan_job(
         field = "plan_request.target" if "target" in str(e) else "view"
         return ("error", "invalid_field" if field.endswith("target") else "invalid_view", str(e), field)
     ms = (time.perf_counter() - t0) * 1e3
-    return ("ok", plan_to_reply(plan, scene).body(), ms)
+    body = plan_to_reply(plan, scene).body()
+    return ("ok", body, ms, (time.perf_counter() - t_job) * 1e3)

@@ -1,0 +1,233 @@
+"""`graspsearch bench service [--json FILE]`: the service's latency over loopback against the library's.
+
+A service (``graspsearch serve``, its own process, ``--workers`` worker processes, warm) listens on a free
+loopback port.  On the views of one simulated heap:
+
+- library_ms_median: ``Planner.plan`` on the views in this process (threads capped as in a worker);
+- plan_ms_median, plan_ms_p95: an uncached ``GraspClient.plan`` (a view re-published before each, so the
+  revision is new and the same computation runs again);
+- overhead_ms_median: plan_ms_median - library_ms_median;
+- cached_plan_ms_median: the same request again (answered from the cache);
+- plans_per_s: uncached plans per second with one client thread per scene on ``--clients`` distinct scenes;
+- view_put_ms_median: ``ViewPublisher.publish`` of one 640 x 480 view (encode + put, congestion BLOCK).
+
+Goal: overhead under 10 ms, a cached plan under 5 ms.  Timings are noisy on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+KEYS = (
+    "plan_ms_median",
+    "plan_ms_p95",
+    "library_ms_median",
+    "overhead_ms_median",
+    "cached_plan_ms_median",
+    "plans_per_s",
+    "view_put_ms_median",
+)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
+    parser.add_argument("--repeats", type=int, default=9, help="uncached plans and library runs (default 9)")
+    parser.add_argument("--cached", type=int, default=50, help="cached plans timed (default 50)")
+    parser.add_argument("--workers", type=int, default=2, help="service worker processes (default 2)")
+    parser.add_argument(
+        "--clients", type=int, default=2, help="concurrent clients, one scene each (default 2)"
+    )
+    parser.add_argument(
+        "--plans-per-client", type=int, default=2, help="uncached plans per client (default 2)"
+    )
+    parser.add_argument("--seed", type=int, default=1, help="heap seed (default 1)")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _p95(xs: list[float]) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, round(0.95 * (len(s) - 1)))]
+
+
+def _start_service(endpoint: str, prefix: str, workers: int, log_path: str) -> subprocess.Popen:
+    cmd = [
+        sys.executable,
+        "-m",
+        "service.cli",
+        "serve",
+        "--listen",
+        endpoint,
+        "--prefix",
+        prefix,
+        "--workers",
+        str(workers),
+        "--instance",
+        "bench",
+        "--log-level",
+        "info",
+    ]
+    return subprocess.Popen(cmd, stderr=open(log_path, "w"))
+
+
+def _connect(endpoint: str, prefix: str, proc: subprocess.Popen, timeout_s: float = 120.0):
+    from client import GraspClient, NoServiceError
+
+    end = time.monotonic() + timeout_s
+    while True:
+        try:
+            c = GraspClient(endpoints=[endpoint], prefix=prefix)
+            if c.instances(wait_s=5.0):
+                return c
+            c.close()
+        except NoServiceError:
+            pass
+        if proc.poll() is not None or time.monotonic() > end:
+            raise RuntimeError("the service did not start (see its log)")
+        time.sleep(0.2)
+
+
+def _wait_revision(c, scene: str, revision: int, timeout_s: float = 30.0) -> None:
+    from client import UnknownSceneError
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            if c.scene_status(scene).revision >= revision:
+                return
+        except UnknownSceneError:
+            pass
+        time.sleep(0.01)
+    raise RuntimeError(f"scene {scene} never reached revision {revision}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from service.worker import THREAD_ENV
+
+    os.environ.update(THREAD_ENV)  # the library below runs as in a worker: one thread
+    import numpy as np
+
+    from client import ViewPublisher
+    from graspsearch.pipeline import Planner
+    from service.commands.sensors import simulated_views
+
+    _, views = simulated_views(args.seed)
+    prefix = "bench/cell"
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    log = tempfile.NamedTemporaryFile(prefix="bench-service-", suffix=".log", delete=False).name
+    proc = _start_service(endpoint, prefix, args.workers, log)
+    out: dict[str, float] = {}
+    try:
+        c = _connect(endpoint, prefix, proc)
+        pub = ViewPublisher("bench-0", endpoints=[endpoint], prefix=prefix)
+        put_ms, plan_ms, worker_ms, lib_ms = [], [], [], []
+        planner = Planner()
+        planner.plan(views, k=3, rng=np.random.default_rng(0))  # warm this process as the workers are
+        rev = 0
+        # the library and the service alternate, so both see the same load of a shared machine
+        for _ in range(args.repeats):
+            for v in views:
+                t0 = time.perf_counter()
+                pub.publish(v, seq=time.time_ns() // 1000)
+                put_ms.append((time.perf_counter() - t0) * 1e3)
+            rev += len(views)
+            _wait_revision(c, "bench-0", rev)
+            t0 = time.perf_counter()
+            r = c.plan("bench-0", k=3, deadline_s=120)
+            plan_ms.append((time.perf_counter() - t0) * 1e3)
+            worker_ms.append(r.timings_ms.get("total", 0.0))
+            t0 = time.perf_counter()
+            planner.plan(views, k=3, rng=np.random.default_rng(0))
+            lib_ms.append((time.perf_counter() - t0) * 1e3)
+            print(
+                f"  service plan {plan_ms[-1]:7.1f} ms (library inside the worker {worker_ms[-1]:6.1f} ms)"
+                f"  library here {lib_ms[-1]:7.1f} ms"
+            )
+        cached = []
+        for _ in range(args.cached):
+            t0 = time.perf_counter()
+            r = c.plan("bench-0", k=3, deadline_s=10)
+            cached.append((time.perf_counter() - t0) * 1e3)
+            if not r.cached:
+                raise RuntimeError("a repeated plan was not answered from the cache")
+        # throughput: one client thread per scene, distinct scenes, uncached plans (a new seed each)
+        scenes = [f"bench-t{i}" for i in range(args.clients)]
+        for s in scenes:
+            with ViewPublisher(s, endpoints=[endpoint], prefix=prefix) as p2:
+                for v in views:
+                    p2.publish(v, seq=time.time_ns() // 1000)
+                time.sleep(0.05)
+            _wait_revision(c, s, len(views))
+        errors: list[BaseException] = []
+
+        def client_loop(scene: str) -> None:
+            try:
+                for j in range(args.plans_per_client):
+                    c.plan(scene, k=3, deadline_s=300, seed=1000 + j)
+            except BaseException as e:  # reported below
+                errors.append(e)
+
+        threads = [threading.Thread(target=client_loop, args=(s,)) for s in scenes]
+        t0 = time.perf_counter()
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        wall = time.perf_counter() - t0
+        if errors:
+            raise RuntimeError(f"throughput run failed: {errors[0]!r}")
+        out = {
+            "plan_ms_median": statistics.median(plan_ms),
+            "plan_ms_p95": _p95(plan_ms),
+            "library_ms_median": statistics.median(lib_ms),
+            "overhead_ms_median": statistics.median(plan_ms) - statistics.median(lib_ms),
+            "cached_plan_ms_median": statistics.median(cached),
+            "plans_per_s": args.clients * args.plans_per_client / wall,
+            "view_put_ms_median": statistics.median(put_ms),
+            # context, beyond the required keys
+            "library_in_worker_ms_median": statistics.median(worker_ms),
+            "overhead_vs_worker_ms_median": statistics.median(plan_ms) - statistics.median(worker_ms),
+            "workers": args.workers,
+            "clients": args.clients,
+            "repeats": args.repeats,
+            "cpus": os.cpu_count(),
+        }
+        pub.close()
+        c.close()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    # where the time between the service's submit and done goes (from the service's own log)
+    rounds = [json.loads(line) for line in open(log) if '"event": "plan"' in line]
+    if rounds:
+        trip = statistics.median(r["round_trip_ms"] - r["job_ms"] for r in rounds)
+        dec = statistics.median(r["job_ms"] - r["library_ms"] for r in rounds)
+        out["pool_transfer_ms_median"] = trip
+        out["worker_decode_ms_median"] = dec
+        print(f"  pool transfer {trip:.1f} ms, decoding in the worker {dec:.1f} ms (medians; log {log})")
+    for k in KEYS:
+        print(f"{k:>24}: {out[k]:10.2f}")
+    print(
+        f"{'goal':>24}: overhead < 10 ms ({out['overhead_ms_median']:.1f}), cached < 5 ms "
+        f"({out['cached_plan_ms_median']:.2f}); timings are noisy on a shared machine"
+    )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return 0
