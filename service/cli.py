@@ -13,7 +13,7 @@ import sys
 
 #: subcommand -> module path.  ``bench`` has subcommands of its own.
 COMMANDS: dict[str, str] = {
-    "demo": "service.commands.demo",
+    "demo": "service.commands.demo_service",
     "serve": "service.commands.serve",
     "sensors": "service.commands.sensors",
     "plan": "service.commands.plan",

@@ -298,3 +298,41 @@ def test_sigterm_answers_or_refuses_what_is_in_flight(heap_views, tmp_path):
             proc.kill()
     log = (tmp_path / "serve.log").read_text()
     assert '"event": "stopping"' in log and '"event": "stopped"' in log
+
+
+def test_plan_command_prints_json_and_a_table(service, two_scenes):
+    import json
+
+    base = [sys.executable, "-m", "service.cli", "plan", "--scene", "heap-a", "--connect", service.endpoint]
+    base += ["--prefix", PREFIX]
+    out = subprocess.run([*base, "--json"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    assert d["status"] == "ok" and d["scene"] == "heap-a" and d["grasps"]
+    assert np.asarray(d["grasps"][0]["pose"]).shape == (4, 4)
+    table = subprocess.run(base, capture_output=True, text=True, timeout=120)
+    assert table.returncode == 0 and "quality" in table.stdout and "heap-a" in table.stdout
+    gone = subprocess.run([*base[:5], "nowhere", *base[6:]], capture_output=True, text=True, timeout=120)
+    assert gone.returncode == 1 and "nowhere" in gone.stderr
+
+
+def test_networked_demo_prints_the_plan_reply_and_draws_it(tmp_path):
+    import json
+
+    png = tmp_path / "plan.png"
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
+    out = subprocess.run(
+        [sys.executable, "-m", "service.cli", "demo", "--json", "--png", str(png)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    d = json.loads(out.stdout)
+    assert d["status"] == "ok" and d["scene"] == "demo-heap" and 1 <= len(d["grasps"]) <= 3
+    for g in d["grasps"]:
+        assert {"quality", "contacts", "pose", "width", "joints"} <= set(g)
+        assert np.asarray(g["contacts"]).shape == (2, 3) and 0 < g["quality"] <= 1
+    assert d["objects"] and {"merge", "segment", "search", "total"} <= set(d["timings_ms"])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,0 +1,119 @@
+"""`graspsearch demo`: the whole networked job in one command, on an embedded default (no external router).
+
+1. starts a grasp service (its worker processes first, then a zenoh peer listening on a free loopback
+   port, scouting off);
+2. simulates the three range sensors of a heap (``--seed``) and publishes their views through the
+   client's ``ViewPublisher`` (congestion control BLOCK);
+3. a ``GraspClient`` asks for ``--k`` grasps and prints them with the per-stage timings;
+4. writes a PNG (``--png``, headless, CPU only) of the merged scene coloured by segment with the chosen
+   grasps drawn (the picture is made in this process from the same views; the plan comes from the service).
+
+``--json`` prints the plan reply as JSON instead: ``status, scene, grasps`` (each with ``quality,
+contacts, pose, width, joints``), ``objects``, ``timings_ms`` and the rest of the reply.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, default=1, help="seed of the simulated heap (default 1)")
+    parser.add_argument("--objects", type=int, default=5, help="objects in the heap (default 5)")
+    parser.add_argument("--k", type=int, default=3, help="grasps wanted (default 3)")
+    parser.add_argument("--workers", type=int, default=1, help="service worker processes (default 1)")
+    parser.add_argument("--scene", default="demo-heap", help="scene name (default demo-heap)")
+    parser.add_argument("--png", default="demo-plan.png", help="picture to write (default demo-plan.png)")
+    parser.add_argument("--no-png", action="store_true", help="do not draw the picture")
+    parser.add_argument("--json", action="store_true", help="print the plan reply as JSON")
+
+
+def _say(args, text: str) -> None:
+    print(text, file=sys.stderr if args.json else sys.stdout, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+    import os
+    import socket
+
+    from service.worker import THREAD_ENV
+
+    os.environ.update(THREAD_ENV)
+    from client import GraspClient, GraspSearchError, NotGraspableError, UnknownSceneError, ViewPublisher
+    from client.protocol import as_json
+    from service.commands.plan import format_table
+    from service.commands.sensors import simulated_views
+    from service.config import ServiceConfig
+    from service.server import Service, json_logger
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    prefix = "graspsearch/demo"
+    t0 = time.perf_counter()
+    log = json_logger("graspsearch.demo", "warning")
+    log.setLevel(logging.WARNING)
+    svc = Service(
+        ServiceConfig(prefix=prefix, instance="demo", listen=(endpoint,), workers=args.workers), log=log
+    )
+    try:
+        svc.start()
+        up = time.perf_counter() - t0
+        _say(args, f"service 'demo' up on {endpoint} with {args.workers} worker(s) in {up:.1f} s")
+        heap, views = simulated_views(args.seed, args.objects)
+        with ViewPublisher(args.scene, endpoints=[endpoint], prefix=prefix) as pub:
+            for v in views:
+                seq = pub.publish(v)
+                _say(
+                    args,
+                    f"sensor {v.sensor_id} published {v.depth.shape[1]}x{v.depth.shape[0]} view, seq {seq}",
+                )
+            with GraspClient(endpoints=[endpoint], prefix=prefix) as c:
+                end = time.monotonic() + 10
+                while time.monotonic() < end:
+                    try:
+                        if c.scene_status(args.scene).revision >= len(views):
+                            break
+                    except UnknownSceneError:
+                        pass
+                    time.sleep(0.02)
+                t1 = time.perf_counter()
+                try:
+                    reply = c.plan(args.scene, k=args.k, deadline_s=120)
+                except NotGraspableError as e:
+                    reply = e.reply
+                    _say(args, f"not graspable: {e.reason}")
+                rtt = (time.perf_counter() - t1) * 1e3
+                for err in pub.errors:
+                    _say(args, f"view refused: [{err.code}] {err.message}")
+    except (GraspSearchError, RuntimeError, ValueError) as e:
+        print(f"graspsearch demo: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+    finally:
+        svc.stop()
+    if args.json:
+        print(json.dumps(as_json(reply), indent=1))
+    else:
+        print(format_table(reply))
+        print(f"plan round trip {rtt:.0f} ms ({reply.service_ms:.0f} ms inside the service)")
+    if not args.no_png and reply is not None:
+        _draw(args, views, reply)
+    return 0 if reply is not None and reply.status == "ok" else 3
+
+
+def _draw(args, views, reply) -> None:
+    """The merged scene coloured by segment with the grasps, from the same views, in this process."""
+    from graspsearch.gripper import load_gripper
+    from graspsearch.merge import merge_views
+    from graspsearch.render import render_plan
+    from graspsearch.segment import segment
+
+    merged = merge_views(views)
+    seg = segment(merged.mesh)
+    render_plan(seg.scene, seg.labels, list(reply.grasps), load_gripper(None), args.png, target=reply.target)
+    _say(args, f"wrote {args.png}: merged scene coloured by segment, {len(reply.grasps)} grasps drawn")
