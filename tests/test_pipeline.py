@@ -202,3 +202,34 @@ def test_arm_links_blocked_by_a_wall_make_the_grasp_unreachable(planner):
     assert blocked.status == "not_graspable" and blocked.rejected["unreachable"] >= 1
     unchecked = Planner(constraints=ConstraintParams(check_links=False)).plan_mesh(m, k=1, obstacles=[wall])
     assert unchecked.status == "ok"
+
+
+def test_independent_check_catches_a_colliding_grasp(heap_and_views):
+    from dataclasses import replace
+
+    from graspsearch.bench.grasps import independent_collision_free
+
+    heap, _ = heap_and_views
+    plan = Planner(arm=None).plan_mesh(objects.box(), k=1)
+    g = plan.grasps[0]
+    # move the grasp onto the centre of a ground-truth object, fingers closed tighter than it is wide
+    pose = g.pose.copy()
+    pose[:3, 3] = heap.objects[0].mesh.centroid
+    assert not independent_collision_free(heap, G, replace(g, pose=pose, width=0.01))
+    # and far away from everything, above the plane, it is free
+    pose[:3, 3] = (2.0, 2.0, 0.2)
+    assert independent_collision_free(heap, G, replace(g, pose=pose))
+
+
+def test_planner_from_plain_config(tmp_path):
+    from graspsearch.pipeline import PlannerConfig
+
+    p = tmp_path / "g.json"
+    p.write_text('{"max_opening": 0.1, "palm_size": [0.065, 0.14, 0.1]}')
+    pl = Planner.from_config(PlannerConfig(gripper=str(p), reachability=False))
+    assert pl.arm is None and pl.gripper.max_opening == 0.1
+    assert pl.quality.max_opening == pytest.approx(0.1 - pl.gripper.clearance)
+    base = np.eye(4)
+    base[:3, 3] = (0.0, -0.5, 0.0)
+    pl = Planner.from_config(PlannerConfig(world_M_base=base.tolist()))
+    np.testing.assert_allclose(pl.arm.world_M_base, base)

@@ -14,6 +14,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
     parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
     parser.add_argument("--q-min", type=float, default=None, help="accept optima from this q (default 0.95)")
+    parser.add_argument(
+        "--fallback",
+        type=int,
+        default=2,
+        help="next free objects tried when the selected one fails (default 2)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -27,13 +33,13 @@ def run(args: argparse.Namespace) -> int:
     from graspsearch.pipeline import Planner
     from graspsearch.search import TabuParams
 
-    if args.heaps < 1 or not 1 <= args.min_objects <= args.max_objects:
-        print("graspsearch bench grasps: need --heaps >= 1 and 1 <= --min-objects <= --max-objects")
+    if args.heaps < 1 or args.fallback < 0 or not 1 <= args.min_objects <= args.max_objects:
+        print("bench grasps: need --heaps >= 1, --fallback >= 0, 1 <= --min-objects <= --max-objects")
         return 2
     tabu = TabuParams() if args.q_min is None else replace(TabuParams(), q_min=args.q_min)
     res = bench(
         args.heaps,
-        planner=Planner(tabu=tabu),
+        planner=Planner(tabu=tabu, fallback=args.fallback),
         seed=args.seed,
         n_min=args.min_objects,
         n_max=args.max_objects,
