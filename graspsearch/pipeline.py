@@ -288,7 +288,9 @@ class Planner:
             objects=objects,
             target=int(obj_id),
             rejected=rejected,
-            reason="" if ok else self._explain(rejected, stats, sreason),
+            reason=self._explain(rejected, stats, sreason)
+            if not ok
+            else ("" if len(grasps) >= k else sreason),
             search=stats,
             timings_ms=timings,
         )
