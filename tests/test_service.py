@@ -221,6 +221,15 @@ def test_client_raises_no_service_when_nothing_runs():
         lone.close()
 
 
+def wait_job(svc, timeout_s: float = 10.0) -> None:
+    """Until the service has a plan job in its pool (it is then killed mid-job)."""
+    end = time.monotonic() + timeout_s
+    while not svc._jobs:
+        assert time.monotonic() < end, "no job was submitted"
+        time.sleep(0.002)
+    time.sleep(0.05)
+
+
 def test_worker_killed_mid_job_is_survived(heap_views):
     rs = start_service(prefix="test/kill", workers=1)
     try:
@@ -232,7 +241,7 @@ def test_worker_killed_mid_job_is_survived(heap_views):
             out = {}
             t = threading.Thread(target=lambda: out.setdefault("r", c.plan("k", deadline_s=120)))
             t.start()
-            time.sleep(0.4)  # the job is running in the worker
+            wait_job(rs.svc)
             os.kill(pids[0], signal.SIGKILL)
             t.join(130)
             assert out["r"].status == "ok" and not out["r"].cached
@@ -336,3 +345,55 @@ def test_networked_demo_prints_the_plan_reply_and_draws_it(tmp_path):
         assert np.asarray(g["contacts"]).shape == (2, 3) and 0 < g["quality"] <= 1
     assert d["objects"] and {"merge", "segment", "search", "total"} <= set(d["timings_ms"])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_crash_beyond_the_retries_is_refused_with_a_clear_error_and_the_service_goes_on(heap_views):
+    rs = start_service(prefix="test/crash", workers=1, retry_crashed=0)
+    try:
+        with GraspClient(endpoints=[rs.endpoint], prefix="test/crash") as c:
+            c.instances(wait_s=5)
+            publish(rs.endpoint, "k", heap_views[2][1], prefix="test/crash")
+            wait_revision(c, "k", 3)
+            key = keys.plan_key("test/crash", rs.instance, "k")
+            pids = list(rs.svc._pool._processes)
+            out = {}
+            t = threading.Thread(
+                target=lambda: out.setdefault(
+                    "r", list(c.session.get(key, payload=encode(PlanRequest("k")), timeout=60))
+                )
+            )
+            t.start()
+            wait_job(rs.svc)
+            os.kill(pids[0], signal.SIGKILL)
+            t.join(70)
+            (reply,) = out["r"]
+            err = decode(reply.err.payload.to_bytes(), expect=ErrorReply)
+            assert err.code == "worker_crashed" and "died" in err.message
+            assert c.plan("k", deadline_s=120).status == "ok"  # the rebuilt pool serves
+    finally:
+        rs.svc.stop()
+
+
+def test_views_survive_a_restart_with_a_store(heap_views, tmp_path, library_plans):
+    store = str(tmp_path / "views")
+    rs = start_service(prefix="test/store", store=store)
+    try:
+        with GraspClient(endpoints=[rs.endpoint], prefix="test/store") as c:
+            c.instances(wait_s=5)
+            seqs = publish(rs.endpoint, "kept", heap_views[1][1], prefix="test/store")
+            wait_revision(c, "kept", 3)
+    finally:
+        rs.svc.stop()
+    rs = start_service(prefix="test/store", store=store)
+    try:
+        assert any(r["event"] == "store_loaded" and r["views"] == 3 for r in rs.log_lines())
+        with GraspClient(endpoints=[rs.endpoint], prefix="test/store") as c:
+            c.instances(wait_s=5)
+            st = c.scene_status("kept")
+            assert sorted(v.seq for v in st.views) == sorted(seqs)
+            reply = c.plan("kept", deadline_s=120)
+            np.testing.assert_allclose(
+                reply.grasps[0].contacts, library_plans[1].grasps[0].contacts, atol=1e-9
+            )
+    finally:
+        rs.svc.stop()
