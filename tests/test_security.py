@@ -162,10 +162,14 @@ def test_each_role_can_do_its_job(open_role):
     assert inst.views == [(keys.view_key(PREFIX, SCENE, "cam_a"), view)]
     assert get_ok(controller, keys.plan_key(PREFIX, INSTANCE, SCENE)) == [b"plan"]
     assert get_ok(controller, keys.status_key(PREFIX, INSTANCE, SCENE)) == [b"status"]
-    time.sleep(0.2)  # the sensor's error subscriber reaches the service's router-side view
-    inst.session.put(keys.errors_key(PREFIX, INSTANCE), b"view refused: bad shape")
-    assert got_refusal.wait(5.0)
-    assert refusals == [b"view refused: bad shape"]
+    errors = inst.session.declare_publisher(keys.errors_key(PREFIX, INSTANCE))  # as the service does
+
+    def refuse() -> bool:  # repeated until the sensor's subscriber has reached the router
+        errors.put(b"view refused: bad shape")
+        return got_refusal.wait(0.1)
+
+    assert settle(refuse)
+    assert set(refusals) == {b"view refused: bad shape"}
     del errors_sub
 
 
@@ -184,15 +188,22 @@ def test_only_sensors_can_publish_views(open_role):
     inst = Instance(open_role("service"))
     sensor = open_role("sensor")
     others = [open_role("controller"), open_role("sensor", "intruder"), open_role("service")]
-    time.sleep(0.3)  # the service's subscriber is known to the router
+    genuine = keys.view_key(PREFIX, SCENE, "cam_a")
+
+    def first_view_arrives() -> bool:  # the service's subscriber has reached the router
+        sensor.put(genuine, b"genuine", congestion_control=zenoh.CongestionControl.BLOCK)
+        return inst.got_view.wait(0.1)
+
+    assert settle(first_view_arrives)
+    time.sleep(0.3)  # the other sessions' declarations settle too
+    n = len(inst.views)
     for session in others:
         session.put(keys.view_key(PREFIX, SCENE, "forged"), b"forged",
                     congestion_control=zenoh.CongestionControl.BLOCK)
-    sensor.put(keys.view_key(PREFIX, SCENE, "cam_a"), b"genuine",
-               congestion_control=zenoh.CongestionControl.BLOCK)
-    assert inst.got_view.wait(5.0)
+    sensor.put(genuine, b"last", congestion_control=zenoh.CongestionControl.BLOCK)
+    assert settle(lambda: len(inst.views) == n + 1)
     time.sleep(WAIT_S)  # anything forged would have arrived by now
-    assert inst.views == [(keys.view_key(PREFIX, SCENE, "cam_a"), b"genuine")]
+    assert inst.views == [(genuine, b"genuine")] * n + [(genuine, b"last")]
 
 
 @pytest.mark.parametrize("impostor", [("sensor", None), ("controller", None), ("service", "intruder")])
@@ -202,7 +213,7 @@ def test_an_impostor_cannot_answer_plan_queries_or_pose_as_an_instance(open_role
     fake = Instance(open_role(*impostor), name="fake", answer=b"forged plan")
     forged = Instance(open_role(*impostor), name=INSTANCE, answer=b"forged plan")  # on the genuine keys
     assert settle(lambda: get_ok(controller, keys.plan_key(PREFIX, INSTANCE, SCENE), 0.5) == [b"plan"])
-    time.sleep(0.3)
+    time.sleep(0.5)  # the impostors' declarations, made after the genuine ones, settle too
     assert alive(controller) == {keys.alive_key(PREFIX, INSTANCE)}
     assert get_ok(controller, keys.plan_key(PREFIX, "fake", SCENE), WAIT_S) == []
     assert get_ok(controller, keys.status_key(PREFIX, "fake", SCENE), WAIT_S) == []
