@@ -15,8 +15,29 @@ from graspsearch.result import Grasp, ObjectInfo, Plan, SearchStats
 __all__ = ["view_from_msg", "view_to_msg", "grasp_to_msg", "object_to_msg", "plan_to_reply"]
 
 
-def view_from_msg(msg: ViewMsg) -> RangeView:
-    """A validated :class:`RangeView`; raises ``ValueError`` naming the field the library refuses."""
+def view_from_msg(msg: ViewMsg, *, trusted: bool = False) -> RangeView:
+    """A validated :class:`RangeView`; raises ``ValueError`` naming the field the library refuses.
+
+    ``trusted``: the message was decoded by :func:`client.protocol.decode` (which checks every field the
+    library checks), so the view is built without validating again.
+    """
+    if trusted:
+        depth = np.asarray(msg.depth, dtype=np.float32)
+        pose = np.array(msg.world_M_sensor, dtype=np.float64)
+        depth.flags.writeable = False
+        pose.flags.writeable = False
+        return RangeView(
+            depth=depth,
+            fx=float(msg.fx),
+            fy=float(msg.fy),
+            cx=float(msg.cx),
+            cy=float(msg.cy),
+            world_M_sensor=pose,
+            sensor_id=msg.sensor_id,
+            seq=int(msg.seq),
+            stamp=float(msg.stamp),
+            noise=NoiseModel(msg.noise_sigma0, msg.noise_k),
+        )
     return RangeView.create(
         msg.depth,
         msg.fx,

@@ -33,8 +33,10 @@ import time
 from collections import OrderedDict
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
+from multiprocessing import shared_memory
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from client import keys
@@ -88,6 +90,7 @@ class _Held:
     shape: tuple[int, int]
     payload: bytes
     received: float  # monotonic
+    ref: tuple = ()  # what a worker job gets: worker.view_ref(...) (shared memory) or ("bytes", payload)
 
 
 @dataclass
@@ -118,6 +121,70 @@ class _Job:
     submitted: float = 0.0  # monotonic, last submission
 
 
+class _SharedViews:
+    """Depth images of held views in shared memory, so a plan job hands workers names, not megabytes.
+
+    Each accepted view gets one block; a block is unlinked once its view is replaced (or its scene
+    dropped) and no job that uses it is in flight.  Used from the loop thread only.  When shared memory
+    is not available the view's wire bytes are sent instead (``("bytes", payload)``).
+    """
+
+    def __init__(self, warn) -> None:
+        self._blocks: dict[str, shared_memory.SharedMemory] = {}
+        self._refs: dict[str, int] = {}
+        self._retired: set[str] = set()
+        self._warn = warn
+        self._enabled = True
+
+    def share(self, msg: ViewMsg, payload: bytes) -> tuple:
+        if self._enabled:
+            try:
+                block = shared_memory.SharedMemory(create=True, size=max(msg.depth.nbytes, 1))
+            except OSError as e:
+                self._enabled = False
+                self._warn("shared_memory_unavailable", error=str(e))
+            else:
+                np.ndarray(msg.depth.shape, np.float32, buffer=block.buf)[:] = msg.depth
+                self._blocks[block.name] = block
+                return worker.view_ref(block.name, msg)
+        return ("bytes", payload)
+
+    def hold(self, refs) -> None:
+        for r in refs:
+            if r[0] == "shm":
+                self._refs[r[1]] = self._refs.get(r[1], 0) + 1
+
+    def release(self, refs) -> None:
+        for r in refs:
+            if r[0] == "shm":
+                self._refs[r[1]] -= 1
+                if self._refs[r[1]] <= 0:
+                    del self._refs[r[1]]
+                    if r[1] in self._retired:
+                        self._unlink(r[1])
+
+    def retire(self, ref: tuple) -> None:
+        if ref and ref[0] == "shm":
+            if ref[1] in self._refs:
+                self._retired.add(ref[1])
+            else:
+                self._unlink(ref[1])
+
+    def _unlink(self, name: str) -> None:
+        self._retired.discard(name)
+        block = self._blocks.pop(name, None)
+        if block is not None:
+            block.close()
+            try:
+                block.unlink()
+            except FileNotFoundError:
+                pass
+
+    def close(self) -> None:
+        for name in list(self._blocks):
+            self._unlink(name)
+
+
 class Service:
     """One service instance.  ``start()``, then ``stop()``; or ``serve_forever()`` from a command.
 
@@ -143,6 +210,7 @@ class Service:
         self._threads: list[threading.Thread] = []
         self.session: zenoh.Session | None = None
         self._entities: list[Any] = []
+        self._shm = _SharedViews(self._warn)
         self.counters = {"views": 0, "views_refused": 0, "plans": 0, "cached": 0, "errors": 0, "crashes": 0}
 
     def _info(self, event: str, **fields) -> None:
@@ -262,6 +330,7 @@ class Service:
         self.session = None
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
+        self._shm.close()
         self._info("stopped", **self.counters)
 
     # -- zenoh callbacks: copy and hand off, nothing else ---------------------------------------------
@@ -365,10 +434,16 @@ class Service:
         if st is None:
             st = self._scenes[scene] = _Scene()
             while len(self._scenes) > self.cfg.max_scenes:
-                dropped, _ = self._scenes.popitem(last=False)
+                dropped, gone = self._scenes.popitem(last=False)
+                for h in gone.views.values():
+                    self._shm.retire(h.ref)
                 self._warn("scene_dropped", scene=dropped, reason="max_scenes")
         self._scenes.move_to_end(scene)
-        st.views[sensor] = _Held(msg.seq, msg.stamp, tuple(msg.depth.shape), payload, time.monotonic())
+        old = st.views.get(sensor)
+        if old is not None:
+            self._shm.retire(old.ref)
+        ref = self._shm.share(msg, payload)
+        st.views[sensor] = _Held(msg.seq, msg.stamp, tuple(msg.depth.shape), payload, time.monotonic(), ref)
         st.revision += 1
         st.cache.clear()
         self.counters["views"] += 1
@@ -451,7 +526,7 @@ class Service:
             sensors = sorted(st.views)
             views = tuple((s, st.views[s].seq) for s in sensors)
             args = (
-                [st.views[s].payload for s in sensors],
+                [st.views[s].ref for s in sensors],
                 scene,
                 req.k,
                 None if tgt is None or isinstance(tgt, int) else list(tgt),
@@ -460,6 +535,7 @@ class Service:
                 dict(req.constraints),
             )
             job = _Job(jkey, scene, st.revision, views, args)
+            self._shm.hold(args[0])
             self._jobs[jkey] = job
             self._submit(job)
         job.pendings.append(p)
@@ -503,7 +579,8 @@ class Service:
             )
         except Exception as e:  # a bug in the worker: refuse with the reason rather than stay silent
             res = ("error", "internal", f"{type(e).__name__}: {e}", "")
-        self._jobs.pop(job.key, None)
+        if self._jobs.pop(job.key, None) is not None:
+            self._shm.release(job.args[0])
         if res[0] == "ok":
             _, body, ms, job_ms = res
             body.update(revision=job.revision, views=[[s, q] for s, q in job.views])
@@ -572,6 +649,7 @@ class Service:
                 if not p.answered:
                     p.answered = True
                     self._reply_error(p.query, "shutting_down", message, scene=job.scene)
+            self._shm.release(job.args[0])
         self._jobs.clear()
         # queries still queued behind the stop event
         while True:

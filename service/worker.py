@@ -18,7 +18,7 @@ import os
 import time
 from typing import Any
 
-__all__ = ["THREAD_ENV", "init_worker", "warm", "plan_job"]
+__all__ = ["THREAD_ENV", "init_worker", "warm", "plan_job", "view_ref"]
 
 #: Environment that caps every numeric library to one thread (set before they are imported).
 THREAD_ENV: dict[str, str] = {
@@ -123,13 +123,62 @@ def _planner(gripper_over: dict[str, float], constraint_over: dict[str, float]):
     return cache[key]
 
 
+def view_ref(block: str, msg) -> tuple:
+    """What a job carries for one view whose depth image is in the shared-memory block ``block``:
+    ``("shm", block, shape, fields)`` with the view's other fields as plain values (already validated)."""
+    fields = {
+        "sensor_id": msg.sensor_id,
+        "fx": msg.fx,
+        "fy": msg.fy,
+        "cx": msg.cx,
+        "cy": msg.cy,
+        "world_M_sensor": msg.world_M_sensor.tolist(),
+        "seq": msg.seq,
+        "stamp": msg.stamp,
+        "noise_sigma0": msg.noise_sigma0,
+        "noise_k": msg.noise_k,
+    }
+    return ("shm", block, tuple(msg.depth.shape), fields)
+
+
+def _load_view(ref: tuple):
+    """A library range view from a job's view reference (shared memory, or the wire bytes)."""
+    import numpy as np
+
+    from client.protocol import ViewMsg, decode
+
+    from .convert import view_from_msg
+
+    if ref[0] == "bytes":
+        return view_from_msg(decode(ref[1], expect=ViewMsg))
+    cache = _state.setdefault("views", {})
+    if ref[1] in cache:
+        return cache[ref[1]]
+    from multiprocessing import resource_tracker, shared_memory
+
+    _, name, shape, f = ref
+    block = shared_memory.SharedMemory(name=name)
+    try:
+        # attaching registers the block with the tracker, which would unlink it when this worker exits
+        resource_tracker.unregister(block._name, "shared_memory")
+        depth = np.ndarray(shape, np.float32, buffer=block.buf).copy()
+    finally:
+        block.close()
+    msg = ViewMsg(depth=depth, **{**f, "world_M_sensor": np.asarray(f["world_M_sensor"], dtype=np.float64)})
+    view = view_from_msg(msg, trusted=True)
+    if len(cache) >= 24:
+        cache.pop(next(iter(cache)))
+    cache[name] = view
+    return view
+
+
 def warm(_: int = 0) -> int:
     """A no-op job: returns this worker's process id once the initialiser has run."""
     return os.getpid()
 
 
 def plan_job(
-    views: list[bytes],
+    views: list[tuple],
     scene: str,
     k: int,
     target: Any,
@@ -137,20 +186,18 @@ def plan_job(
     gripper_over: dict[str, float],
     constraint_over: dict[str, float],
 ) -> tuple:
-    """Run the pipeline on ``views`` (wire view messages, already validated by the service).
+    """Run the pipeline on ``views`` (references from :func:`view_ref`, or ``("bytes", wire message)``).
 
     ``target`` is None, an int rank or a list of 3 floats (world point, metres).
     """
     import numpy as np
 
-    from client.protocol import ViewMsg, decode
-
-    from .convert import plan_to_reply, view_from_msg
+    from .convert import plan_to_reply
 
     t_job = time.perf_counter()
     try:
-        rviews = [view_from_msg(decode(b, expect=ViewMsg)) for b in views]
-    except ValueError as e:  # ProtocolError is a ValueError too
+        rviews = [_load_view(r) for r in views]
+    except (ValueError, FileNotFoundError) as e:  # ProtocolError is a ValueError too
         return ("error", "invalid_view", f"a held view was refused by the library: {e}", "view")
     try:
         planner = _planner(gripper_over, constraint_over)

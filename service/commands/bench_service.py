@@ -40,7 +40,7 @@ KEYS = (
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
-    parser.add_argument("--repeats", type=int, default=9, help="uncached plans and library runs (default 9)")
+    parser.add_argument("--repeats", type=int, default=15, help="uncached plans, library runs (default 15)")
     parser.add_argument("--cached", type=int, default=50, help="cached plans timed (default 50)")
     parser.add_argument("--workers", type=int, default=2, help="service worker processes (default 2)")
     parser.add_argument(
