@@ -85,6 +85,17 @@ def test_config_parses_and_is_closed(path):
     assert cfg(config, "access_control/enabled") is (role == "router")
 
 
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_the_config_parser_is_strict_so_parsing_checks_every_key(path, tmp_path):
+    """zenoh's parser (the same code as zenohd's) refuses unknown keys: a misspelt one is caught."""
+    text = path.read_text()
+    assert text.count("  mode:") == 1
+    bad = tmp_path / path.name
+    bad.write_text(text.replace("  mode:", "  mood:"))
+    with pytest.raises(zenoh.ZError, match="mood"):
+        zenoh.Config.from_file(str(bad))
+
+
 def test_router_acl_is_default_deny_and_grants_each_role_exactly_its_keys():
     acl = cfg(zenoh.Config.from_file(str(ZENOH / "router-secure.json5")), "access_control")
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
