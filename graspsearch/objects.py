@@ -7,7 +7,7 @@ paper's Table 1 at the default ``scale``:
 ==========  ========  ==============================================================
 object      vertices  shape
 ==========  ========  ==============================================================
-box         602       6 x 5 x 7 cm, a 10 x 10 x 10 grid on its faces
+box         602       5 x 6 x 8 cm, a 10 x 10 x 10 grid on its faces
 sphere      ~713      radius 3 cm, latitude rings with one ring on the equator
 cylinder    ~437      radius 2.5 cm, height 8 cm, standing on a cap
 aso         744       a 12 cm bean: two unequal lobes joined by a concave waist
@@ -85,10 +85,13 @@ def _even(x: np.ndarray) -> np.ndarray:
     return np.maximum(2 * np.round(np.asarray(x) / 2.0), 2).astype(np.int64)
 
 
-def box(size: tuple[float, float, float] = (0.06, 0.05, 0.07), scale: float = 1.0) -> Mesh:
+def box(size: tuple[float, float, float] = (0.05, 0.06, 0.08), scale: float = 1.0) -> Mesh:
     """A box ``size`` (x, y, z, metres) with a grid of about 600 * ``scale`` vertices on its faces.
 
     Each edge has an even number of segments (10 at ``scale=1``), so each face has a vertex at its centre.
+    The default proportions matter to the search: from random starts it needs about 32 iterations on
+    5 x 6 x 8 cm, 35 on 6 x 5 x 7 cm and 45 on a 6 cm cube (squatter boxes have more starts that climb
+    first to a local optimum with the fingers on two perpendicular faces).
     """
     s = _even(10.0 * np.sqrt(scale))
     half = 0.5 * np.asarray(size, dtype=np.float64)

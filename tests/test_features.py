@@ -11,7 +11,7 @@ from graspsearch.features import QualityParams, primary_features, quality
 from graspsearch.objects import box, sphere
 from graspsearch.result import FEATURE_NAMES
 
-BOX = box()  # 6 x 5 x 7 cm, cog at (0, 0, 3.5 cm)
+BOX = box(size=(0.06, 0.05, 0.07))  # cog at (0, 0, 3.5 cm), grid steps 6, 5 and 7 mm
 SPHERE = sphere()  # radius 3 cm, centre (0, 0, 3 cm)
 
 

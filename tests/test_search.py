@@ -184,3 +184,27 @@ def test_invalid_search_inputs_raise_value_errors_naming_the_field():
     for field, value in bad:
         with pytest.raises(ValueError, match=field):
             replace(TabuParams(), **{field: value})
+
+
+def test_bench_table1_writes_rows_with_exactly_the_issue_keys(tmp_path, capsys):
+    import json
+
+    from service.cli import main
+
+    out = tmp_path / "t1.json"
+    rc = main(["bench", "table1", "--samples", "3", "--json", str(out)])
+    rows = json.loads(out.read_text())
+    keys = (
+        "object, init, vertices, samples, q_max, q_best_mean, q_best_std, n_iter_mean, n_iter_std, "
+        "n_down_mean, n_pairs_pct, ms_median"
+    ).split(", ")
+    assert [list(r) for r in rows] == [keys] * 8
+    assert [(r["object"], r["init"]) for r in rows] == [
+        (o, i) for o in ("box", "sphere", "cylinder", "aso") for i in ("random", "cog")
+    ]
+    assert [r["samples"] for r in rows] == [3, 1] * 4
+    for r in rows:
+        assert r["q_max"] == pytest.approx(Q_MAX[r["object"]])
+        assert r["q_best_mean"] <= r["q_max"] + 1e-12
+    printed = capsys.readouterr().out
+    assert "paper" in printed and rc == (1 if "FAIL" in printed else 0)
