@@ -23,7 +23,16 @@ import numpy as np
 from .gripper import Gripper
 from .mesh import cluster_vertices
 
-__all__ = ["CollisionParams", "SceneCollider", "finite_poses", "cluster_vertices", "gripper_radius"]
+__all__ = [
+    "CollisionParams",
+    "SceneCollider",
+    "FreeSpaceParams",
+    "FreeSpace",
+    "finite_poses",
+    "cluster_vertices",
+    "gripper_radius",
+    "box_surface_points",
+]
 
 
 @dataclass(frozen=True)
@@ -195,3 +204,94 @@ class SceneCollider:
             if fcl.collide(obj, self._scene, self._request, fcl.CollisionResult()):
                 return True
         return False
+
+
+def box_surface_points(sizes: np.ndarray, centres: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """Points on the surfaces of axis-aligned boxes, about ``steps[b]`` metres apart.
+
+    sizes, centres : (b, 3) float64, full extents and centres (e.g. from :meth:`Gripper.boxes`)
+    steps : (b,) float64, spacing per box
+
+    Returns ``(n, 3) float64`` in the boxes' frame (all boxes together).
+    """
+    out = []
+    for size, centre, step in zip(sizes, centres, steps, strict=True):
+        axes = [np.linspace(-0.5, 0.5, max(int(np.ceil(sz / step)), 1) + 1) * sz for sz in size]
+        g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        on_face = np.isclose(np.abs(g), 0.5 * size).any(axis=1)
+        out.append(g[on_face] + centre)
+    return np.concatenate(out)
+
+
+@dataclass(frozen=True)
+class FreeSpaceParams:
+    """What counts as space the range views saw empty."""
+
+    margin: float = 0.003  #: metres in front of the measured surface, along the ray ...
+    sigmas: float = 3.0  #: ... plus this many standard deviations of the depth noise there
+    finger_step: float = 0.003  #: metres between sample points on the finger boxes
+    palm_step: float = 0.01  #: metres between sample points on the palm box
+
+    def __post_init__(self) -> None:
+        for name in ("margin", "sigmas", "finger_step", "palm_step"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"free_space.{name} must be a finite number >= 0, got {v!r}")
+        if self.finger_step <= 0 or self.palm_step <= 0:
+            raise ValueError("free_space.finger_step and free_space.palm_step must be > 0")
+
+
+class FreeSpace:
+    """The space the range views saw to be empty, against occlusions the scene mesh cannot show.
+
+    A point is *known free* when some view covers it (it projects inside the image onto a pixel with a
+    return) and it lies in front of that pixel's measured depth by ``margin + sigmas * sigma(depth)``.
+    A point that views cover but none sees free lies behind every measured surface: inside an object or
+    in the occluded gaps between touching objects, which have no triangles to collide with. Points no
+    view covers are outside the sensed volume and pass (the mesh check covers what was seen).
+
+    Parameters
+    ----------
+    views : :class:`graspsearch.rangeview.RangeView` objects (depth, intrinsics, pose, noise)
+    params : :class:`FreeSpaceParams`
+    """
+
+    def __init__(self, views, params: FreeSpaceParams | None = None) -> None:
+        self.params = params if params is not None else FreeSpaceParams()
+        self.views = tuple(views)
+        if not self.views:
+            raise ValueError("free space needs at least one range view")
+
+    def unknown(self, points: np.ndarray) -> np.ndarray:
+        """``(n,) bool``: covered by some view and seen free by none (points (n, 3), world frame)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        covered = np.zeros(len(p), dtype=bool)
+        free = np.zeros(len(p), dtype=bool)
+        for view in self.views:
+            m = view.world_M_sensor
+            ps = (p - m[:3, 3]) @ m[:3, :3]
+            z = ps[:, 2]
+            zs = np.where(z > 1e-6, z, 1.0)
+            u = np.rint(view.fx * ps[:, 0] / zs + view.cx).astype(np.int64)
+            v = np.rint(view.fy * ps[:, 1] / zs + view.cy).astype(np.int64)
+            h, w = view.depth.shape
+            inside = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            d = np.zeros(len(p))
+            d[inside] = view.depth[v[inside], u[inside]]
+            cov = inside & (d > 0)
+            tol = self.params.margin + self.params.sigmas * view.noise.sigma(d)
+            covered |= cov
+            free |= cov & (z < d - tol)
+        return covered & ~free
+
+    def gripper_unknown(
+        self, gripper: Gripper, world_M_tool: np.ndarray, width: float, sweep: float = 0.0
+    ) -> np.ndarray:
+        """``(k,) bool``: which poses (k, 4, 4) put a sample point of the (swept) gripper boxes into
+        space no view saw free."""
+        m = np.asarray(world_M_tool, dtype=np.float64).reshape(-1, 4, 4)
+        sizes, centres = gripper.boxes(width, sweep)
+        p = self.params
+        local = box_surface_points(sizes, centres, np.array([p.finger_step, p.finger_step, p.palm_step]))
+        world = np.einsum("kij,nj->kni", m[:, :3, :3], local) + m[:, None, :3, 3]
+        return self.unknown(world.reshape(-1, 3)).reshape(len(m), -1).any(axis=1)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .collision import SceneCollider
+from .collision import FreeSpace, SceneCollider
 from .gripper import Gripper
 from .kinematics import Arm
 from .mesh import Mesh
@@ -151,6 +151,9 @@ class Constraints:
     params : :class:`ConstraintParams`
     away : (3,) direction from the other objects towards the target (free side), or None
     rng : generator for the IK restarts
+    free_space : the space the range views saw empty, or None; a gripper (with its approach) reaching
+        into space no view saw free is refused as a collision (occluded gaps between touching objects
+        have no triangles)
 
     ``detail`` of an accepted verdict is a dict with ``pose`` and ``pregrasp`` (4, 4), ``width`` (metres),
     ``joints`` and ``pregrasp_joints`` ((dof,) radians, empty without an arm), ``approach`` (3,) and
@@ -167,6 +170,7 @@ class Constraints:
         *,
         away: np.ndarray | None = None,
         rng: np.random.Generator | None = None,
+        free_space: FreeSpace | None = None,
     ) -> None:
         self.gripper = gripper
         self._collider = collider
@@ -174,6 +178,7 @@ class Constraints:
         self.params = params if params is not None else ConstraintParams()
         self.away = None if away is None else np.asarray(away, dtype=np.float64)
         self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.free_space = free_space
         self.counts = {"calls": 0, "approaches": 0, "collision": 0, "unreachable": 0}
         self.ms = 0.0
         self._mean_normal: dict[int, np.ndarray] = {}
@@ -227,10 +232,16 @@ class Constraints:
         dirs = approach_directions(c, away=self.away, mean_normal=normal, params=p)
         poses = grasp_poses(c, dirs)
         hit = self.collider.collides(g, poses, width, approach=True)
+        n_unseen = 0
+        if self.free_space is not None and (~hit).any():
+            rest = np.flatnonzero(~hit)
+            unseen = self.free_space.gripper_unknown(g, poses[rest], width, g.pregrasp_distance)
+            hit[rest[unseen]] = True
+            n_unseen = int(unseen.sum())
         free = np.flatnonzero(~hit)
         self.counts["approaches"] += len(poses)
         self.counts["collision"] += int(hit.sum())
-        detail = {"approaches": len(poses), "collision_free": len(free), "width": width}
+        detail = {"approaches": len(poses), "collision_free": len(free), "unseen": n_unseen, "width": width}
         if free.size == 0:
             self.ms += 1e3 * (time.perf_counter() - t0)
             return Verdict(False, "collision", detail)

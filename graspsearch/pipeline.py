@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .collision import CollisionParams, SceneCollider, gripper_radius
+from .collision import CollisionParams, FreeSpace, FreeSpaceParams, SceneCollider, gripper_radius
 from .constraints import ConstraintParams, Constraints
 from .features import QualityParams, quality
 from .gripper import Gripper, load_gripper
@@ -158,6 +158,8 @@ class Planner:
         well inside the reach)
     arm : True to build the arm from ``urdf``/``tool_frame``/``world_M_base``, an :class:`Arm` (its tool
         frame must already be the gripper's), or None / False to skip reachability
+    free_space : with range views, refuse grippers reaching into space no view saw free (occlusions);
+        True for the default :class:`FreeSpaceParams`, False to skip
     fallback : with ``target=None``, when the selected object is not graspable, try up to this many of the
         next objects that nothing rests on (in rank order) and grasp the first graspable one
     quality, tabu, constraints, collision, ik, resample, merge, segment : each stage's parameters; the
@@ -185,6 +187,7 @@ class Planner:
         ik: IKParams | None = None,
         resample: ResampleParams | None = None,
         fallback: int = 2,
+        free_space: FreeSpaceParams | bool = True,
         merge=None,
         segment=None,
     ) -> None:
@@ -199,6 +202,9 @@ class Planner:
         if isinstance(fallback, bool) or not isinstance(fallback, int) or fallback < 0:
             raise ValueError(f"fallback must be an integer >= 0, got {fallback!r}")
         self.fallback = fallback
+        if free_space is True:
+            free_space = FreeSpaceParams()
+        self.free_space_params = free_space if isinstance(free_space, FreeSpaceParams) else None
         self.merge_params = merge
         self.segment_params = segment
         if isinstance(arm, Arm):
@@ -228,14 +234,18 @@ class Planner:
         )
 
     # -- the stages ---------------------------------------------------------------------------------
-    def _search(self, mesh: Mesh, collider, object_id: int, k: int, away, rng: np.random.Generator):
+    def _search(
+        self, mesh: Mesh, collider, object_id: int, k: int, away, rng: np.random.Generator, free=None
+    ):
         """Tabu search on ``mesh`` (resampled) with the constraints as step (E).
 
         Returns (grasps, rejected, stats, search reason, {"search": ms, "constraints": ms}).
         """
         t0 = time.perf_counter()
         smesh = search_mesh(mesh, self.resample)
-        check = Constraints(self.gripper, collider, self.arm, self.constraint_params, away=away, rng=rng)
+        check = Constraints(
+            self.gripper, collider, self.arm, self.constraint_params, away=away, rng=rng, free_space=free
+        )
         res = tabu_search(smesh, self.quality, replace(self.tabu, k=int(k)), check=check, rng=rng)
         grasps = []
         for i, j, qv, detail in res.accepted:
@@ -277,8 +287,10 @@ class Planner:
         worst = max(rejected, key=rejected.get).replace("_", " ")
         return f"all {n} prominent optima refused ({parts}); mostly {worst}, after {stats.n_iter} iterations"
 
-    def _plan_object(self, mesh, collider, obj_id, objects, k, away, rng, timings, t_start) -> Plan:
-        grasps, rejected, stats, sreason, ms = self._search(mesh, collider, obj_id, k, away, rng)
+    def _plan_object(
+        self, mesh, collider, obj_id, objects, k, away, rng, timings, t_start, free=None
+    ) -> Plan:
+        grasps, rejected, stats, sreason, ms = self._search(mesh, collider, obj_id, k, away, rng, free)
         timings.update(ms)
         timings["total"] = _ms(t_start)
         ok = len(grasps) > 0
@@ -359,6 +371,9 @@ class Planner:
         # the base plane is checked exactly as a plane: its triangles stay out of the BVH
         scene = seg.scene
         faces = scene.faces[~(seg.labels[scene.faces] == 0).all(axis=1)]
+        free = None
+        if self.free_space_params is not None:
+            free = FreeSpace([getattr(v, "view", v) for v in views], self.free_space_params)
         plans = []
         for chosen in candidates:
             crop = self._crop(chosen.mesh)
@@ -369,7 +384,7 @@ class Planner:
             away = _away(chosen.mesh, [o.mesh for o in seg.objects if o is not chosen])
             t = dict(timings)
             plans.append(
-                self._plan_object(chosen.mesh, collider, chosen.id, objects, k, away, rng, t, t_start)
+                self._plan_object(chosen.mesh, collider, chosen.id, objects, k, away, rng, t, t_start, free)
             )
             if plans[-1].status == "ok":
                 break
