@@ -128,3 +128,30 @@ def test_capsules_for_arm_links():
     low = sc.capsules_hit(np.array([[0.5, 0, 0.01]]), np.array([[0.6, 0, 0.01]]), 0.02)
     bad = sc.capsules_hit(np.array([[np.nan, 0, 0.3]]), np.array([[0.6, 0, 0.3]]), 0.02)
     assert (through, beside, grazing, low, bad) == (True, False, True, True, True)
+
+
+def test_free_space_from_range_views():
+    from graspsearch.collision import FreeSpace
+    from graspsearch.heap import make_heap
+    from graspsearch.sensors import simulate_views
+
+    rng = np.random.default_rng(2)
+    heap = make_heap(1, rng)
+    views = [v for v, _ in simulate_views(heap, rng)]
+    fs = FreeSpace(views)
+    obj = heap.objects[0].mesh
+    top = obj.vertices[:, 2].max()
+    pts = np.array(
+        [
+            obj.center_mass,  # inside the object: behind every measured surface
+            [*obj.center_mass[:2], top + 0.05],  # above it: seen empty
+            [obj.bounds[1][0] + 0.05, obj.center_mass[1], 0.02],  # beside it over the seen floor
+            [obj.center_mass[0], obj.center_mass[1], -0.02],  # under the floor
+            [5.0, 5.0, 0.1],  # outside every view: not known either way, passes
+        ]
+    )
+    assert fs.unknown(pts).tolist() == [True, False, False, True, False]
+    g = Gripper()
+    inside = _down(obj.center_mass)
+    above = _down((*obj.center_mass[:2], top + 0.02))
+    assert fs.gripper_unknown(g, np.stack([inside, above]), 0.02).tolist() == [True, False]
