@@ -261,12 +261,12 @@ class Constraints:
                 True,
                 "",
                 {
-                    "pose": poses[k],
-                    "pregrasp": pres[k],
+                    "pose": poses[k].copy(),
+                    "pregrasp": pres[k].copy(),
                     "width": width,
                     "joints": q,
                     "pregrasp_joints": q_pre,
-                    "approach": dirs[k],
+                    "approach": dirs[k].copy(),
                     "ik_pos_err": err,
                 },
             )
