@@ -69,7 +69,8 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
 
 def _scatter_add(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """Sum rows of ``values`` (k, d) into ``n`` bins by ``index`` (k,), with bincount (fast, no add.at)."""
-    return np.stack([np.bincount(index, weights=values[:, d], minlength=n) for d in range(values.shape[1])], 1)
+    cols = [np.bincount(index, weights=values[:, d], minlength=n) for d in range(values.shape[1])]
+    return np.stack(cols, axis=1)
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
