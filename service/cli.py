@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "render": "service.commands.render",
     "publish": "service.commands.publish",
     "router": "service.commands.router",
+    "objects": "service.commands.objects",
 }
 
 BENCHMARKS: dict[str, str] = {
@@ -43,6 +44,7 @@ _HELP: dict[str, str] = {
     "render": "draw a saved plan (.json or .msgpack) to a PNG",
     "publish": "publish one depth image + camera file as a range view to a running service",
     "router": "run a routing-only zenoh router (stands in for zenohd) from a config file or endpoints",
+    "objects": "the grasp search alone on the paper's four test objects (no sensors, no service)",
     "table1": "reproduce the paper's Table 1 on the four test objects",
     "search": "time one search and the exhaustive search against mesh size",
     "grasps": "plan on simulated heaps: graspable fraction, independent collision check, IK error, timings",

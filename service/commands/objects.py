@@ -1,4 +1,4 @@
-"""`graspsearch demo` (interim): the tabu search on the four test objects, printing the grasps it found.
+"""`graspsearch objects`: the tabu search on the four test objects, printing the grasps it found.
 
 Each object rests on the plane z = 0; the search starts at the centre of gravity and returns up to
 ``--k`` distinct grasps ranked by quality, each with its contacts and the six normalised features.
@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     from graspsearch.search import TabuParams, tabu_search
 
     if args.k < 1:
-        print("graspsearch demo: --k must be >= 1")
+        print("graspsearch objects: --k must be >= 1")
         return 2
     rng = None if args.seed is None else np.random.default_rng(args.seed)
     params = TabuParams(k=args.k, init="cog" if rng is None else "random")
