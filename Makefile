@@ -8,15 +8,19 @@ STAMP  := $(VENV)/.installed
 
 setup: sysdeps $(STAMP)
 
-# Open3D's wheels link libusb-1.0.so.0; it is the one system library a fresh machine lacks.
+# System packages: Open3D's wheels link libusb-1.0.so.0 (the one library a fresh machine lacks);
+# deploy/make-dev-certs and its tests need openssl.
 sysdeps:
-	@if ! /sbin/ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	@missing=""; \
+	/sbin/ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || missing="$$missing libusb-1.0-0"; \
+	command -v openssl >/dev/null 2>&1 || missing="$$missing openssl"; \
+	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = "0" ]; then \
-	    echo "installing the Debian package libusb-1.0-0 (Open3D needs it)"; \
-	    (apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 || \
-	     (apt-get update -qq && apt-get install -y -qq libusb-1.0-0 >/dev/null)) || exit 1; \
+	    echo "installing the Debian packages:$$missing"; \
+	    (apt-get install -y -qq $$missing >/dev/null 2>&1 || \
+	     (apt-get update -qq && apt-get install -y -qq $$missing >/dev/null)) || exit 1; \
 	  else \
-	    echo "Open3D needs libusb-1.0.so.0: install it with 'sudo apt-get install libusb-1.0-0' and run make again" >&2; \
+	    echo "missing system packages:$$missing; install them with 'sudo apt-get install$$missing' and run make again" >&2; \
 	    exit 1; \
 	  fi; \
 	fi
@@ -36,9 +40,14 @@ lint: setup
 test: setup lint
 	OMP_WAIT_POLICY=PASSIVE $(BIN)/python -m pytest -q tests
 
+# Every benchmark, each printing its numbers and writing them to out/bench-*.json.
 bench: setup
-	$(BIN)/graspsearch bench table1
-	$(BIN)/graspsearch bench search
+	mkdir -p out
+	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench table1 --json out/bench-table1.json
+	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench search --json out/bench-search.json
+	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench scene --heaps 20 --json out/bench-scene.json
+	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench grasps --heaps 20 --json out/bench-grasps.json
+	$(BIN)/graspsearch bench service --json out/bench-service.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
