@@ -154,13 +154,13 @@ def _load_view(ref: tuple):
     cache = _state.setdefault("views", {})
     if ref[1] in cache:
         return cache[ref[1]]
-    from multiprocessing import resource_tracker, shared_memory
+    from multiprocessing import shared_memory
 
     _, name, shape, f = ref
+    # attaching registers the name again with the resource tracker this spawned worker shares with the
+    # service: a no-op (the tracker keeps a set), so the service's unlink stays the only clean-up
     block = shared_memory.SharedMemory(name=name)
     try:
-        # attaching registers the block with the tracker, which would unlink it when this worker exits
-        resource_tracker.unregister(block._name, "shared_memory")
         depth = np.ndarray(shape, np.float32, buffer=block.buf).copy()
     finally:
         block.close()

@@ -17,7 +17,7 @@ from conftest import free_port, start_service
 
 from client import GraspClient, PlanTimeoutError, ServiceError, UnknownSceneError, ViewPublisher, keys
 from client.client import zenoh_config
-from client.errors import NoServiceError
+from client.errors import ERROR_CODES, NoServiceError
 from client.protocol import ErrorReply, PlanRequest, decode, encode
 from service.convert import view_to_msg
 
@@ -164,7 +164,7 @@ def test_malformed_views_are_refused_logged_published_and_service_goes_on(
     assert [(r["code"], r["field"]) for r in refusals[-len(cases) :]] == [(c, f) for _, c, f in cases]
     assert client.scene_status("heap-a").revision == before
     assert client.plan("heap-a", deadline_s=120).status == "ok"  # cached or not, it still serves
-    del sub
+    sub.undeclare()
     session.close()
 
 
@@ -397,3 +397,59 @@ def test_views_survive_a_restart_with_a_store(heap_views, tmp_path, library_plan
             )
     finally:
         rs.svc.stop()
+
+
+def test_fuzzed_views_are_each_refused_or_accepted_and_valid_ones_kept(service, client, two_scenes):
+    """1200 mutated or random messages with valid views between them: every message is accounted for
+    (accepted, or refused with a published error naming a code), no valid view is lost, the service serves."""
+    rng = np.random.default_rng(7)
+    depth = rng.uniform(0.5, 1.0, (8, 8)).astype(np.float32)
+    good = dict(depth=depth, fx=50.0, fy=50.0, cx=3.5, cy=3.5, world_M_sensor=np.eye(4))
+    from client.protocol import ViewMsg
+
+    template = encode(ViewMsg("fz", seq=1, **good))
+    session, sub, got = errors_listener(service)
+    time.sleep(0.2)
+    try:
+        before = client.scene_status("fuzz").revision if "fuzz" in service.svc._scenes else 0
+        n_bad, valid_seqs = 0, []
+        with ViewPublisher("fuzz", endpoints=[service.endpoint], prefix=PREFIX) as pub:
+            for i in range(1200):
+                if i % 100 == 99:
+                    seq = 10**6 + i
+                    pub.publish(good["depth"], 50.0, 50.0, 3.5, 3.5, np.eye(4), seq=seq, sensor="ok")
+                    valid_seqs.append(seq)
+                    continue
+                if i % 3 == 0:
+                    data = rng.integers(0, 256, rng.integers(0, 300)).astype(np.uint8).tobytes()
+                else:
+                    data = bytearray(template)
+                    for pos in rng.integers(0, len(data), rng.integers(1, 6)):
+                        data[pos] = rng.integers(0, 256)
+                    data = bytes(data)
+                pub.publish_raw(data, sensor="fz")
+                n_bad += 1
+            end = time.monotonic() + 60
+            while time.monotonic() < end:
+                st = client.scene_status("fuzz")
+                if st.revision - before + len(got) >= n_bad + len(valid_seqs):
+                    break
+                time.sleep(0.1)
+        st = client.scene_status("fuzz")
+        assert st.revision - before + len(got) == n_bad + len(valid_seqs)
+        assert all(e.code in ERROR_CODES and e.message for e in got)
+        ok = [v for v in st.views if v.sensor == "ok"]
+        assert len(ok) == 1 and ok[0].seq == valid_seqs[-1]
+        assert st.revision - before >= len(valid_seqs)  # every valid view was accepted
+        assert client.plan("heap-a", deadline_s=120).status == "ok"
+    finally:
+        sub.undeclare()
+        session.close()
+
+
+def test_shared_memory_blocks_follow_the_held_views(service, client):
+    time.sleep(0.5)  # idle: no job in flight
+    held = sum(len(st.views) for st in service.svc._scenes.values())
+    blocks = service.svc._shm._blocks
+    assert len(blocks) == held and not service.svc._shm._refs
+    assert all(os.path.exists(f"/dev/shm/{name}") for name in blocks)
