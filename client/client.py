@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import itertools
 import json
+import random
 import threading
 import time
 import uuid
@@ -157,7 +158,7 @@ class GraspClient:
         self._own = session is None
         self.session = _open(config, endpoints) if session is None else session
         self._instances = _Instances(self.session, self.prefix)
-        self._rr = itertools.count()
+        self._rr = itertools.count(random.randrange(1 << 16))  # processes that plan once spread too
         self._rr_lock = threading.Lock()
 
     # -- discovery ------------------------------------------------------------------------------------

@@ -36,7 +36,7 @@ class ServiceConfig:
 
     prefix: str = keys.DEFAULT_PREFIX  #: key prefix of the robot cell
     instance: str = ""  #: this instance's name (default: host name and process id)
-    mode: str = "peer"  #: zenoh mode: "peer" or "client" (to a router)
+    mode: str | None = None  #: zenoh mode "peer" or "client" (to a router); None: the zenoh file's, else peer
     listen: tuple[str, ...] = (
         "tcp/127.0.0.1:7447",
     )  #: zenoh listen endpoints (explicit: never all interfaces)
@@ -65,7 +65,7 @@ class ServiceConfig:
         else:
             host = "".join(c if c.isalnum() or c in "_.-" else "-" for c in socket.gethostname())[:64]
             object.__setattr__(self, "instance", f"{host or 'svc'}-{os.getpid()}")
-        if self.mode not in ("peer", "client"):
+        if self.mode not in (None, "peer", "client"):
             raise ValueError(f"mode must be 'peer' or 'client', got {self.mode!r}")
         for name in ("listen", "connect"):
             v = getattr(self, name)
@@ -119,7 +119,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--config", metavar="FILE", help="service config file (.toml or .json)")
     a("--prefix", help=f"key prefix of the robot cell (default {keys.DEFAULT_PREFIX})")
     a("--instance", help="this instance's name (default: host name and process id)")
-    a("--mode", choices=("peer", "client"), help="zenoh mode (default peer)")
+    a("--mode", choices=("peer", "client"), help="zenoh mode (default: the zenoh file's, else peer)")
     a("--listen", action="append", metavar="ENDPOINT", help="zenoh listen endpoint (repeatable)")
     a("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeatable)")
     a("--zenoh-config", metavar="FILE", help="zenoh config file (TLS, ACL, router); flags override it")
@@ -151,7 +151,7 @@ def from_args(args: argparse.Namespace) -> ServiceConfig:
         "log_level": args.log_level,
     }
     data.update({k: v for k, v in flags.items() if v is not None})
-    if args.zenoh_config and args.listen is None and "listen" not in data:
+    if data.get("zenoh_config") and args.listen is None and "listen" not in data:
         data["listen"] = ()  # the zenoh file says where to listen
     try:
         return ServiceConfig(**data)

@@ -260,7 +260,7 @@ class Service:
                 self.cfg.zenoh_config,
                 endpoints=list(self.cfg.connect) if self.cfg.connect or not self.cfg.zenoh_config else None,
                 listen=listen,
-                mode=self.cfg.mode,
+                mode=self.cfg.mode or (None if self.cfg.zenoh_config else "peer"),
             )
             session = zenoh.open(zc)
         self.session = session
