@@ -453,3 +453,32 @@ def test_shared_memory_blocks_follow_the_held_views(service, client):
     blocks = service.svc._shm._blocks
     assert len(blocks) == held and not service.svc._shm._refs
     assert all(os.path.exists(f"/dev/shm/{name}") for name in blocks)
+
+
+def test_a_burst_of_ten_10_mb_views_from_several_sensors_loses_none():
+    rs = start_service(prefix="test/burst")
+    try:
+        h, w = 1600, 1600  # 10.24 MB of float32 depth per view
+        rng = np.random.default_rng(3)
+        depth = rng.uniform(0.5, 1.5, (h, w)).astype(np.float32)
+        pose = np.eye(4)
+        sent: dict[str, int] = {}
+
+        def sensor(i: int) -> None:
+            with ViewPublisher("burst", f"s{i}", endpoints=[rs.endpoint], prefix="test/burst") as pub:
+                sent[f"s{i}"] = pub.publish(depth, 1000.0, 1000.0, 799.5, 799.5, pose, seq=100 + i)
+                time.sleep(0.5)
+
+        threads = [threading.Thread(target=sensor, args=(i,)) for i in range(10)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+        with GraspClient(endpoints=[rs.endpoint], prefix="test/burst") as c:
+            c.instances(wait_s=5)
+            st = wait_revision(c, "burst", 10, timeout_s=60)
+        assert {v.sensor: v.seq for v in st.views} == sent
+        assert all(v.shape == (h, w) for v in st.views)
+        assert rs.svc.counters["views_refused"] == 0
+    finally:
+        rs.svc.stop()
