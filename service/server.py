@@ -529,7 +529,7 @@ class Service:
                 [st.views[s].ref for s in sensors],
                 scene,
                 req.k,
-                None if tgt is None or isinstance(tgt, int) else list(tgt),
+                tgt if tgt is None or isinstance(tgt, int) else list(tgt),
                 seed,
                 dict(req.gripper),
                 dict(req.constraints),

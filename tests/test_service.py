@@ -15,7 +15,16 @@ import pytest
 import zenoh
 from conftest import free_port, start_service
 
-from client import GraspClient, PlanTimeoutError, ServiceError, UnknownSceneError, ViewPublisher, keys
+from client import (
+    GraspClient,
+    InvalidRequestError,
+    NotGraspableError,
+    PlanTimeoutError,
+    ServiceError,
+    UnknownSceneError,
+    ViewPublisher,
+    keys,
+)
 from client.client import zenoh_config
 from client.errors import ERROR_CODES, NoServiceError
 from client.protocol import ErrorReply, PlanRequest, decode, encode
@@ -482,3 +491,29 @@ def test_a_burst_of_ten_10_mb_views_from_several_sensors_loses_none():
         assert rs.svc.counters["views_refused"] == 0
     finally:
         rs.svc.stop()
+
+
+def test_target_by_rank_and_by_point_and_overrides(client, two_scenes):
+    first = client.plan("heap-a", deadline_s=120)
+    other = next(o for o in first.objects if o.rank == 1)
+
+    def planned(**kw):  # the reply, grasps or not
+        try:
+            return client.plan("heap-a", deadline_s=120, **kw)
+        except NotGraspableError as e:
+            return e.reply
+
+    by_rank, by_point = planned(target=1), planned(target=other.centroid)
+    assert by_rank.target == by_point.target == other.id
+    assert all(g.object_id == other.id for g in by_rank.grasps + by_point.grasps)
+    with pytest.raises(InvalidRequestError, match="target") as ei:
+        client.plan("heap-a", target=50, deadline_s=120)
+    assert ei.value.field == "plan_request.target"
+    with pytest.raises(InvalidRequestError, match="nope") as ei:
+        client.plan("heap-a", gripper={"nope": 1.0}, deadline_s=120)
+    assert ei.value.field == "plan_request.gripper"
+    for clearance in (0.01, 0.004):  # the default, then an override: the opening is contact distance + it
+        reply = client.plan("heap-a", gripper={"clearance": clearance}, deadline_s=120)
+        for g in reply.grasps:
+            gap = np.linalg.norm(g.contacts[0] - g.contacts[1])
+            assert g.width == pytest.approx(gap + clearance, abs=1e-6)
