@@ -413,7 +413,7 @@ class ViewPublisher:
 
         Either pass a view object as ``depth`` (anything with ``depth, fx, fy, cx, cy, world_M_sensor,
         sensor_id, seq, stamp`` and ``noise.sigma0, noise.k``, e.g. the library's range view), or the
-        fields: ``depth`` (H, W) float32 metres (0 = no return), pinhole intrinsics in pixels,
+        fields: ``depth`` (H, W) float32 metres (0 or NaN = no return), pinhole intrinsics in pixels,
         ``world_M_sensor`` (4, 4) float64.  ``seq`` defaults to an increasing counter.
         """
         if hasattr(depth, "depth") and hasattr(depth, "world_M_sensor"):
@@ -431,9 +431,12 @@ class ViewPublisher:
         if any(x is None for x in (fx, fy, cx, cy, world_M_sensor)):
             raise ValueError("fx, fy, cx, cy and world_M_sensor are required with a bare depth image")
         s = next(self._seq) if seq is None else int(seq)
+        d = np.asarray(depth, dtype=np.float32)
+        if np.isnan(d).any():  # NaN means "no return" to sensors; the wire says it with 0
+            d = np.where(np.isnan(d), np.float32(0), d)
         msg = ViewMsg(
             sensor_id=name,
-            depth=np.asarray(depth, dtype=np.float32),
+            depth=d,
             fx=float(fx),
             fy=float(fy),
             cx=float(cx),
