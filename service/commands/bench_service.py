@@ -199,7 +199,10 @@ def run(args: argparse.Namespace) -> int:
             "view_put_ms_median": statistics.median(put_ms),
             # context, beyond the required keys
             "library_in_worker_ms_median": statistics.median(worker_ms),
-            "overhead_vs_worker_ms_median": statistics.median(plan_ms) - statistics.median(worker_ms),
+            # paired: each service plan minus the library time measured inside the worker for that plan
+            "overhead_paired_ms_median": statistics.median(
+                p - w for p, w in zip(plan_ms, worker_ms, strict=True)
+            ),
             "workers": args.workers,
             "clients": args.clients,
             "repeats": args.repeats,
