@@ -224,10 +224,10 @@ def run(args: argparse.Namespace) -> int:
         out["pool_transfer_ms_median"] = trip
         out["worker_decode_ms_median"] = dec
         print(f"  pool transfer {trip:.1f} ms, decoding in the worker {dec:.1f} ms (medians; log {log})")
-    for k in KEYS:
-        print(f"{k:>24}: {out[k]:10.2f}")
+    for k in (*KEYS, "overhead_paired_ms_median"):
+        print(f"{k:>26}: {out[k]:10.2f}")
     print(
-        f"{'goal':>24}: overhead < 10 ms ({out['overhead_ms_median']:.1f}), cached < 5 ms "
+        f"{'goal':>26}: overhead < 10 ms ({out['overhead_ms_median']:.1f}), cached < 5 ms "
         f"({out['cached_plan_ms_median']:.2f}); timings are noisy on a shared machine"
     )
     if args.json:
