@@ -68,15 +68,15 @@ class ResampleParams:
     simulated heaps this lifted the best reachable q of small flat objects from 0.75-0.94 to 0.95-0.99,
     as the oppositeness of two contacts is only as good as their normals.
 
-    The centre of gravity is re-estimated from the visible surface as the solid between it and the
-    object's OWN lowest point (``own_base``), not the base plane: an object resting on others would
-    otherwise get the prisms down to the floor and a centre of gravity centimetres too low (on simulated
-    heaps the error fell from 41 mm to 5 mm at the 90th percentile).
+    The centre of gravity is the object mesh's own: segmentation estimates it down to the object's own
+    lowest point (:class:`graspsearch.segment.SegmentParams` ``cog_own_base``), so an object resting on
+    others does not get a centre of gravity centimetres too low. ``own_base`` re-estimates it that way
+    here, for meshes that come from elsewhere with an estimate down to a lower plane.
     """
 
     vertices: int = 800  #: target vertex count of the searched surface; 0 searches the full mesh
     min_cell: float = 0.0015  #: metres: never cluster finer than this
-    own_base: bool = True  #: re-estimate the centre of gravity down to the object's lowest point
+    own_base: bool = False  #: re-estimate the centre of gravity down to the object's lowest point
     normal_neighbours: int = 32  #: data points per fitted normal; 0 keeps the averaged normals
 
     def __post_init__(self) -> None:
@@ -104,8 +104,9 @@ def fitted_normals(points: np.ndarray, normals: np.ndarray, data: np.ndarray, k:
 
 def search_mesh(mesh: Mesh, params: ResampleParams | None = None) -> Mesh:
     """The surface the search runs on: ``mesh`` clustered to about ``params.vertices`` vertices (on a grid
-    of cell ``sqrt(area / vertices)``) unless it is already that small, with the centre of gravity
-    re-estimated down to the object's own lowest point when ``params.own_base``."""
+    of cell ``sqrt(area / vertices)``) unless it is already that small, with normals fitted to the data
+    (``params.normal_neighbours``); the centre of gravity is ``mesh.cog``, or re-estimated down to the
+    object's own lowest point when ``params.own_base``."""
     p = params if params is not None else ResampleParams()
     v, f = mesh.vertices, mesh.faces
     cog = estimate_cog(v, f, float(v[:, 2].min())) if p.own_base else mesh.cog

@@ -150,3 +150,34 @@ def test_an_empty_base_plane_has_no_objects():
     seg, merged, truth = _run(heap, np.random.default_rng(9))
     assert seg.objects == () and (truth == 0).all()
     assert (seg.labels == 0).mean() > 0.999 and abs(seg.base_z) < 1e-3
+
+
+def _cog_errors_mm(seed, own_base):
+    """Per segmented object: distance (mm) of its estimated centre of gravity from the true centroid of
+    the ground-truth object most of its vertices belong to."""
+    rng = np.random.default_rng([0, seed])
+    heap = make_heap(int(rng.integers(4, 9)), rng)
+    seg, _, truth = _run(heap, rng, segment_params=SegmentParams(cog_own_base=own_base))
+    centre = {o.id: np.asarray(o.mesh.center_mass) for o in heap.objects}
+    err = []
+    for o in seg.objects:
+        t = truth[o.vertex_ids]
+        t = t[t > 0]
+        assert len(t) > 0.9 * len(o.vertex_ids)
+        err.append(1e3 * np.linalg.norm(o.mesh.cog - centre[int(np.bincount(t).argmax())]))
+    return np.array(err), seg
+
+
+def test_cog_of_heap_objects_is_estimated_down_to_their_own_lowest_point():
+    # heaps 0-4 hold objects resting on others (stacked up to 0.1 m above the floor)
+    own = [_cog_errors_mm(s, True) for s in range(5)]
+    floor = np.concatenate([_cog_errors_mm(s, False)[0] for s in range(5)])
+    err = np.concatenate([e for e, _ in own])
+    assert len(err) >= 25
+    assert np.percentile(err, 90) < 8.0, np.percentile(err, 90)  # measured 5.6 mm
+    assert np.percentile(floor, 90) > 4 * np.percentile(err, 90)  # down to the floor: measured 43 mm
+    for _, seg in own:
+        for o in seg.objects:
+            lo = o.mesh.vertices[:, 2].min()
+            assert lo < o.mesh.cog[2] < o.mesh.vertices[:, 2].max()
+            assert o.info.cog == pytest.approx(o.mesh.cog) and o.mesh.base_z == seg.base_z
