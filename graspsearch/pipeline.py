@@ -18,6 +18,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -31,9 +32,13 @@ from .mesh import Mesh, estimate_cog, face_normals, simplify_clustered
 from .result import REJECT_REASONS, Grasp, ObjectInfo, Plan, SearchStats
 from .search import TabuParams, tabu_search
 
+if TYPE_CHECKING:  # segmentation imports merging, which imports Open3D: only when views are planned on
+    from .segment import Segmentation
+
 __all__ = [
     "Planner",
     "PlannerConfig",
+    "ScenePlan",
     "ResampleParams",
     "plan_grasps",
     "object_info",
@@ -141,6 +146,22 @@ def object_info(mesh: Mesh, id: int = 0, rank: int = 0) -> ObjectInfo:
         bbox_max=v.max(axis=0),
         top_z=float(v[:, 2].max()),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class ScenePlan:
+    """A plan with the scene it was made on (what :meth:`Planner.plan_scene` returns).
+
+    Attributes
+    ----------
+    plan : the plan
+    segmentation : the segmented merged scene the plan was made on: ``segmentation.scene`` is the merged
+        surface (metres, world frame), ``segmentation.labels`` (n,) int32 its per-vertex segment labels,
+        and ``plan.target`` is one of those labels
+    """
+
+    plan: Plan
+    segmentation: Segmentation
 
 
 def _ms(t0: float) -> float:
@@ -339,6 +360,18 @@ class Planner:
         ValueError
             bad views (as :func:`graspsearch.merge.merge_views` says), ``k < 1``, a bad ``target``.
         """
+        return self.plan_scene(views, k=k, target=target, rng=rng).plan
+
+    def plan_scene(
+        self,
+        views: Sequence,
+        *,
+        k: int = 3,
+        target: int | Sequence[float] | np.ndarray | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> ScenePlan:
+        """As :meth:`plan`, and also the segmented merged scene the plan was made on (to draw or save it
+        without merging and segmenting the views again). Same parameters and errors as :meth:`plan`."""
         from .merge import merge_views
         from .segment import segment
 
@@ -361,7 +394,7 @@ class Planner:
             timings["total"] = _ms(t_start)
             reason = "segmentation found no object on the base plane"
             empty = dict.fromkeys(REJECT_REASONS, 0)
-            return Plan("no_objects", (), (), None, empty, reason, SearchStats(), timings)
+            return ScenePlan(Plan("no_objects", (), (), None, empty, reason, SearchStats(), timings), seg)
         if target is None:
             # the selected object first, then the next objects nothing rests on (the paper marks a
             # non-graspable object and the robot picks another)
@@ -391,6 +424,11 @@ class Planner:
                 break
         for key in ("search", "constraints"):
             plans[-1].timings_ms[key] = sum(pl.timings_ms[key] for pl in plans)
+        return ScenePlan(self._combine(plans), seg)
+
+    @staticmethod
+    def _combine(plans: list[Plan]) -> Plan:
+        """One plan of the objects tried in turn (the last one is graspable, or none was)."""
         if len(plans) == 1:
             return plans[0]
         last = plans[-1]

@@ -17,7 +17,7 @@ import numpy as np
 from graspsearch import planio
 from graspsearch.planio import SavedPlan
 
-__all__ = ["save_plan", "load_plan", "SUFFIXES"]
+__all__ = ["save_plan", "load_plan", "saved_from_reply", "SUFFIXES"]
 
 SUFFIXES = (".json", ".msgpack")
 _DTYPES = {"<f8", "<f4", "<i8", "<i4", "|u1", "<u2", "<u4"}
@@ -90,6 +90,25 @@ def load_plan(path: str | Path) -> SavedPlan:
     except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError, TypeError) as e:
         raise ValueError(f"{p}: not a msgpack plan file ({type(e).__name__}: {e})") from None
     return planio.saved_from_dict(_unpack_tree(tree, str(p)), str(p))
+
+
+def saved_from_reply(
+    reply, *, vertices=None, faces=None, labels=None, gripper=None, meta: dict | None = None
+) -> SavedPlan:
+    """A :class:`SavedPlan` of a service's plan reply (:class:`client.protocol.PlanReply`).
+
+    The reply's plan fields have the saved document's names, so its JSON form is read as the document's
+    ``plan`` (validated the same way). The reply carries no surface: give ``vertices`` (n, 3) float64,
+    ``faces`` (m, 3) int64 and ``labels`` (n,) int32 when the caller has the scene, else the file holds
+    the plan alone. The service's fields (scene, revision, views, instance, cached) go into ``meta``.
+    """
+    from client.protocol import as_json
+
+    d = as_json(reply)
+    plan = planio.plan_from_dict(d, "plan reply")
+    m = {k: d[k] for k in ("scene", "revision", "views", "instance", "cached", "service_ms") if k in d}
+    m.update(meta or {})
+    return SavedPlan(plan=plan, vertices=vertices, faces=faces, labels=labels, gripper=gripper, meta=m)
 
 
 # -- what the commands print ----------------------------------------------------------------------------

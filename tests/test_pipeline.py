@@ -233,3 +233,26 @@ def test_planner_from_plain_config(tmp_path):
     base[:3, 3] = (0.0, -0.5, 0.0)
     pl = Planner.from_config(PlannerConfig(world_M_base=base.tolist()))
     np.testing.assert_allclose(pl.arm.world_M_base, base)
+
+
+def test_plan_scene_returns_the_plan_and_the_scene_it_was_made_on(heap_and_views):
+    from graspsearch.merge import merge_views
+    from graspsearch.segment import segment
+
+    _, views = heap_and_views
+    planner = Planner(arm=None)
+    res = planner.plan_scene(views, k=2, rng=np.random.default_rng(3))
+    plain = planner.plan(views, k=2, rng=np.random.default_rng(3))
+    assert res.plan.status == plain.status == "ok" and res.plan.target == plain.target
+    for a, b in zip(res.plan.grasps, plain.grasps, strict=True):
+        np.testing.assert_array_equal(a.contacts, b.contacts)
+    seg = res.segmentation
+    again = segment(merge_views(views).mesh)
+    np.testing.assert_array_equal(seg.scene.vertices, again.scene.vertices)
+    np.testing.assert_array_equal(seg.labels, again.labels)
+    assert [o.info.id for o in seg.objects] == [o.id for o in res.plan.objects]
+    # the grasps' contacts are data points of the target's segment
+    target = seg.by_id(res.plan.target)
+    for g in res.plan.grasps:
+        assert (seg.labels[target.vertex_ids[g.vertices]] == res.plan.target).all()
+        assert np.linalg.norm(target.mesh.vertices[g.vertices] - g.contacts, axis=1).max() < 0.004

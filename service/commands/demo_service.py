@@ -6,7 +6,10 @@
    client's ``ViewPublisher`` (congestion control BLOCK);
 3. a ``GraspClient`` asks for ``--k`` grasps and prints them with the per-stage timings;
 4. writes a PNG (``--png``, headless, CPU only) of the merged scene coloured by segment with the chosen
-   grasps drawn (the picture is made in this process from the same views; the plan comes from the service).
+   grasps drawn, and with ``--out FILE`` (``.json`` or ``.msgpack``) saves the plan with that scene so
+   ``graspsearch render FILE`` draws it again. The plan comes from the service; the reply carries no
+   surface, so the scene is merged and segmented again in this process from the same views (the same
+   deterministic stages with the same default parameters, so the labels match the reply's object ids).
 
 ``--json`` prints the plan reply as JSON instead: ``status, scene, grasps`` (each with ``quality,
 contacts, pose, width, joints``), ``objects``, ``timings_ms`` and the rest of the reply.
@@ -29,6 +32,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--png", default="demo-plan.png", help="picture to write (default demo-plan.png)")
     parser.add_argument("--no-png", action="store_true", help="do not draw the picture")
     parser.add_argument("--json", action="store_true", help="print the plan reply as JSON")
+    parser.add_argument("--out", metavar="FILE", help="also save the plan and its scene (.json or .msgpack)")
 
 
 def _say(args, text: str) -> None:
@@ -48,7 +52,12 @@ def run(args: argparse.Namespace) -> int:
     from service.commands.plan import format_table
     from service.commands.sensors import simulated_views
     from service.config import ServiceConfig
+    from service.planfile import SUFFIXES
     from service.server import Service, json_logger
+
+    if args.out and os.path.splitext(args.out)[1].lower() not in SUFFIXES:
+        print(f"graspsearch demo: --out must end in .json or .msgpack, got {args.out!r}", file=sys.stderr)
+        return 2
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -101,19 +110,38 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_table(reply))
         print(f"plan round trip {rtt:.0f} ms ({reply.service_ms:.0f} ms inside the service)")
-    if not args.no_png and reply is not None:
-        _draw(args, views, reply)
+    if reply is not None and (args.out or not args.no_png):
+        try:
+            _draw_and_save(args, views, reply)
+        except (ValueError, OSError) as e:
+            print(f"graspsearch demo: {e}", file=sys.stderr)
+            return 2
     return 0 if reply is not None and reply.status == "ok" else 3
 
 
-def _draw(args, views, reply) -> None:
-    """The merged scene coloured by segment with the grasps, from the same views, in this process."""
+def _draw_and_save(args, views, reply) -> None:
+    """The merged scene coloured by segment with the grasps (``--png``) and the saved plan (``--out``),
+    from the same views, in this process."""
     from graspsearch.gripper import load_gripper
     from graspsearch.merge import merge_views
     from graspsearch.render import render_plan
     from graspsearch.segment import segment
+    from service.planfile import save_plan, saved_from_reply
 
-    merged = merge_views(views)
-    seg = segment(merged.mesh)
-    render_plan(seg.scene, seg.labels, list(reply.grasps), load_gripper(None), args.png, target=reply.target)
-    _say(args, f"wrote {args.png}: merged scene coloured by segment, {len(reply.grasps)} grasps drawn")
+    seg = segment(merge_views(views).mesh)
+    gripper = load_gripper(None)
+    if args.out:
+        meta = {"source": "demo", "seed": args.seed, "objects": args.objects}
+        saved = saved_from_reply(
+            reply,
+            vertices=seg.scene.vertices,
+            faces=seg.scene.faces,
+            labels=seg.labels,
+            gripper=gripper,
+            meta=meta,
+        )
+        save_plan(args.out, saved)
+        _say(args, f"wrote {args.out}: the plan and its merged scene ({seg.scene.n_vertices} vertices)")
+    if not args.no_png:
+        render_plan(seg.scene, seg.labels, list(reply.grasps), gripper, args.png, target=reply.target)
+        _say(args, f"wrote {args.png}: merged scene coloured by segment, {len(reply.grasps)} grasps drawn")

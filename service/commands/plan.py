@@ -1,8 +1,11 @@
 """`graspsearch plan --scene NAME [--json]`: ask the service for grasps and print them.
 
 The table shows, per grasp: rank, quality, finger opening, the two contacts and the approach direction
-(tool z), world frame, metres.  ``--json`` prints the whole plan reply.  Exit status: 0 with grasps,
-3 when not graspable (the reason and the rejection counts are printed), 1 on any other error.
+(tool z), world frame, metres.  ``--json`` prints the whole plan reply.  ``--out FILE`` (``.json`` or
+``.msgpack``) also saves the plan (also a not-graspable one, with its reasons); the reply carries no
+surface, so the file holds the plan and the service's fields (scene, revision, views, instance) alone.
+Exit status: 0 with grasps, 3 when not graspable (the reason and the rejection counts are printed),
+1 on any other error, 2 when the plan file cannot be written.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--deadline", type=float, default=30.0, help="seconds (default 30)")
     parser.add_argument("--json", action="store_true", help="print the plan reply as JSON")
+    parser.add_argument("--out", metavar="FILE", help="also save the plan (.json or .msgpack)")
     parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint (repeatable)")
     parser.add_argument("--zenoh-config", metavar="FILE", help="zenoh config file")
     parser.add_argument("--prefix", default=None, help="key prefix of the robot cell")
@@ -52,11 +56,33 @@ def format_table(reply) -> str:
     return "\n".join(lines)
 
 
+def _save(args, reply) -> bool:
+    """Save the reply's plan to ``args.out`` when asked; False (and one line on stderr) on failure."""
+    if not args.out or reply is None:
+        return True
+    from service.planfile import save_plan, saved_from_reply
+
+    try:
+        save_plan(args.out, saved_from_reply(reply, meta={"source": "plan"}))
+    except (ValueError, OSError) as e:
+        print(f"graspsearch plan: {e}", file=sys.stderr)
+        return False
+    return True
+
+
 def run(args: argparse.Namespace) -> int:
     from client import GraspClient, GraspSearchError, NotGraspableError
     from client.keys import DEFAULT_PREFIX
     from client.protocol import as_json
 
+    if args.out:
+        from pathlib import Path
+
+        from service.planfile import SUFFIXES
+
+        if Path(args.out).suffix.lower() not in SUFFIXES:
+            print(f"graspsearch plan: --out must end in .json or .msgpack, got {args.out!r}", file=sys.stderr)
+            return 2
     try:
         target = parse_target(args.target)
         with GraspClient(
@@ -70,9 +96,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"not graspable: {e.reason}", file=sys.stderr)
             for k, v in e.rejected.items():
                 print(f"  rejected {k}: {v}", file=sys.stderr)
-        return 3
+        return 3 if _save(args, e.reply) else 2
     except (GraspSearchError, ValueError) as e:
         print(f"graspsearch plan: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
     print(json.dumps(as_json(reply), indent=1) if args.json else format_table(reply))
-    return 0
+    return 0 if _save(args, reply) else 2

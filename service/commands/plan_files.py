@@ -33,10 +33,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from graspsearch.io import read_view
-    from graspsearch.merge import merge_views
     from graspsearch.pipeline import Planner
     from graspsearch.planio import SavedPlan
-    from graspsearch.segment import segment
     from service.planfile import format_plan, plan_json, save_plan
 
     def fail(msg: str) -> int:
@@ -57,11 +55,9 @@ def run(args: argparse.Namespace) -> int:
             pairs = enumerate(zip(args.depth, args.camera, strict=True))
             views = [read_view(d, c, sensor_id=f"view{i}") for i, (d, c) in pairs]
         planner = Planner(args.gripper, arm=not args.no_arm)
-        plan = planner.plan(views, k=args.k, target=args.target, rng=np.random.default_rng(args.seed))
-        # the merged surface and its labels, for the picture and the saved plan: the same deterministic
-        # stages the planner ran (the plan does not carry them)
-        merged = merge_views(views, planner.merge_params)
-        seg = segment(merged.mesh, planner.segment_params)
+        # the plan with the merged surface and its labels it was made on, for the picture and the file
+        result = planner.plan_scene(views, k=args.k, target=args.target, rng=np.random.default_rng(args.seed))
+        plan, seg = result.plan, result.segmentation
         saved = SavedPlan(
             plan=plan,
             vertices=seg.scene.vertices,
