@@ -256,3 +256,16 @@ def test_plan_scene_returns_the_plan_and_the_scene_it_was_made_on(heap_and_views
     for g in res.plan.grasps:
         assert (seg.labels[target.vertex_ids[g.vertices]] == res.plan.target).all()
         assert np.linalg.norm(target.mesh.vertices[g.vertices] - g.contacts, axis=1).max() < 0.004
+
+
+def test_bench_grasps_reports_the_rank0_fraction_apart_from_the_fallback():
+    from graspsearch.bench.grasps import KEYS, run
+
+    with_fb = run(3, seed=5, planner=Planner(arm=None, fallback=2))
+    without = run(3, seed=5, planner=Planner(arm=None, fallback=0))
+    assert tuple(with_fb) == KEYS and "graspable_fraction_rank0" in KEYS
+    # without a fallback both fractions are the same; the fallback only adds heaps, never the rank-0 ones
+    assert without["graspable_fraction"] == without["graspable_fraction_rank0"]
+    assert with_fb["graspable_fraction_rank0"] == without["graspable_fraction_rank0"]
+    assert with_fb["graspable_fraction"] >= with_fb["graspable_fraction_rank0"]
+    assert with_fb["objects_tried"] == 3 and with_fb["independent_collision_free"] == 1.0

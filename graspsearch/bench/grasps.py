@@ -29,6 +29,7 @@ KEYS: tuple[str, ...] = (
     "heaps",
     "objects_tried",
     "graspable_fraction",
+    "graspable_fraction_rank0",
     "independent_collision_free",
     "ik_pose_error_mm",
     "ms_search",
@@ -73,7 +74,10 @@ def run(
 ) -> dict:
     """Plan on ``heaps`` random heaps and return the benchmark's numbers (keys :data:`KEYS`).
 
-    ``progress`` wraps the heap iterator (e.g. ``tqdm``). Times are medians per heap, milliseconds;
+    ``progress`` wraps the heap iterator (e.g. ``tqdm``). ``graspable_fraction`` counts heaps with grasps
+    for any object the planner tried (the selected one, then up to ``planner.fallback`` next free ones),
+    ``graspable_fraction_rank0`` those with grasps for the selected object itself (what the fallback
+    adds is the difference). Times are medians per heap, milliseconds;
     ``ik_pose_error_mm`` is the largest tool-position error of the forward kinematics at the returned
     joints (grasp and pre-grasp) over all grasps; ``rejected_by_reason`` sums over all heaps.
     """
@@ -81,7 +85,7 @@ def run(
         raise ValueError(f"heaps must be >= 1, got {heaps}")
     planner = planner if planner is not None else Planner()
     it = range(heaps) if progress is None else progress(range(heaps))
-    tried = graspable = n_grasps = free = 0
+    tried = graspable = rank0 = n_grasps = free = 0
     ik_err = 0.0
     ms = {"search": [], "constraints": [], "total": []}
     rejected = dict.fromkeys(REJECT_REASONS, 0)
@@ -98,6 +102,8 @@ def run(
             continue
         tried += 1
         graspable += plan.status == "ok"
+        # the planner tries the selected object (rank 0) first: grasps for it mean no fallback was needed
+        rank0 += plan.status == "ok" and plan.target == plan.objects[0].id
         for g in plan.grasps:
             n_grasps += 1
             free += independent_collision_free(heap, planner.gripper, g)
@@ -109,6 +115,7 @@ def run(
         "heaps": heaps,
         "objects_tried": tried,
         "graspable_fraction": graspable / tried if tried else 0.0,
+        "graspable_fraction_rank0": rank0 / tried if tried else 0.0,
         "independent_collision_free": free / n_grasps if n_grasps else 0.0,
         "ik_pose_error_mm": ik_err,
         "ms_search": statistics.median(ms["search"]),
