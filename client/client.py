@@ -160,6 +160,9 @@ class GraspClient:
         self._instances = _Instances(self.session, self.prefix)
         self._rr = itertools.count(random.randrange(1 << 16))  # processes that plan once spread too
         self._rr_lock = threading.Lock()
+        #: ``(monotonic_s, instance, reason)`` of each query moved on to another instance, newest last:
+        #: reason "no_reply" (the instance died or is unreachable) or a retryable error code.
+        self.failovers: collections.deque[tuple[float, str, str]] = collections.deque(maxlen=1024)
 
     # -- discovery ------------------------------------------------------------------------------------
     def instances(self, wait_s: float = 0.0) -> list[str]:
@@ -192,8 +195,10 @@ class GraspClient:
             return ErrorReply(code="internal", message=f"zenoh: {e}")
         return None
 
-    def _ask(self, kind: str, scene: str, payload: bytes, deadline_s: float, expect: type):
-        """Send to live instances round-robin until one answers or the deadline passes."""
+    def _ask(
+        self, kind: str, scene: str, payload: bytes, deadline_s: float, expect: type, only: str | None = None
+    ):
+        """Send to live instances round-robin (or to ``only``) until one answers or the deadline passes."""
         t_end = time.monotonic() + deadline_s
         tried: list[str] = []
         last: ErrorReply | None = None
@@ -203,6 +208,8 @@ class GraspClient:
             if left <= 0:
                 break
             live = self.instances(wait_s=min(left, 0.5) if not seen_any else 0.0)
+            if only is not None:
+                live = [i for i in live if i == only]
             if not live:
                 if not seen_any:
                     raise NoServiceError(f"no grasp service instance is alive under {self.prefix!r}")
@@ -222,10 +229,12 @@ class GraspClient:
                 else keys.status_key(self.prefix, inst, scene)
             )
             got = self._query(key, payload, t_end - time.monotonic())
-            if got is None:
-                continue  # no reply: the instance died or is unreachable; try another
+            if got is None:  # no reply: the instance died or is unreachable; try another
+                self.failovers.append((time.monotonic(), inst, "no_reply"))
+                continue
             if isinstance(got, ErrorReply):
                 if got.code in RETRYABLE_CODES:
+                    self.failovers.append((time.monotonic(), inst, got.code))
                     last = got
                     continue
                 raise error_from_reply(got.code, got.message, got.field, got.instance or inst)
@@ -317,13 +326,21 @@ class GraspClient:
             raise NotGraspableError(reply.status, reply.reason, reply.rejected, reply)
         return reply
 
-    def scene_status(self, scene: str, *, timeout_s: float = 5.0) -> SceneStatus:
-        """Which views one live instance holds of ``scene`` (sensors, seq, ages) and its revision."""
-        try:
-            keys.check_name("scene", scene)
-        except ValueError as e:
-            raise InvalidRequestError("invalid_field", str(e), "scene") from None
-        return self._ask("status", scene, encode(StatusRequest(scene=scene)), float(timeout_s), StatusReply)
+    def scene_status(self, scene: str, *, timeout_s: float = 5.0, instance: str | None = None) -> SceneStatus:
+        """Which views one live instance holds of ``scene`` (sensors, seq, ages) and its revision.
+
+        ``instance``: ask this instance only (every instance holds its own copy of the views); by default
+        any live one.
+        """
+        for name, value in (("scene", scene), ("instance", instance)):
+            try:
+                if value is not None or name == "scene":
+                    keys.check_name(name, value)
+            except ValueError as e:
+                raise InvalidRequestError("invalid_field", str(e), name) from None
+        return self._ask(
+            "status", scene, encode(StatusRequest(scene=scene)), float(timeout_s), StatusReply, only=instance
+        )
 
     def close(self) -> None:
         """Undeclare everything and close the session (if this client opened it)."""
@@ -332,7 +349,10 @@ class GraspClient:
         except zenoh.ZError:
             pass
         if self._own:
-            self.session.close()
+            try:
+                self.session.close()  # bounded by zenoh ("close operation timed out" after a few s)
+            except zenoh.ZError:
+                pass
 
     def __enter__(self) -> GraspClient:
         return self
@@ -464,7 +484,10 @@ class ViewPublisher:
             except zenoh.ZError:
                 pass
         if self._own:
-            self.session.close()
+            try:
+                self.session.close()
+            except zenoh.ZError:
+                pass
 
     def __enter__(self) -> ViewPublisher:
         return self

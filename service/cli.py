@@ -31,6 +31,7 @@ BENCHMARKS: dict[str, str] = {
     "search": "service.commands.bench_search",
     "grasps": "service.commands.bench_grasps",
     "scene": "service.commands.bench_scene",
+    "cell": "service.commands.bench_cell",
 }
 
 _HELP: dict[str, str] = {
@@ -49,6 +50,7 @@ _HELP: dict[str, str] = {
     "search": "time one search and the exhaustive search against mesh size",
     "grasps": "plan on simulated heaps: graspable fraction, independent collision check, IK error, timings",
     "scene": "range views of simulated heaps to segmented objects: merge accuracy, segmentation, timings",
+    "cell": "router, 1 and 2 instances, concurrent clients on loopback: plans/s, latency, kill -9, failover",
 }
 
 

@@ -151,8 +151,11 @@ def from_args(args: argparse.Namespace) -> ServiceConfig:
         "log_level": args.log_level,
     }
     data.update({k: v for k, v in flags.items() if v is not None})
-    if data.get("zenoh_config") and args.listen is None and "listen" not in data:
-        data["listen"] = ()  # the zenoh file says where to listen
+    if args.listen is None and "listen" not in data:
+        if data.get("zenoh_config"):
+            data["listen"] = ()  # the zenoh file says where to listen
+        elif data.get("mode") == "client":
+            data["listen"] = ()  # a client connects to a router; two on one host must not both take 7447
     try:
         return ServiceConfig(**data)
     except TypeError as e:

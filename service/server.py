@@ -58,7 +58,7 @@ from client.protocol import (
 from . import worker
 from .config import ServiceConfig
 
-__all__ = ["Service", "json_logger"]
+__all__ = ["Service", "json_logger", "session_config"]
 
 
 # ------------------------------------------------------------------------------------------------ logs
@@ -80,6 +80,38 @@ def json_logger(name: str = "graspsearch.service", level: str = "info", stream=N
         log.addHandler(h)
         log.propagate = False
     return log
+
+
+def session_config(cfg: ServiceConfig) -> zenoh.Config:
+    """The zenoh configuration of an instance: its zenoh file (if any) with the flags over it.
+
+    ``mode``: ``cfg.mode`` when given, else the zenoh file's, else "peer".  ``listen``: ``cfg.listen``
+    unless a zenoh file is given and ``cfg.listen`` is empty (the file's then).  ``connect``: ``cfg.connect``
+    when given or when there is no file.
+    """
+    listen = None if (cfg.zenoh_config and not cfg.listen) else list(cfg.listen)
+    return zenoh_config(
+        cfg.zenoh_config,
+        endpoints=list(cfg.connect) if cfg.connect or not cfg.zenoh_config else None,
+        listen=listen,
+        mode=cfg.mode or (None if cfg.zenoh_config else "peer"),
+    )
+
+
+def _shutdown_pool(pool: cf.ProcessPoolExecutor, timeout_s: float) -> None:
+    """Shut ``pool`` down, waiting at most ``timeout_s`` for running jobs; then kill what is left.
+
+    ``shutdown(wait=True)`` would wait for a running job however long it takes (a stuck worker hangs the
+    stop for ever).  The executor keeps its processes in ``_processes`` (pid -> Process).
+    """
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    end = time.monotonic() + timeout_s
+    for proc in procs:
+        proc.join(max(end - time.monotonic(), 0.0))
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5.0)
 
 
 # ------------------------------------------------------------------------------------------------ state
@@ -254,14 +286,10 @@ class Service:
         if self.cfg.store:
             self._open_store()
         self._own_session = session is None
+        mode = self.cfg.mode
         if session is None:
-            listen = None if (self.cfg.zenoh_config and not self.cfg.listen) else list(self.cfg.listen)
-            zc = zenoh_config(
-                self.cfg.zenoh_config,
-                endpoints=list(self.cfg.connect) if self.cfg.connect or not self.cfg.zenoh_config else None,
-                listen=listen,
-                mode=self.cfg.mode or (None if self.cfg.zenoh_config else "peer"),
-            )
+            zc = session_config(self.cfg)
+            mode = json.loads(zc.get_json("mode"))
             session = zenoh.open(zc)
         self.session = session
         p, inst = self.cfg.prefix, self.instance
@@ -279,7 +307,9 @@ class Service:
             t.start()
             self._threads.append(t)
         self._token = session.liveliness().declare_token(keys.alive_key(p, inst))
-        self._info("serving", prefix=p, listen=list(self.cfg.listen), connect=list(self.cfg.connect))
+        self._info(
+            "serving", prefix=p, mode=mode, listen=list(self.cfg.listen), connect=list(self.cfg.connect)
+        )
         return self
 
     def _open_store(self) -> None:
@@ -329,7 +359,7 @@ class Service:
             self.session.close()
         self.session = None
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            _shutdown_pool(self._pool, timeout_s=10.0)
         self._shm.close()
         self._info("stopped", **self.counters)
 

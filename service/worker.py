@@ -33,9 +33,22 @@ _STAGES = ("quality", "tabu", "constraints", "collision", "ik", "resample", "mer
 _state: dict[str, Any] = {}
 
 
+def _watch_parent(parent: int, period_s: float = 0.5) -> None:
+    """Exit this worker once its service process is gone (SIGKILL leaves workers orphaned otherwise:
+    they would hold the shared resource tracker open, which then never unlinks the dead service's
+    shared-memory blocks)."""
+    while True:
+        time.sleep(period_s)
+        if os.getppid() != parent:
+            os._exit(0)
+
+
 def init_worker(config: dict[str, Any]) -> None:
     """Initialiser of each worker process: cap threads, import the library, build the planner."""
+    import threading
+
     os.environ.update(THREAD_ENV)
+    threading.Thread(target=_watch_parent, args=(os.getppid(),), name="watch-parent", daemon=True).start()
     _state.clear()
     _state["config"] = dict(config)
     _state["planners"] = {}

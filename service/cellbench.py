@@ -1,0 +1,398 @@
+"""A robot cell of real processes on loopback, and the measurement of ``graspsearch bench cell``.
+
+:class:`Cell` starts a ``graspsearch router`` on a free 127.0.0.1 port (scouting off) and service instances
+(``graspsearch serve`` in zenoh client mode, connected to the router, one process group each), reads each
+instance's JSON log, kills one with SIGKILL, and stops everything it started (also when used as a context
+manager that exits on an error).  Tests and the benchmark share it.
+
+:func:`run_clients` drives concurrent controllers (one ``GraspClient`` and one zenoh session per thread,
+each on its own scene, a new seed per plan so the plan caches do not answer) and measures each plan as the
+controller sees it; it can kill an instance once a given number of plans is done.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+__all__ = [
+    "Cell",
+    "InstanceProcess",
+    "PlanRecord",
+    "RunResult",
+    "free_port",
+    "run_clients",
+    "summarise",
+    "wait_views",
+]
+
+#: environment of every process the cell starts: numeric libraries on one passive thread
+CHILD_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class InstanceProcess:
+    """One ``graspsearch serve`` child process and the JSON lines of its log (stderr)."""
+
+    def __init__(self, name: str, argv: list[str], env: dict[str, str]) -> None:
+        self.name = name
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "serve", "--instance", name, *argv],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            start_new_session=True,  # its own process group: its workers can be reaped with it
+        )
+        self.raw: list[str] = []
+        self.serving = threading.Event()
+        self.ended = threading.Event()
+        self._reader = threading.Thread(target=self._read, name=f"log-{name}", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.raw.append(line)
+            if '"event": "serving"' in line:
+                self.serving.set()
+        self.ended.set()
+
+    def events(self, event: str | None = None) -> list[dict]:
+        """The parsed JSON log lines (only those whose ``event`` is ``event`` when given)."""
+        out = []
+        for line in list(self.raw):
+            try:
+                d = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(d, dict) and (event is None or d.get("event") == event):
+                out.append(d)
+        return out
+
+    def wait_serving(self, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        while not self.serving.wait(0.1):
+            if self.proc.poll() is not None or time.monotonic() > end:
+                self.ended.wait(2.0)
+                tail = "".join(self.raw[-20:])
+                raise RuntimeError(f"instance {self.name} did not start (exit {self.proc.poll()}):\n{tail}")
+
+    def kill(self) -> float:
+        """SIGKILL of the instance's main process (not its workers); returns ``time.monotonic()`` of it."""
+        t = time.monotonic()
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=10)
+        return t
+
+    def stop(self, timeout_s: float = 30.0) -> int | None:
+        """SIGTERM and wait (SIGKILL after ``timeout_s``); then reap the process group.  The exit code."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        self._reap_group(5.0)
+        self.ended.wait(5.0)
+        return self.proc.returncode
+
+    def group_alive(self) -> bool:
+        """Whether any process of the instance's process group (main, workers, resource tracker) lives."""
+        try:
+            os.killpg(self.proc.pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+    def wait_group_gone(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for the whole process group to exit; whether it did."""
+        end = time.monotonic() + timeout_s
+        while self.group_alive():
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.05)
+        return True
+
+    def _reap_group(self, grace_s: float) -> None:
+        """Wait up to ``grace_s`` for the group's other processes (workers, resource tracker) to leave on
+        their own (the tracker then unlinks the shared memory), then SIGKILL the rest."""
+        if self.wait_group_gone(grace_s):
+            return
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+class Cell:
+    """A router and service instances on loopback.  ``with Cell(prefix) as cell: cell.add("a") ...``."""
+
+    def __init__(self, prefix: str = "bench/cell", *, workers: int = 1, start_timeout_s: float = 180.0):
+        from service.commands.router import spawn
+
+        self.prefix = prefix
+        self.workers = int(workers)
+        self.start_timeout_s = start_timeout_s
+        self.env = dict(os.environ, **CHILD_ENV)
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.router, _ = spawn(["--listen", self.endpoint], env=self.env)
+        self.instances: dict[str, InstanceProcess] = {}
+
+    def start(
+        self, name: str, *, zenoh_file: str | None = None, extra: Sequence[str] = ()
+    ) -> InstanceProcess:
+        """Start one instance without waiting for it (see :meth:`InstanceProcess.wait_serving`).
+
+        It connects to the router with ``--mode client --connect ENDPOINT``, or, given ``zenoh_file``, with
+        ``--zenoh-config FILE`` alone (the file's mode and endpoints).
+        """
+        if zenoh_file:
+            argv = ["--zenoh-config", zenoh_file]
+        else:
+            argv = ["--mode", "client", "--connect", self.endpoint]
+        inst = InstanceProcess(
+            name, [*argv, "--prefix", self.prefix, "--workers", str(self.workers), *extra], self.env
+        )
+        self.instances[name] = inst
+        return inst
+
+    def add(self, *names: str) -> list[InstanceProcess]:
+        """Start instances (in parallel) and wait until each serves."""
+        started = [self.start(name) for name in names]
+        for inst in started:
+            inst.wait_serving(self.start_timeout_s)
+        return started
+
+    def client_zenoh_file(self, path: str) -> str:
+        """Write a zenoh JSON5 file for a process in client mode connected to this router; returns path."""
+        conf = {
+            "mode": "client",
+            "connect": {"endpoints": [self.endpoint]},
+            "listen": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        }
+        with open(path, "w") as f:
+            json.dump(conf, f, indent=2)
+        return path
+
+    def client(self):
+        """A new ``GraspClient`` connected to the router (close it)."""
+        from client import GraspClient
+
+        return GraspClient(endpoints=[self.endpoint], prefix=self.prefix)
+
+    def publish(self, scene: str, views) -> list[int]:
+        """Publish library range views into ``scene`` through the router; the seqs sent."""
+        from client import ViewPublisher
+
+        with ViewPublisher(scene, endpoints=[self.endpoint], prefix=self.prefix) as pub:
+            seqs = [pub.publish(v, seq=time.time_ns() // 1000) for v in views]
+            time.sleep(0.1)  # let the puts leave before the session closes
+        return seqs
+
+    def close(self) -> None:
+        for inst in self.instances.values():
+            inst.stop()
+        if self.router.poll() is None:
+            self.router.terminate()
+            try:
+                self.router.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.router.kill()
+                self.router.wait(timeout=10)
+
+    def __enter__(self) -> Cell:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def wait_views(client, scene: str, instances: Sequence[str], seqs: Sequence[int], timeout_s: float = 30.0):
+    """Wait until every one of ``instances`` holds exactly the views ``seqs`` of ``scene``; their statuses."""
+    from client.errors import GraspSearchError
+
+    want = sorted(seqs)
+    end = time.monotonic() + timeout_s
+    got: dict[str, object] = {}
+    while time.monotonic() < end:
+        for name in instances:
+            if name in got:
+                continue
+            try:
+                st = client.scene_status(scene, instance=name, timeout_s=2.0)
+            except GraspSearchError:
+                continue
+            if sorted(v.seq for v in st.views) == want:
+                got[name] = st
+        if len(got) == len(instances):
+            return got
+        time.sleep(0.05)
+    missing = sorted(set(instances) - set(got))
+    raise TimeoutError(f"instances {missing} did not receive the views {want} of {scene!r} in {timeout_s} s")
+
+
+@dataclass(frozen=True)
+class PlanRecord:
+    """One plan as a controller saw it: times are ``time.monotonic()`` seconds."""
+
+    client: int
+    scene: str
+    seed: int
+    t_start: float
+    t_end: float
+    ok: bool  #: a plan reply with status "ok" came back within the deadline
+    instance: str  #: the instance that answered ("" when none did)
+    failed_over: bool  #: the query moved on from an instance that gave no reply (or a retryable error)
+    error: str = ""
+
+    @property
+    def ms(self) -> float:
+        return (self.t_end - self.t_start) * 1e3
+
+
+@dataclass
+class RunResult:
+    records: list[PlanRecord] = field(default_factory=list)
+    failovers: list[tuple[float, str, str]] = field(default_factory=list)  #: (monotonic_s, instance, reason)
+    t_start: float = 0.0
+    t_end: float = 0.0
+    t_kill: float | None = None
+    killed: str = ""
+
+
+def run_clients(
+    cell: Cell,
+    scenes: Sequence[str],
+    plans_per_client: int,
+    *,
+    deadline_s: float = 60.0,
+    k: int = 3,
+    seed0: int = 0,
+    kill: str | None = None,
+    kill_after: int = 0,
+    on_plan: Callable[[PlanRecord], None] | None = None,
+) -> RunResult:
+    """One controller thread per scene, each planning ``plans_per_client`` times (seeds ``seed0 + i``).
+
+    With ``kill``, that instance gets SIGKILL once ``kill_after`` plans are done (all clients together).
+    Every plan is recorded, failed or not; a plan that raises is recorded with ``ok=False``.
+    """
+    from client.errors import GraspSearchError
+
+    res = RunResult()
+    lock = threading.Lock()
+    done = threading.Condition(lock)
+    clients = [cell.client() for _ in scenes]
+    try:
+        for c in clients:  # every controller sees every live instance before the clock starts
+            end = time.monotonic() + 10
+            while len(c.instances()) < len([i for i in cell.instances.values() if i.proc.poll() is None]):
+                if time.monotonic() > end:
+                    break
+                time.sleep(0.01)
+
+        def work(ci: int) -> None:
+            c, scene = clients[ci], scenes[ci]
+            for i in range(plans_per_client):
+                seed = seed0 + ci * 1000 + i
+                n_fail = len(c.failovers)
+                t0 = time.monotonic()
+                try:
+                    r = c.plan(scene, k=k, seed=seed, deadline_s=deadline_s)
+                    moved = len(c.failovers) > n_fail
+                    ok = r.status == "ok"
+                    rec = PlanRecord(ci, scene, seed, t0, time.monotonic(), ok, r.instance, moved)
+                except GraspSearchError as e:
+                    rec = PlanRecord(
+                        ci, scene, seed, t0, time.monotonic(), False, "", len(c.failovers) > n_fail,
+                        f"{type(e).__name__}: {e}",
+                    )
+                with done:
+                    res.records.append(rec)
+                    done.notify_all()
+                if on_plan is not None:
+                    on_plan(rec)
+
+        threads = [threading.Thread(target=work, args=(i,), daemon=True) for i in range(len(scenes))]
+        res.t_start = time.monotonic()
+        for t in threads:
+            t.start()
+        if kill is not None:
+            with done:
+                done.wait_for(lambda: len(res.records) >= kill_after, timeout=deadline_s * plans_per_client)
+            res.t_kill = cell.instances[kill].kill()
+            res.killed = kill
+        for t in threads:
+            t.join(deadline_s * plans_per_client + 30)
+        res.t_end = time.monotonic()
+        for c in clients:
+            res.failovers.extend(c.failovers)
+    finally:
+        for c in clients:
+            c.close()
+    return res
+
+
+def _percentile(xs: Sequence[float], q: float) -> float:
+    s = sorted(xs)
+    if not s:
+        return float("nan")
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
+
+
+def summarise(res: RunResult, instances: int, clients: int) -> dict:
+    """The benchmark's numbers of one run.
+
+    ``plans``: plans asked; ``lost``: those without a valid plan; ``plans_per_s``: valid plans over the
+    wall time of the run; ``p50_ms, p99_ms``: the controllers' latency of the valid plans;
+    ``failover_ms``: kill -> the last query in flight on the killed instance re-sent to a live one (the
+    longest; 0 without a kill); ``failover_answer_ms``: kill -> the last such query answered.
+    """
+    ok = [r for r in res.records if r.ok]
+    wall = max(res.t_end - res.t_start, 1e-9)
+    out = {
+        "instances": instances,
+        "clients": clients,
+        "plans": len(res.records),
+        "plans_per_s": round(len(ok) / wall, 3),
+        "p50_ms": round(_percentile([r.ms for r in ok], 0.5), 1),
+        "p99_ms": round(_percentile([r.ms for r in ok], 0.99), 1),
+        "lost": len(res.records) - len(ok),
+        "failover_ms": 0.0,
+        "killed": res.killed,
+        "failed_over": sum(r.failed_over for r in res.records),
+        "answered_by": dict(sorted(_count(r.instance for r in ok).items())),
+    }
+    if res.t_kill is not None:
+        after = [t for t, inst, _ in res.failovers if inst == res.killed and t >= res.t_kill]
+        out["failover_ms"] = round((max(after) - res.t_kill) * 1e3, 1) if after else 0.0
+        moved = [r.t_end for r in res.records if r.failed_over and r.ok and r.t_end >= res.t_kill]
+        out["failover_answer_ms"] = round((max(moved) - res.t_kill) * 1e3, 1) if moved else 0.0
+    if ok:
+        out["mean_ms"] = round(statistics.fmean(r.ms for r in ok), 1)
+    return out
+
+
+def _count(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for x in items:
+        out[x] = out.get(x, 0) + 1
+    return out
