@@ -356,7 +356,10 @@ class Service:
         for t in self._threads:
             t.join(timeout=10)
         if self._own_session:
-            self.session.close()
+            try:
+                self.session.close()  # zenoh bounds it, and raises when its close times out
+            except zenoh.ZError as e:
+                self._warn("session_close_failed", error=str(e))
         self.session = None
         if self._pool is not None:
             _shutdown_pool(self._pool, timeout_s=10.0)

@@ -218,7 +218,8 @@ def test_concurrent_plans_from_threads_all_answered(cell):
     for t in ths:
         t.start()
     for t in ths:
-        t.join()
+        t.join(30)  # each plan is bounded by its 5 s deadline
+    assert not any(t.is_alive() for t in ths)
     assert len(results) == 20 and set(results) == {"a", "b"}
 
 

@@ -73,7 +73,8 @@ def two_scenes(service, client, heap_views):
     for t in threads:
         t.start()
     for t in threads:
-        t.join()
+        t.join(60)  # a publish is bounded by zenoh's block timeout; never wait for ever
+    assert not any(t.is_alive() for t in threads) and sorted(seqs) == ["heap-a", "heap-b"]
     for name in seqs:
         wait_revision(client, name, 3)
     return seqs
@@ -517,3 +518,38 @@ def test_target_by_rank_and_by_point_and_overrides(client, two_scenes):
         for g in reply.grasps:
             gap = np.linalg.norm(g.contacts[0] - g.contacts[1])
             assert g.width == pytest.approx(gap + clearance, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "file_mode, flags, mode, listen",
+    [
+        ("client", [], "client", ["tcp/127.0.0.1:7999"]),  # the file's mode (and listen) without --mode
+        ("peer", [], "peer", ["tcp/127.0.0.1:7999"]),
+        ("client", ["--mode", "peer"], "peer", ["tcp/127.0.0.1:7999"]),  # the flag over the file
+        (None, [], "peer", ["tcp/127.0.0.1:7447"]),  # no file: peer on the default endpoint
+        (None, ["--mode", "client"], "client", []),  # a client of a router listens nowhere
+        (None, ["--mode", "client", "--listen", "tcp/127.0.0.1:7998"], "client", ["tcp/127.0.0.1:7998"]),
+    ],
+)
+def test_zenoh_session_of_an_instance_takes_the_files_mode_unless_mode_is_given(
+    tmp_path, file_mode, flags, mode, listen
+):
+    import json
+
+    from service.cli import build_parser
+    from service.config import from_args
+    from service.server import session_config
+
+    argv = ["serve", "--connect", "tcp/127.0.0.1:7997", *flags]
+    if file_mode is not None:
+        path = tmp_path / "zenoh.json5"
+        path.write_text(
+            json.dumps({"mode": file_mode, "listen": {"endpoints": ["tcp/127.0.0.1:7999"]},
+                        "scouting": {"multicast": {"enabled": False}}})
+        )
+        argv += ["--zenoh-config", str(path)]
+    cfg = from_args(build_parser(argv).parse_args(argv))
+    zc = session_config(cfg)
+    assert json.loads(zc.get_json("mode")) == mode
+    assert json.loads(zc.get_json("listen/endpoints")) == listen
+    assert json.loads(zc.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7997"]
