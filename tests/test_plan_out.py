@@ -20,6 +20,7 @@ def _publish_and_wait(endpoint: str, scene: str, views) -> None:
     with ViewPublisher(scene, endpoints=[endpoint], prefix=PREFIX) as pub:
         for v in views:
             pub.publish(v, seq=time.time_ns() // 1000)
+        time.sleep(0.1)  # let the session deliver before it closes
     with GraspClient(endpoints=[endpoint], prefix=PREFIX) as c:
         end = time.monotonic() + 10
         while time.monotonic() < end:
