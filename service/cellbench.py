@@ -208,8 +208,12 @@ class Cell:
         return seqs
 
     def close(self) -> None:
+        """Stop every instance (SIGTERM, then SIGKILL of its group) and the router; never raises for one."""
         for inst in self.instances.values():
-            inst.stop()
+            try:
+                inst.stop()
+            except (OSError, subprocess.SubprocessError) as e:
+                print(f"cell: stopping {inst.name} failed: {e}", file=sys.stderr)
         if self.router.poll() is None:
             self.router.terminate()
             try:
@@ -258,10 +262,11 @@ class PlanRecord:
     seed: int
     t_start: float
     t_end: float
-    ok: bool  #: a plan reply with status "ok" came back within the deadline
+    ok: bool  #: a plan reply came back within the deadline (grasps, or none with the reason)
     instance: str  #: the instance that answered ("" when none did)
     failed_over: bool  #: the query moved on from an instance that gave no reply (or a retryable error)
-    error: str = ""
+    error: str = ""  #: why no plan reply came (the exception)
+    status: str = ""  #: the plan reply's status: "ok", "not_graspable" or "no_objects"
 
     @property
     def ms(self) -> float:
@@ -276,6 +281,23 @@ class RunResult:
     t_end: float = 0.0
     t_kill: float | None = None
     killed: str = ""
+
+
+def _plan_once(c, ci: int, scene: str, seed: int, k: int, deadline_s: float) -> PlanRecord:
+    """One plan of controller ``c``, recorded; a reply without grasps is an answer, an exception is not."""
+    from client.errors import GraspSearchError, NotGraspableError
+
+    n_fail = len(c.failovers)
+    t0 = time.monotonic()
+    try:
+        r = c.plan(scene, k=k, seed=seed, deadline_s=deadline_s)
+    except NotGraspableError as e:  # the service answered: this heap has no grasp for this seed
+        r = e.reply
+    except GraspSearchError as e:
+        moved = len(c.failovers) > n_fail
+        return PlanRecord(ci, scene, seed, t0, time.monotonic(), False, "", moved, f"{type(e).__name__}: {e}")
+    moved = len(c.failovers) > n_fail
+    return PlanRecord(ci, scene, seed, t0, time.monotonic(), True, r.instance, moved, status=r.status)
 
 
 def run_clients(
@@ -295,8 +317,6 @@ def run_clients(
     With ``kill``, that instance gets SIGKILL once ``kill_after`` plans are done (all clients together).
     Every plan is recorded, failed or not; a plan that raises is recorded with ``ok=False``.
     """
-    from client.errors import GraspSearchError
-
     res = RunResult()
     lock = threading.Lock()
     done = threading.Condition(lock)
@@ -313,18 +333,7 @@ def run_clients(
             c, scene = clients[ci], scenes[ci]
             for i in range(plans_per_client):
                 seed = seed0 + ci * 1000 + i
-                n_fail = len(c.failovers)
-                t0 = time.monotonic()
-                try:
-                    r = c.plan(scene, k=k, seed=seed, deadline_s=deadline_s)
-                    moved = len(c.failovers) > n_fail
-                    ok = r.status == "ok"
-                    rec = PlanRecord(ci, scene, seed, t0, time.monotonic(), ok, r.instance, moved)
-                except GraspSearchError as e:
-                    rec = PlanRecord(
-                        ci, scene, seed, t0, time.monotonic(), False, "", len(c.failovers) > n_fail,
-                        f"{type(e).__name__}: {e}",
-                    )
+                rec = _plan_once(c, ci, scene, seed, k, deadline_s)
                 with done:
                     res.records.append(rec)
                     done.notify_all()
@@ -361,8 +370,9 @@ def _percentile(xs: Sequence[float], q: float) -> float:
 def summarise(res: RunResult, instances: int, clients: int) -> dict:
     """The benchmark's numbers of one run.
 
-    ``plans``: plans asked; ``lost``: those without a valid plan; ``plans_per_s``: valid plans over the
-    wall time of the run; ``p50_ms, p99_ms``: the controllers' latency of the valid plans;
+    ``plans``: plans asked; ``lost``: those that got no plan reply within the deadline (a reply that found
+    no grasp is an answer: counted in ``statuses``); ``plans_per_s``: answered plans over the wall time of
+    the run; ``p50_ms, p99_ms``: the controllers' latency of the answered plans;
     ``failover_ms``: kill -> the last query in flight on the killed instance re-sent to a live one (the
     longest; 0 without a kill); ``failover_answer_ms``: kill -> the last such query answered.
     """
@@ -380,6 +390,8 @@ def summarise(res: RunResult, instances: int, clients: int) -> dict:
         "killed": res.killed,
         "failed_over": sum(r.failed_over for r in res.records),
         "answered_by": dict(sorted(_count(r.instance for r in ok).items())),
+        "statuses": dict(sorted(_count(r.status for r in ok).items())),
+        "errors": sorted({r.error for r in res.records if not r.ok})[:5],
     }
     if res.t_kill is not None:
         after = [t for t, inst, _ in res.failovers if inst == res.killed and t >= res.t_kill]
