@@ -4,7 +4,7 @@
 ``graspsearch serve --mode client --connect ...``, instance "cell-b" ``graspsearch serve --zenoh-config FILE``
 alone (client mode from the file); ``graspsearch sensors`` publishes (and records) the simulated views;
 ``graspsearch publish`` publishes the recorded files; the controller is a ``GraspClient``.
-The last test kills an instance with SIGKILL: keep it last.
+The last test that uses the cell kills an instance with SIGKILL: keep it after the others.
 """
 
 from __future__ import annotations
@@ -196,3 +196,16 @@ def test_kill_9_of_one_instance_mid_query_loses_no_query(cell):
         controller.scene_status("cell-npy", instance="cell-a", timeout_s=1.0)
     # its orphaned workers leave on their own, so the resource tracker unlinks its shared memory
     assert c.instances["cell-a"].wait_group_gone(10.0)
+
+
+def test_sensors_refuse_a_record_directory_they_cannot_write_before_publishing(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    p = subprocess.run(
+        [sys.executable, "-m", "service.cli", "sensors", "--scene", "x", "--connect", "tcp/127.0.0.1:1",
+         "--record", str(blocker / "views")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert p.returncode == 2
+    assert "graspsearch sensors:" in p.stderr and str(blocker) in p.stderr and "Traceback" not in p.stderr
+    assert "published" not in p.stdout

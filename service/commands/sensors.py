@@ -56,9 +56,12 @@ def run(args: argparse.Namespace) -> int:
     from client.keys import DEFAULT_PREFIX
 
     try:
+        if args.record:  # refused before anything is simulated or published
+            Path(args.record).mkdir(parents=True, exist_ok=True)
+            probe = Path(args.record) / ".graspsearch-write-test"
+            probe.write_bytes(b"")
+            probe.unlink()
         _, views = simulated_views(args.seed, args.objects)
-        if args.record:
-            Path(args.record).mkdir(parents=True, exist_ok=True)  # refused before anything is published
     except (ValueError, OSError) as e:
         print(f"graspsearch sensors: {e}", file=sys.stderr)
         return 2
