@@ -83,12 +83,18 @@ class ResampleParams:
     min_cell: float = 0.0015  #: metres: never cluster finer than this
     own_base: bool = False  #: re-estimate the centre of gravity down to the object's lowest point
     normal_neighbours: int = 32  #: data points per fitted normal; 0 keeps the averaged normals
+    #: when the search finds no grasp, search once more on a finer resampling of about this many vertices
+    #: (the full mesh when it has fewer); 0 for no second search
+    retry_vertices: int = 2400
 
     def __post_init__(self) -> None:
         if isinstance(self.vertices, bool) or not isinstance(self.vertices, int) or self.vertices < 0:
             raise ValueError(f"resample.vertices must be an integer >= 0, got {self.vertices!r}")
         if not (isinstance(self.min_cell, int | float) and self.min_cell > 0):
             raise ValueError(f"resample.min_cell must be a number > 0, got {self.min_cell!r}")
+        r = self.retry_vertices
+        if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+            raise ValueError(f"resample.retry_vertices must be an integer >= 0, got {r!r}")
         k = self.normal_neighbours
         if isinstance(k, bool) or not isinstance(k, int) or k < 0 or 0 < k < 3:
             raise ValueError(f"resample.normal_neighbours must be 0 or an integer >= 3, got {k!r}")
@@ -264,11 +270,20 @@ class Planner:
         Returns (grasps, rejected, stats, search reason, {"search": ms, "constraints": ms}).
         """
         t0 = time.perf_counter()
-        smesh = search_mesh(mesh, self.resample)
         check = Constraints(
             self.gripper, collider, self.arm, self.constraint_params, away=away, rng=rng, free_space=free
         )
+        p = self.resample
+        smesh = search_mesh(mesh, p)
         res = tabu_search(smesh, self.quality, replace(self.tabu, k=int(k)), check=check, rng=rng)
+        rejected = {r: int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
+        fine = replace(p, vertices=p.retry_vertices)
+        if not res.accepted and p.retry_vertices > p.vertices > 0 and mesh.n_vertices > 1.25 * p.vertices:
+            # pairs reaching q_min are rare on the objects that fail (0-22 of ~350 000 on simulated heaps,
+            # most of them colliding): a finer grid of contacts has pairs the coarse one lacks
+            smesh = search_mesh(mesh, fine)
+            res = tabu_search(smesh, self.quality, replace(self.tabu, k=int(k)), check=check, rng=rng)
+            rejected = {r: rejected[r] + int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         grasps = []
         for i, j, qv, detail in res.accepted:
             ij = np.array([int(i), int(j)])
@@ -293,7 +308,6 @@ class Planner:
                 )
             )
         grasps.sort(key=lambda gr: -gr.quality)
-        rejected = {r: int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         total = _ms(t0)
         ms = {"search": max(total - check.ms, 0.0), "constraints": check.ms}
         return tuple(grasps), rejected, res.stats, res.reason, ms

@@ -269,3 +269,28 @@ def test_bench_grasps_reports_the_rank0_fraction_apart_from_the_fallback():
     assert with_fb["graspable_fraction_rank0"] == without["graspable_fraction_rank0"]
     assert with_fb["graspable_fraction"] >= with_fb["graspable_fraction_rank0"]
     assert with_fb["objects_tried"] == 3 and with_fb["independent_collision_free"] == 1.0
+
+
+def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp():
+    from graspsearch.bench.grasps import independent_collision_free
+    from graspsearch.heap import make_heap
+    from graspsearch.pipeline import ResampleParams
+    from graspsearch.sensors import simulate_views
+
+    # heap 22 of the grasp benchmark: no pair of the 800-vertex grid reaches q_min free of collision
+    rng = np.random.default_rng([0, 22])
+    heap = make_heap(int(rng.integers(4, 9)), rng)
+    views = [v for v, _ in simulate_views(heap, rng)]
+    state = rng.bit_generator.state
+    once = Planner(fallback=0, resample=ResampleParams(retry_vertices=0)).plan(views, k=1, rng=rng)
+    rng.bit_generator.state = state
+    planner = Planner(fallback=0)
+    twice = planner.plan(views, k=1, rng=rng)
+    assert once.status == "not_graspable" and twice.status == "ok", twice.reason
+    assert twice.target == once.target == twice.objects[0].id
+    # the refusals of the first search are counted with the second's
+    assert sum(twice.rejected.values()) > sum(once.rejected.values())
+    g = twice.grasps[0]
+    assert g.quality >= planner.tabu.q_min and independent_collision_free(heap, planner.gripper, g)
+    with pytest.raises(ValueError, match="retry_vertices"):
+        ResampleParams(retry_vertices=-1)
