@@ -142,6 +142,10 @@ class GraspClient:
     endpoints : zenoh endpoints to connect to, e.g. ``["tcp/127.0.0.1:7447"]`` (a router or a service)
     prefix : the cell's key prefix
     session : an open zenoh session to use instead (not closed by :meth:`close`)
+    balance : before each plan, ask every live instance for its load (one status query each, in
+        parallel, bounded by ``probe_s``) and send the plan to the least loaded first; ties, and instances
+        that do not answer the probe, keep the round-robin order.  False: plain round-robin.
+    probe_s : longest wait for the load probes, seconds
 
     Raises :class:`NoServiceError` when the session cannot be opened (nothing listens on ``endpoints``).
     """
@@ -153,12 +157,19 @@ class GraspClient:
         endpoints: Sequence[str] | None = None,
         prefix: str = keys.DEFAULT_PREFIX,
         session: zenoh.Session | None = None,
+        balance: bool = True,
+        probe_s: float = 0.1,
     ) -> None:
         self.prefix = keys.check_prefix(prefix)
+        if not (isinstance(probe_s, int | float) and 0 < probe_s <= 10):
+            raise ValueError(f"probe_s must be in (0, 10] seconds, got {probe_s!r}")
+        self.balance = bool(balance)
+        self.probe_s = float(probe_s)
         self._own = session is None
         self.session = _open(config, endpoints) if session is None else session
         self._instances = _Instances(self.session, self.prefix)
         self._rr = itertools.count(random.randrange(1 << 16))  # processes that plan once spread too
+        self._turn = itertools.count(random.randrange(1 << 16))
         self._rr_lock = threading.Lock()
         #: ``(monotonic_s, instance, reason)`` of each query moved on to another instance, newest last:
         #: reason "no_reply" (the instance died or is unreachable) or a retryable error code.
@@ -178,6 +189,34 @@ class GraspClient:
         with self._rr_lock:
             start = next(self._rr)
         return [live[(start + i) % len(live)] for i in range(len(live))]
+
+    def _by_load(self, order: list[str], scene: str, t: float) -> list[str]:
+        """``order`` sorted by each instance's load (jobs per worker, from one status query each, sent at
+        once, each waited for at most ``t`` seconds); the least loaded take turns first; no answer sorts
+        last."""
+        payload = encode(StatusRequest(scene=scene))
+        load: dict[str, float] = {}
+        try:
+            pending = [
+                (i, self.session.get(keys.status_key(self.prefix, i, scene), payload=payload, timeout=t))
+                for i in order
+            ]
+            for inst, replies in pending:
+                for reply in replies:
+                    if reply.ok is not None:
+                        try:
+                            st = decode(reply.ok.payload.to_bytes(), expect=StatusReply)
+                        except ProtocolError:
+                            break
+                        load[inst] = st.jobs / max(st.workers, 1)
+                    break
+        except zenoh.ZError:
+            return order
+        ranked = sorted(order, key=lambda i: load.get(i, float("inf")))
+        least = [i for i in sorted(order) if load.get(i, float("inf")) == load.get(ranked[0], float("inf"))]
+        with self._rr_lock:
+            first = least[next(self._turn) % len(least)]  # the least loaded take turns
+        return [first, *(i for i in ranked if i != first)]
 
     def _query(self, key: str, payload: bytes, timeout_s: float) -> bytes | ErrorReply | None:
         """One get; the first reply's bytes, an ErrorReply for an error reply, None for no reply."""
@@ -221,6 +260,8 @@ class GraspClient:
                 tried.clear()
                 time.sleep(min(0.02, max(t_end - time.monotonic(), 0)))
                 continue
+            if kind == "plan" and self.balance and len(fresh) > 1:
+                fresh = self._by_load(fresh, scene, min(self.probe_s, max(left * 0.1, 0.001)))
             inst = fresh[0]
             tried.append(inst)
             key = (

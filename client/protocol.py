@@ -679,6 +679,10 @@ class StatusReply:
     cached: bool = False
     #: name of the answering instance
     instance: str = ""
+    #: plan jobs running or queued at the answering instance (all scenes): its load
+    jobs: int = 0
+    #: worker processes of the answering instance (0: not said)
+    workers: int = 0
 
     def body(self) -> dict:
         return {
@@ -687,6 +691,8 @@ class StatusReply:
             "views": [v.body() for v in self.views],
             "cached": self.cached,
             "instance": self.instance,
+            "jobs": self.jobs,
+            "workers": self.workers,
         }
 
     @classmethod
@@ -701,6 +707,8 @@ class StatusReply:
             views=views,
             cached=r.bool("cached", False),
             instance=r.str("instance", "", max_len=128),
+            jobs=r.int("jobs", 0, lo=0),
+            workers=r.int("workers", 0, lo=0),
         )
 
 

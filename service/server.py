@@ -713,6 +713,8 @@ class Service:
             views=views,
             cached=bool(st and st.cache),
             instance=self.instance,
+            jobs=len(self._jobs),
+            workers=self.cfg.workers,
         )
         try:
             with query:

@@ -27,7 +27,7 @@ from client import (
 )
 from client.client import zenoh_config
 from client.errors import ERROR_CODES, error_from_reply
-from client.protocol import ErrorReply, PlanReply, PlanRequest, decode, encode
+from client.protocol import ErrorReply, PlanReply, PlanRequest, StatusReply, StatusRequest, decode, encode
 
 PREFIX = "test/fake"
 
@@ -35,12 +35,22 @@ PREFIX = "test/fake"
 class Instance:
     """A scripted instance: ``behaviour(request) -> bytes | ErrorReply | None`` (None: finalise silently)."""
 
-    def __init__(self, session: zenoh.Session, name: str, behaviour) -> None:
+    def __init__(self, session: zenoh.Session, name: str, behaviour, jobs: int | None = None) -> None:
         self.name = name
         self.calls: list[PlanRequest] = []
         self.behaviour = behaviour
+        self.jobs = jobs  # the load its status replies report (None: no status queryable)
         self._q = session.declare_queryable(keys.plan_all(PREFIX, name), self._on_query)
+        self._status = None
+        if jobs is not None:
+            self._status = session.declare_queryable(keys.status_all(PREFIX, name), self._on_status)
         self._token = session.liveliness().declare_token(keys.alive_key(PREFIX, name))
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        req = decode(query.payload.to_bytes(), expect=StatusRequest)
+        with query:
+            st = StatusReply(scene=req.scene, instance=self.name, jobs=self.jobs, workers=2)
+            query.reply(query.key_expr, encode(st))
 
     def _on_query(self, query: zenoh.Query) -> None:
         req = decode(query.payload.to_bytes(), expect=PlanRequest)
@@ -56,6 +66,8 @@ class Instance:
         if self._token is not None:
             self._token.undeclare()
             self._q.undeclare()
+            if self._status is not None:
+                self._status.undeclare()
             self._token = None
 
 
@@ -72,8 +84,8 @@ def cell():
     host = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
     made: list[Instance] = []
 
-    def add(name, behaviour):
-        made.append(Instance(host, name, behaviour))
+    def add(name, behaviour, jobs=None):
+        made.append(Instance(host, name, behaviour, jobs))
         return made[-1]
 
     c = GraspClient(endpoints=[f"tcp/127.0.0.1:{port}"], prefix=PREFIX)
@@ -228,3 +240,17 @@ def test_every_error_code_maps_to_a_documented_class():
         e = error_from_reply(code, "m", "f", "i")
         assert isinstance(e, ServiceError | PlanTimeoutError)
         assert code in str(e)
+
+
+def test_plans_go_to_the_least_loaded_instance_and_ties_keep_round_robin(cell):
+    c, add = cell
+    busy = add("a", ok_reply("a"), jobs=6)  # 3 jobs per worker
+    idle = add("b", ok_reply("b"), jobs=0)
+    add("c", ok_reply("c"))  # answers no load probe: tried last
+    assert wait_instances(c, 3) == ["a", "b", "c"]
+    assert {c.plan("s", deadline_s=5).instance for _ in range(6)} == {"b"}
+    busy.jobs = 0  # now a tie between a and b: round-robin between them, c still last
+    assert Counter(c.plan("s", deadline_s=5).instance for _ in range(6)) == {"a": 3, "b": 3}
+    idle.jobs = busy.jobs = 1
+    c.balance = False  # plain round-robin over all three
+    assert Counter(c.plan("s", deadline_s=5).instance for _ in range(6)) == {"a": 2, "b": 2, "c": 2}

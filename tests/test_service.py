@@ -553,3 +553,21 @@ def test_zenoh_session_of_an_instance_takes_the_files_mode_unless_mode_is_given(
     assert json.loads(zc.get_json("mode")) == mode
     assert json.loads(zc.get_json("listen/endpoints")) == listen
     assert json.loads(zc.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7997"]
+
+
+def test_status_reports_the_jobs_in_flight_as_the_instance_load(client, two_scenes):
+    idle = client.scene_status("heap-a")
+    assert (idle.jobs, idle.workers) == (0, 1)
+    got = {}
+    t = threading.Thread(
+        target=lambda: got.setdefault("plan", client.plan("heap-a", seed=4242, deadline_s=120))
+    )
+    t.start()
+    seen = set()
+    while t.is_alive():
+        seen.add(client.scene_status("heap-a", timeout_s=5.0).jobs)
+        time.sleep(0.01)
+    t.join(130)
+    assert got["plan"].status == "ok" and not got["plan"].cached
+    assert 1 in seen and seen <= {0, 1}  # the uncached plan was one job while it ran
+    assert client.scene_status("heap-a").jobs == 0
