@@ -3,7 +3,8 @@
 A :class:`Planner` is built once per worker process from plain configuration (a gripper file or
 :class:`~graspsearch.gripper.Gripper`, URDF text or path, tool frame name, the arm's base pose, and each
 stage's frozen parameter dataclass); it holds the arm model and data. :meth:`Planner.plan` answers one
-request on range views, :meth:`Planner.plan_mesh` on one object given as a mesh.
+request on range views, :meth:`Planner.plan_scene` the same with the segmented merged scene it planned on
+(a :class:`ScenePlan`, to draw or save), :meth:`Planner.plan_mesh` on one object given as a mesh.
 :func:`plan_grasps` is the one-off form.
 
 Every answer is a :class:`graspsearch.result.Plan`: up to k grasps ranked by quality, or
