@@ -4,9 +4,11 @@ Only eclipse-zenoh, msgpack and numpy are needed.  Errors of zenoh are translate
 :mod:`client.errors`.
 
 Discovery: a client watches the liveliness tokens ``{prefix}/alive/*`` of the service instances and sends
-each plan to one instance's own key, choosing round-robin; an instance that gives no reply, or an error
-that belongs to the instance (a crashed worker, a shutdown), is skipped and another is tried while the
-caller's deadline lasts.
+each plan to one instance's own key: the least loaded (jobs per worker, from a status probe of each live
+instance sent at once), the least loaded taking turns, else round-robin.  An instance that gives no reply
+(it died mid-query: zenoh ends the get within milliseconds after a kill, at lease expiry after a hang),
+or an error that belongs to the instance (a crashed worker, a shutdown), is skipped and another is tried
+while the caller's deadline lasts; each such move is recorded in :attr:`GraspClient.failovers`.
 """
 
 from __future__ import annotations
