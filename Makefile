@@ -48,6 +48,7 @@ bench: setup
 	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench scene --heaps 20 --json out/bench-scene.json
 	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench grasps --heaps 20 --json out/bench-grasps.json
 	$(BIN)/graspsearch bench service --json out/bench-service.json
+	$(BIN)/graspsearch bench cell --json out/bench-cell.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

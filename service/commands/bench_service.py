@@ -185,8 +185,10 @@ def run(args: argparse.Namespace) -> int:
         for t in threads:
             t.start()
         for t in threads:
-            t.join()
+            t.join(timeout=600)  # each plan is bounded by its deadline; this only guards the benchmark
         wall = time.perf_counter() - t0
+        if any(t.is_alive() for t in threads):
+            raise RuntimeError("throughput run did not finish within 600 s")
         if errors:
             raise RuntimeError(f"throughput run failed: {errors[0]!r}")
         out = {
