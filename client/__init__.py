@@ -14,7 +14,7 @@ from .errors import (
     ServiceError,
     UnknownSceneError,
 )
-from .protocol import GraspMsg, ObjectMsg, PlanReply, PlanRequest, StatusReply, ViewMsg
+from .protocol import GraspMsg, ObjectMsg, PlanReply, PlanRequest, SceneMeshMsg, StatusReply, ViewMsg
 
 __all__ = [
     "GraspClient",
@@ -34,6 +34,7 @@ __all__ = [
     "ObjectMsg",
     "PlanReply",
     "PlanRequest",
+    "SceneMeshMsg",
     "StatusReply",
     "ViewMsg",
 ]

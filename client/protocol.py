@@ -29,10 +29,13 @@ __all__ = [
     "MAX_MESSAGE_BYTES",
     "MAX_PIXELS",
     "MAX_K",
+    "MAX_SCENE_VERTICES",
+    "MAX_SCENE_FACES",
     "ViewMsg",
     "PlanRequest",
     "GraspMsg",
     "ObjectMsg",
+    "SceneMeshMsg",
     "SearchStatsMsg",
     "PlanReply",
     "StatusRequest",
@@ -46,8 +49,8 @@ __all__ = [
     "as_json",
 ]
 
-#: (major, minor) written by this module.
-PROTOCOL_VERSION: tuple[int, int] = (1, 0)
+#: (major, minor) written by this module.  1.1: ``PlanRequest.with_scene`` and ``PlanReply.scene_mesh``.
+PROTOCOL_VERSION: tuple[int, int] = (1, 1)
 #: Default upper bound of an encoded message, bytes (a 4096 x 4096 float32 depth image plus headroom).
 MAX_MESSAGE_BYTES: int = 72 * 1024 * 1024
 #: Upper bound of a depth image's pixel count (the library's own limit).
@@ -56,6 +59,10 @@ MAX_PIXELS: int = 4096 * 4096
 MAX_K: int = 100
 #: Upper bound of a request's deadline, seconds.
 MAX_DEADLINE_S: float = 600.0
+#: Upper bound of the vertices of a scene mesh in a plan reply (a merged heap has about 40 000).
+MAX_SCENE_VERTICES: int = 2_000_000
+#: Upper bound of the faces of a scene mesh in a plan reply.
+MAX_SCENE_FACES: int = 4_000_000
 
 _NAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,128}")
 _MAX_LIST = 10_000  # entries of any list or map inside a message (objects, grasps, views)
@@ -322,6 +329,8 @@ class PlanRequest:
     constraints: dict[str, float] = field(default_factory=dict)
     #: seed of the planner's random generator; None lets the service choose (a fixed one per scene revision)
     seed: int | None = None
+    #: True to get the segmented scene the plan was made on in the reply (``PlanReply.scene_mesh``)
+    with_scene: bool = False
 
     def body(self) -> dict:
         t = self.target
@@ -336,6 +345,7 @@ class PlanRequest:
             "gripper": dict(self.gripper),
             "constraints": dict(self.constraints),
             "seed": self.seed,
+            "with_scene": bool(self.with_scene),
         }
 
     @classmethod
@@ -359,6 +369,7 @@ class PlanRequest:
             gripper=r.float_map("gripper", {}),
             constraints=r.float_map("constraints", {}),
             seed=None if seed is None else r.int("seed", lo=0, hi=2**63 - 1),
+            with_scene=r.bool("with_scene", False),
         )
 
 
@@ -515,6 +526,41 @@ class SearchStatsMsg:
         )
 
 
+@dataclass(frozen=True, eq=False)
+class SceneMeshMsg:
+    """The segmented merged scene a plan was made on (the library's ``Segmentation.scene`` and ``labels``).
+
+    Sent only when the request asks for it (``PlanRequest.with_scene``); about 1.5 MB for a merged heap of
+    40 000 vertices.
+    """
+
+    #: (n, 3) float32, vertex positions, metres, world frame (finite)
+    vertices: np.ndarray
+    #: (m, 3) int32, vertex indices of each triangle, each in [0, n)
+    faces: np.ndarray
+    #: (n,) int32, per vertex: object id (the ``ObjectMsg.id`` and ``GraspMsg.object_id``), 0 = base plane,
+    #: -1 = unassigned
+    labels: np.ndarray
+
+    def body(self) -> dict:
+        return {
+            "vertices": _pack_array(np.asarray(self.vertices, dtype=np.float32)),
+            "faces": _pack_array(np.asarray(self.faces, dtype=np.int32)),
+            "labels": _pack_array(np.asarray(self.labels, dtype=np.int32)),
+        }
+
+    @classmethod
+    def read(cls, r: _Reader) -> SceneMeshMsg:
+        v = r.array("vertices", "<f4", (None, 3), max_elems=3 * MAX_SCENE_VERTICES)
+        f = r.array("faces", "<i4", (None, 3), max_elems=3 * MAX_SCENE_FACES)
+        lab = r.array("labels", "<i4", (len(v),), max_elems=MAX_SCENE_VERTICES)
+        if f.size and (f.min() < 0 or f.max() >= len(v)):
+            raise r._bad("faces", f"must index vertices in [0, {len(v)}), got [{f.min()}, {f.max()}]")
+        if lab.size and lab.min() < -1:
+            raise r._bad("labels", f"must be >= -1 (-1 = unassigned), got {lab.min()}")
+        return cls(vertices=v, faces=f, labels=lab)
+
+
 PLAN_STATUSES = ("ok", "not_graspable", "no_objects")
 
 
@@ -553,6 +599,8 @@ class PlanReply:
     request_id: str = ""
     #: time inside the service from reception to reply, milliseconds
     service_ms: float = 0.0
+    #: the segmented scene the plan was made on, when the request asked for it (``with_scene``), else None
+    scene_mesh: SceneMeshMsg | None = None
 
     def body(self) -> dict:
         return {
@@ -571,6 +619,7 @@ class PlanReply:
             "instance": self.instance,
             "request_id": self.request_id,
             "service_ms": float(self.service_ms),
+            "scene_mesh": None if self.scene_mesh is None else self.scene_mesh.body(),
         }
 
     @classmethod
@@ -591,6 +640,7 @@ class PlanReply:
                 raise r._bad(f"views[{i}]", "must be a [sensor, seq] pair")
             views.append((v[0], v[1]))
         tgt = r.get("target", None)
+        mesh = r.get("scene_mesh", None)
         return cls(
             scene=r.str("scene", name=True),
             status=status,
@@ -607,6 +657,7 @@ class PlanReply:
             instance=r.str("instance", "", max_len=128),
             request_id=r.str("request_id", "", max_len=128),
             service_ms=r.float("service_ms", 0.0, lo=0.0),
+            scene_mesh=None if mesh is None else SceneMeshMsg.read(_Reader(mesh, r._name("scene_mesh"))),
         )
 
 

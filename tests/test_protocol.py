@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import msgpack
 import numpy as np
 import pytest
@@ -17,6 +19,7 @@ from client.protocol import (
     ObjectMsg,
     PlanReply,
     PlanRequest,
+    SceneMeshMsg,
     SearchStatsMsg,
     SensorStatus,
     StatusReply,
@@ -75,6 +78,13 @@ def plan_reply() -> PlanReply:
     )
 
 
+def scene_mesh() -> SceneMeshMsg:
+    """A square on the base plane (label 0) and a triangle above it (object 2, one vertex unassigned)."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]], np.float32)
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]], np.int32)
+    return SceneMeshMsg(vertices=v * 0.1, faces=f, labels=np.array([0, 0, 0, 0, 2, 2, -1], np.int32))
+
+
 def same(a, b) -> bool:
     """Structural equality of two messages (arrays compared exactly)."""
     ja, jb = as_json(a), as_json(b)
@@ -108,7 +118,9 @@ def refused(data, code: str, field: str | None = None, **kw) -> ProtocolError:
         PlanRequest("heap-1"),
         PlanRequest("heap-1", k=5, target=2, deadline_s=0.5, request_id="x", gripper={"max_opening": 0.07}),
         PlanRequest("heap-1", target=np.array([0.1, 0.2, 0.3]), constraints={"n_fan": 8.0}, seed=7),
+        PlanRequest("heap-1", with_scene=True),
         plan_reply(),
+        replace(plan_reply(), scene_mesh=scene_mesh()),
         PlanReply(scene="s", status="not_graspable", rejected={"collision": 4}, reason="all refused"),
         StatusRequest("s"),
         StatusReply("s", 4, (SensorStatus("a", 3, 1.0, 0.5, (480, 640)),), True, "i"),
@@ -130,6 +142,19 @@ def test_view_arrays_keep_dtype_shape_and_bits():
     assert back.world_M_sensor.dtype == np.float64 and np.array_equal(back.world_M_sensor, v.world_M_sensor)
 
 
+def test_scene_mesh_keeps_dtype_shape_and_bits():
+    m = scene_mesh()
+    back = decode(encode(replace(plan_reply(), scene_mesh=m))).scene_mesh
+    for name, dtype in (("vertices", np.float32), ("faces", np.int32), ("labels", np.int32)):
+        a, b = getattr(back, name), getattr(m, name)
+        assert a.dtype == dtype and a.shape == b.shape and np.array_equal(a, b), name
+    # the library's float64 vertices and int64 faces travel as float32 and int32
+    wide = SceneMeshMsg(m.vertices.astype(np.float64), m.faces.astype(np.int64), m.labels.astype(np.int64))
+    back = decode(encode(replace(plan_reply(), scene_mesh=wide))).scene_mesh
+    assert back.vertices.dtype == np.float32 and back.faces.dtype == np.int32
+    assert np.array_equal(back.faces, m.faces) and np.array_equal(back.labels, m.labels)
+
+
 # -- versions and envelope ------------------------------------------------------------------------------
 def test_newer_minor_version_and_unknown_fields_are_accepted():
     d = raw(view())
@@ -137,6 +162,21 @@ def test_newer_minor_version_and_unknown_fields_are_accepted():
     d["colour"] = {"dtype": "<f4", "shape": [1], "data": b"\0\0\0\0"}
     back = decode(pack(d))
     assert same(back, view())
+
+
+def test_a_version_1_0_request_and_reply_without_the_scene_fields_still_decode():
+    req = raw(PlanRequest("heap-1", k=2))
+    rep = raw(plan_reply())
+    for d, new in ((req, "with_scene"), (rep, "scene_mesh")):
+        assert new in d  # written by this side (1.1) ...
+        del d[new]  # ... and absent from what a 1.0 peer writes
+        d["v"] = [1, 0]
+    back = decode(pack(req))
+    assert back.with_scene is False and back.k == 2
+    back = decode(pack(rep))
+    assert back.scene_mesh is None and same(back, plan_reply())
+    # the fields were appended: a 1.1 message holds every 1.0 field under its old name
+    assert set(raw(plan_reply())) - set(rep) == {"scene_mesh"}
 
 
 def test_unknown_major_version_is_refused():
@@ -277,6 +317,53 @@ def test_plan_reply_validates_nested_grasps():
     refused(pack(d), "invalid_field", "plan_reply.status")
 
 
+def mutate_scene(**changes) -> bytes:
+    d = raw(replace(plan_reply(), scene_mesh=scene_mesh()))
+    for k, v in changes.items():
+        if v is KeyError:
+            del d["scene_mesh"][k]
+        else:
+            d["scene_mesh"][k] = v
+    return pack(d)
+
+
+M = scene_mesh()
+F = "plan_reply.scene_mesh"
+
+
+@pytest.mark.parametrize(
+    "changes, code, field",
+    [
+        ({"vertices": arr(M.vertices.astype(np.float64))}, "invalid_field", f"{F}.vertices.dtype"),
+        ({"vertices": arr(M.vertices[:, :2].copy())}, "invalid_field", f"{F}.vertices.shape"),
+        ({"vertices": arr(np.full((7, 3), np.nan, np.float32))}, "invalid_field", f"{F}.vertices"),
+        ({"vertices": arr(np.full((7, 3), np.inf, np.float32))}, "invalid_field", f"{F}.vertices"),
+        ({"vertices": arr(M.vertices, shape=[8, 3])}, "invalid_field", f"{F}.vertices.data"),
+        ({"vertices": arr(M.vertices, shape=[10**7, 3])}, "too_large", f"{F}.vertices.shape"),
+        ({"vertices": KeyError}, "invalid_field", f"{F}.vertices"),
+        ({"faces": arr(M.faces.astype(np.int64))}, "invalid_field", f"{F}.faces.dtype"),
+        ({"faces": arr(M.faces.astype(np.float32))}, "invalid_field", f"{F}.faces.dtype"),
+        ({"faces": arr(M.faces.reshape(-1).copy())}, "invalid_field", f"{F}.faces.shape"),
+        ({"faces": arr(M.faces + 5)}, "invalid_field", f"{F}.faces"),  # index 7..11 of 7 vertices
+        ({"faces": arr(M.faces - 1)}, "invalid_field", f"{F}.faces"),  # index -1
+        ({"labels": arr(M.labels[:-1].copy())}, "invalid_field", f"{F}.labels.shape"),  # one short
+        ({"labels": arr(np.full(7, -2, np.int32))}, "invalid_field", f"{F}.labels"),
+        ({"labels": arr(M.labels.astype(np.float32))}, "invalid_field", f"{F}.labels.dtype"),
+    ],
+)
+def test_bad_scene_mesh_arrays_are_refused_by_name(changes, code, field):
+    refused(mutate_scene(**changes), code, field)
+
+
+def test_scene_mesh_must_be_a_map_and_with_scene_a_boolean():
+    d = raw(plan_reply())
+    d["scene_mesh"] = [1, 2]
+    refused(pack(d), "bad_message", F)
+    d = raw(PlanRequest("s"))
+    d["with_scene"] = "yes"
+    refused(pack(d), "invalid_field", "plan_request.with_scene")
+
+
 def test_unknown_error_code_from_a_newer_peer_reads_as_internal():
     d = raw(ErrorReply("internal", "x"))
     d["code"] = "solar_flare"
@@ -288,6 +375,7 @@ VALID = [
     encode(view()),
     encode(PlanRequest("s", target=np.zeros(3))),
     encode(plan_reply()),
+    encode(replace(plan_reply(), scene_mesh=scene_mesh())),
     encode(StatusRequest("s")),
 ]
 
