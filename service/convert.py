@@ -1,18 +1,20 @@
 """The only place that converts between the library's objects and the wire messages of :mod:`client.protocol`.
 
 Views: :class:`client.protocol.ViewMsg` <-> :class:`graspsearch.rangeview.RangeView`.
-Plans: :class:`graspsearch.result.Plan` -> :class:`client.protocol.PlanReply`, field by field.
+Plans: :class:`graspsearch.result.Plan` -> :class:`client.protocol.PlanReply`, field by field; the segmented
+scene (:class:`graspsearch.segment.Segmentation`) -> :class:`client.protocol.SceneMeshMsg` when asked for.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from client.protocol import GraspMsg, ObjectMsg, PlanReply, SearchStatsMsg, ViewMsg
+from client.protocol import GraspMsg, ObjectMsg, PlanReply, SceneMeshMsg, SearchStatsMsg, ViewMsg
 from graspsearch.rangeview import NoiseModel, RangeView
 from graspsearch.result import Grasp, ObjectInfo, Plan, SearchStats
+from graspsearch.segment import Segmentation
 
-__all__ = ["view_from_msg", "view_to_msg", "grasp_to_msg", "object_to_msg", "plan_to_reply"]
+__all__ = ["view_from_msg", "view_to_msg", "grasp_to_msg", "object_to_msg", "scene_to_msg", "plan_to_reply"]
 
 
 def view_from_msg(msg: ViewMsg, *, trusted: bool = False) -> RangeView:
@@ -113,9 +115,22 @@ def stats_to_msg(s: SearchStats) -> SearchStatsMsg:
     )
 
 
-def plan_to_reply(plan: Plan, scene: str, **service_fields) -> PlanReply:
-    """The plan reply of a library plan; ``service_fields`` fill the fields the service adds
-    (revision, views, cached, instance, request_id, service_ms)."""
+def scene_to_msg(seg: Segmentation) -> SceneMeshMsg:
+    """The wire message of a segmented scene: its merged mesh (vertices as float32, faces as int32) and
+    per-vertex labels."""
+    return SceneMeshMsg(
+        vertices=np.asarray(seg.scene.vertices, dtype=np.float32),
+        faces=np.asarray(seg.scene.faces, dtype=np.int32),
+        labels=np.asarray(seg.labels, dtype=np.int32),
+    )
+
+
+def plan_to_reply(
+    plan: Plan, scene: str, *, segmentation: Segmentation | None = None, **service_fields
+) -> PlanReply:
+    """The plan reply of a library plan, with the scene mesh when ``segmentation`` is given (what the plan
+    was made on); ``service_fields`` fill the fields the service adds (revision, views, cached, instance,
+    request_id, service_ms)."""
     return PlanReply(
         scene=scene,
         status=plan.status,
@@ -126,5 +141,6 @@ def plan_to_reply(plan: Plan, scene: str, **service_fields) -> PlanReply:
         reason=plan.reason,
         search=stats_to_msg(plan.search),
         timings_ms={k: float(v) for k, v in plan.timings_ms.items()},
+        scene_mesh=None if segmentation is None else scene_to_msg(segmentation),
         **service_fields,
     )

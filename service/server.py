@@ -11,10 +11,12 @@ Threads and processes::
 The zenoh callbacks only copy the payload and put an event on an unbounded queue, so zenoh's receive path
 never blocks.  The loop thread owns every piece of state (scenes, their revisions, the plan cache, pending
 queries, running jobs): no locks.  Each scene keeps the latest view of each sensor; every accepted view
-raises the scene's revision and empties its plan cache.  Every plan query is answered exactly once: with
-a plan, or an error reply (unknown scene, bad request, deadline passed, worker crashed twice, shutting
-down); never silence.  A worker killed mid-job breaks the pool: the pool is rebuilt and the job retried
-``retry_crashed`` times, then refused with ``worker_crashed``.
+raises the scene's revision and empties its plan cache.  The cache and the running jobs are keyed by the
+request (k, target, seed, overrides, with_scene): a plan made with the scene mesh also answers, or joins,
+the same request without it (the mesh left out), never the other way round.  Every plan query is
+answered exactly once: with a plan, or an error reply (unknown scene, bad request, deadline passed, worker
+crashed twice, shutting down); never silence.  A worker killed mid-job breaks the pool: the pool is
+rebuilt and the job retried ``retry_crashed`` times, then refused with ``worker_crashed``.
 """
 
 from __future__ import annotations
@@ -129,7 +131,8 @@ class _Held:
 class _Scene:
     revision: int = 0
     views: dict[str, _Held] = field(default_factory=dict)
-    cache: OrderedDict = field(default_factory=OrderedDict)  # request key -> reply body (this revision)
+    # request key (k, target, seed, gripper, constraints, with_scene) -> reply body (this revision)
+    cache: OrderedDict = field(default_factory=OrderedDict)
 
 
 @dataclass
@@ -546,16 +549,22 @@ class Service:
         )
         seed = 0 if req.seed is None else req.seed
         g, c = tuple(sorted(req.gripper.items())), tuple(sorted(req.constraints.items()))
-        rkey = (req.k, tgt, seed, g, c)
-        body = st.cache.get(rkey)
-        if body is not None:
-            st.cache.move_to_end(rkey)
-            self.counters["cached"] += 1
-            self._answer(p, body, cached=True)
-            return
-        jkey = (scene, st.revision, rkey)
-        job = self._jobs.get(jkey)
+        # a reply made with the scene also answers the same request without it (the scene is left out
+        # of the answer), never the other way round: look for the plain variant first, then that one
+        rkey = (req.k, tgt, seed, g, c, req.with_scene)
+        variants = (rkey,) if req.with_scene else (rkey, (*rkey[:-1], True))
+        for ckey in variants:
+            body = st.cache.get(ckey)
+            if body is not None:
+                st.cache.move_to_end(ckey)
+                self.counters["cached"] += 1
+                self._answer(p, body, cached=True)
+                return
+        job = next(
+            (j for j in (self._jobs.get((scene, st.revision, v)) for v in variants) if j is not None), None
+        )
         if job is None:
+            jkey = (scene, st.revision, rkey)
             sensors = sorted(st.views)
             views = tuple((s, st.views[s].seq) for s in sensors)
             args = (
@@ -566,6 +575,7 @@ class Service:
                 seed,
                 dict(req.gripper),
                 dict(req.constraints),
+                req.with_scene,
             )
             job = _Job(jkey, scene, st.revision, views, args)
             self._shm.hold(args[0])
@@ -649,6 +659,8 @@ class Service:
             return
         p.answered = True
         out = dict(body)
+        if not p.request.with_scene:
+            out["scene_mesh"] = None
         out.update(
             cached=cached,
             instance=self.instance,

@@ -198,10 +198,12 @@ def plan_job(
     seed: int,
     gripper_over: dict[str, float],
     constraint_over: dict[str, float],
+    with_scene: bool = False,
 ) -> tuple:
     """Run the pipeline on ``views`` (references from :func:`view_ref`, or ``("bytes", wire message)``).
 
-    ``target`` is None, an int rank or a list of 3 floats (world point, metres).
+    ``target`` is None, an int rank or a list of 3 floats (world point, metres).  ``with_scene``: the
+    reply body also carries the segmented scene the plan was made on (``scene_mesh``).
     """
     import numpy as np
 
@@ -220,10 +222,11 @@ def plan_job(
     tgt = target if target is None or isinstance(target, int) else np.asarray(target, dtype=np.float64)
     t0 = time.perf_counter()
     try:
-        plan = planner.plan(rviews, k=int(k), target=tgt, rng=np.random.default_rng(seed))
+        planned = planner.plan_scene(rviews, k=int(k), target=tgt, rng=np.random.default_rng(seed))
     except ValueError as e:  # the library names the bad input
         field = "plan_request.target" if "target" in str(e) else "view"
         return ("error", "invalid_field" if field.endswith("target") else "invalid_view", str(e), field)
     ms = (time.perf_counter() - t0) * 1e3
-    body = plan_to_reply(plan, scene).body()
+    seg = planned.segmentation if with_scene else None
+    body = plan_to_reply(planned.plan, scene, segmentation=seg).body()
     return ("ok", body, ms, (time.perf_counter() - t_job) * 1e3)
