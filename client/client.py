@@ -303,11 +303,15 @@ class GraspClient:
         gripper: dict[str, float] | None = None,
         constraints: dict[str, float] | None = None,
         seed: int | None = None,
+        with_scene: bool = False,
     ) -> PlanResult:
         """Grasps for one object of ``scene``, best first.
 
         ``target``: None for the object the service selects, an int selection rank, or a (3,) world point
         (metres) near the object.  ``deadline_s`` bounds the whole call, retries included.
+        ``with_scene``: the reply also carries the segmented scene the plan was made on
+        (:attr:`PlanReply.scene_mesh`: vertices, faces, per-vertex labels; about 1.5 MB for a heap), to
+        draw or save it; a service older than protocol 1.1 leaves it None.
 
         Raises :class:`NoServiceError`, :class:`PlanTimeoutError` (a ``TimeoutError``),
         :class:`InvalidRequestError` (also for bad arguments), :class:`UnknownSceneError`,
@@ -346,6 +350,10 @@ class GraspClient:
                     "invalid_field", f"target rank must be >= 0, got {target}", "target"
                 )
             target = int(target)
+        if not isinstance(with_scene, bool):
+            raise InvalidRequestError(
+                "invalid_field", f"with_scene must be True or False, got {with_scene!r}", "with_scene"
+            )
         rid = uuid.uuid4().hex[:16]
 
         def request(budget: float) -> bytes:
@@ -359,6 +367,7 @@ class GraspClient:
                     gripper=dict(gripper or {}),
                     constraints=dict(constraints or {}),
                     seed=seed,
+                    with_scene=with_scene,
                 )
             )
 

@@ -571,3 +571,38 @@ def test_status_reports_the_jobs_in_flight_as_the_instance_load(client, two_scen
     assert got["plan"].status == "ok" and not got["plan"].cached
     assert 1 in seen and seen <= {0, 1}  # the uncached plan was one job while it ran
     assert client.scene_status("heap-a").jobs == 0
+
+
+def test_a_plan_with_the_scene_is_never_answered_by_one_without_it(service, client, heap_views):
+    from scipy.spatial import cKDTree
+
+    publish(service.endpoint, "with-scene", heap_views[1][1])
+    wait_revision(client, "with-scene", 3)
+    plain = client.plan("with-scene", deadline_s=120)
+    full = client.plan("with-scene", deadline_s=120, with_scene=True)
+    assert plain.scene_mesh is None and not plain.cached
+    assert not full.cached and full.scene_mesh is not None  # not the cached plain reply
+    np.testing.assert_array_equal(full.grasps[0].contacts, plain.grasps[0].contacts)
+    m = full.scene_mesh
+    assert len(m.labels) == len(m.vertices) > 10000 and m.faces.max() < len(m.vertices)
+    ids = {o.id for o in full.objects}
+    assert ids <= set(np.unique(m.labels).tolist()) <= ids | {-1, 0}
+    # the scene is the one planned on: every contact lies on vertices labelled with the target's id
+    dist, idx = cKDTree(m.vertices).query(np.concatenate([g.contacts for g in full.grasps]), k=8)
+    assert dist[:, 0].max() < 0.003 and (m.labels[idx] == full.target).mean() > 0.8
+    again = client.plan("with-scene", deadline_s=120, with_scene=True)
+    assert again.cached and np.array_equal(again.scene_mesh.vertices, m.vertices)
+    assert client.plan("with-scene", deadline_s=120).scene_mesh is None
+    # a plain request arriving while the same plan with the scene runs joins that job, without the scene
+    before = service.svc.counters["plans"]
+    got = {}
+    t = threading.Thread(
+        target=lambda: got.setdefault("full", client.plan("with-scene", seed=99, with_scene=True))
+    )
+    t.start()
+    wait_job(service.svc)
+    got["plain"] = client.plan("with-scene", seed=99, deadline_s=120)
+    t.join(130)
+    assert got["full"].scene_mesh is not None and not got["full"].cached
+    assert got["plain"].scene_mesh is None and not got["plain"].cached
+    assert service.svc.counters["plans"] == before + 1
