@@ -4,8 +4,9 @@ The document is :func:`graspsearch.planio.saved_to_dict`'s tree. JSON is written
 (:mod:`graspsearch.planio`); msgpack is written here, because the library knows nothing of msgpack: array
 leaves become ``{"__nd__": True, "dtype", "shape", "data"}`` with little-endian raw bytes (the wire
 protocol's convention for arrays; integer arrays as int32 when they fit), every other leaf as it is.
-A plan reply on the wire carries the plan but not the scene surface a picture needs, so a saved plan is
-its own document rather than a wire message.
+A plan reply on the wire carries the scene surface only when the request asked for it
+(``PlanRequest.with_scene``), and a saved plan also holds the gripper and free metadata, so a saved plan
+is its own document rather than a wire message.
 """
 
 from __future__ import annotations
@@ -98,13 +99,20 @@ def saved_from_reply(
     """A :class:`SavedPlan` of a service's plan reply (:class:`client.protocol.PlanReply`).
 
     The reply's plan fields have the saved document's names, so its JSON form is read as the document's
-    ``plan`` (validated the same way). The reply carries no surface: give ``vertices`` (n, 3) float64,
-    ``faces`` (m, 3) int64 and ``labels`` (n,) int32 when the caller has the scene, else the file holds
-    the plan alone. The service's fields (scene, revision, views, instance, cached) go into ``meta``.
+    ``plan`` (validated the same way). The surface is the reply's ``scene_mesh`` (asked for with
+    ``with_scene``) unless ``vertices`` (n, 3) float64, ``faces`` (m, 3) int64 and ``labels`` (n,) int32
+    are given; with neither the file holds the plan alone. The service's fields (scene, revision, views,
+    instance, cached) go into ``meta``.
     """
+    from dataclasses import replace
+
     from client.protocol import as_json
 
-    d = as_json(reply)
+    mesh = getattr(reply, "scene_mesh", None)
+    if mesh is not None and vertices is None and faces is None:
+        vertices, faces = mesh.vertices.astype(np.float64), mesh.faces.astype(np.int64)
+        labels = mesh.labels if labels is None else labels
+    d = as_json(replace(reply, scene_mesh=None) if mesh is not None else reply)
     plan = planio.plan_from_dict(d, "plan reply")
     m = {k: d[k] for k in ("scene", "revision", "views", "instance", "cached", "service_ms") if k in d}
     m.update(meta or {})

@@ -4,16 +4,21 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from client import GraspClient, UnknownSceneError, ViewPublisher
 from graspsearch import io
+from graspsearch.gripper import load_gripper
+from graspsearch.render import RenderParams, _project, label_colours, look_at
 from service.cli import main
 from service.planfile import load_plan
 
 PREFIX = "test/cell"
+#: the outline colours of grasps by rank (best first), as the renderer draws them
+RANK_COLOURS = np.array([[215, 25, 40], [25, 90, 200], [60, 140, 230], [110, 170, 240], [150, 195, 245]])
 
 
 def _publish_and_wait(endpoint: str, scene: str, views) -> None:
@@ -33,12 +38,54 @@ def _publish_and_wait(endpoint: str, scene: str, views) -> None:
     raise AssertionError(f"scene {scene} never reached revision {len(views)}")
 
 
-def test_plan_out_saves_the_service_plan(service, heap_views, tmp_path, capsys):
+def _on_the_target(saved) -> None:
+    """Every contact of the saved plan lies on its surface, on vertices labelled with the target's id."""
+    v, lab = saved.vertices, saved.labels
+    assert len(lab) == len(v) > 10000 and saved.faces.max() < len(v)
+    dist, idx = cKDTree(v).query(np.concatenate([g.contacts for g in saved.plan.grasps]), k=8)
+    assert dist[:, 0].max() < 0.003
+    assert (lab[idx] == saved.plan.target).mean() > 0.8
+
+
+def _shows_the_plan(img: np.ndarray, saved, prm: RenderParams) -> None:
+    """The picture of a saved plan shows the target in its segment colour and each grasp's outline in its
+    rank colour, the best grasp's where its gripper projects (the predicates of test_render)."""
+    plan, v, lab = saved.plan, saved.vertices, saved.labels
+    shade = img / np.maximum(img.max(axis=2, keepdims=True), 1)
+    hues = {o.id: label_colours(np.array([o.id]))[0] for o in plan.objects}
+    seen = {i: int((np.linalg.norm(shade - h / h.max(), axis=2) < 0.05).sum()) for i, h in hues.items()}
+    assert seen[plan.target] > 100
+    # the selected object stands out: the others are muted, their own colour is (almost) nowhere
+    assert all(n < 0.1 * seen[plan.target] for i, n in seen.items() if i != plan.target), seen
+    legend = np.zeros(img.shape[:2], bool)
+    legend[: 4 + 14 * len(plan.grasps), :100] = True  # one line per grasp, top left, at scale 2
+    for r in range(len(plan.grasps)):
+        mine = np.all(np.abs(img.astype(int) - RANK_COLOURS[r]) <= 2, axis=2) & ~legend
+        assert mine.sum() > 30, f"grasp {r} has no outline"
+    red = np.all(np.abs(img.astype(int) - RANK_COLOURS[0]) <= 2, axis=2) & ~legend
+    grip = load_gripper(None)
+    corners = np.stack([grip.box_corners(g.pose, g.width) for g in plan.grasps]).reshape(-1, 3)
+    pts = np.concatenate([v[lab > 0], corners])  # what the renderer frames
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    k, world_M_camera = look_at((lo + hi) / 2, 0.5 * np.linalg.norm(hi - lo), prm)
+    best = grip.box_corners(plan.grasps[0].pose, plan.grasps[0].width).reshape(-1, 3)
+    uv, _ = _project(best, k, np.linalg.inv(world_M_camera))
+    ys, xs = np.nonzero(red)
+    pad = prm.line_px + 2  # the contact marks are one pixel wider than the outlines
+    assert xs.min() >= uv[:, 0].min() - pad and xs.max() <= uv[:, 0].max() + pad
+    assert ys.min() >= uv[:, 1].min() - pad and ys.max() <= uv[:, 1].max() + pad
+
+
+def test_plan_out_saves_the_plan_with_its_scene_and_render_draws_it(
+    service, heap_views, tmp_path, capsys, monkeypatch
+):
     _publish_and_wait(service.endpoint, "plan-out", heap_views[1][1])
     out = tmp_path / "plan.msgpack"
     argv = ["plan", "--scene", "plan-out", "--connect", service.endpoint, "--prefix", PREFIX]
     assert main([*argv, "--json", "--out", str(out)]) == 0
-    d = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    d = json.loads(captured.out)
+    assert d["scene_mesh"] is None and "sent no scene" not in captured.err  # the mesh goes to the file
     saved = load_plan(out)
     plan = saved.plan
     assert plan.status == d["status"] == "ok" and plan.target == d["target"]
@@ -51,9 +98,22 @@ def test_plan_out_saves_the_service_plan(service, heap_views, tmp_path, capsys):
     assert plan.rejected == d["rejected"] and plan.timings_ms == d["timings_ms"]
     assert saved.meta["scene"] == "plan-out" and saved.meta["revision"] == d["revision"] == 3
     assert saved.meta["source"] == "plan" and saved.meta["instance"] == service.instance
-    # the reply carries no surface: the file says so, and render refuses it with that reason
-    assert saved.vertices is None and saved.faces is None
-    assert main(["render", str(out), "--png", str(tmp_path / "p.png")]) == 2
+    # the scene is the one the service planned on, and render draws the plan on it
+    _on_the_target(saved)
+    png = tmp_path / "p.png"
+    assert main(["render", str(out), "--png", str(png), "--width", "320", "--height", "240"]) == 0
+    img = io.read_png(png)
+    assert img.shape == (240, 320, 3)
+    _shows_the_plan(img, saved, RenderParams(width=320, height=240))
+    # a service that sends no scene (protocol 1.0): the plan alone is saved, the command says so, and
+    # render refuses the file with that reason
+    plan_with = GraspClient.plan
+    monkeypatch.setattr(GraspClient, "plan", lambda *a, **kw: replace(plan_with(*a, **kw), scene_mesh=None))
+    old = tmp_path / "old.json"
+    assert main([*argv, "--out", str(old)]) == 0
+    assert "sent no scene" in capsys.readouterr().err
+    assert load_plan(old).vertices is None
+    assert main(["render", str(old), "--png", str(tmp_path / "o.png")]) == 2
     assert "no surface" in capsys.readouterr().err
     # a file name that is neither .json nor .msgpack is refused before asking the service
     assert main([*argv, "--out", str(tmp_path / "plan.txt")]) == 2
@@ -71,18 +131,11 @@ def test_demo_out_saves_the_plan_with_its_scene_and_render_draws_it(tmp_path, ca
     for g, gd in zip(plan.grasps, d["grasps"], strict=True):
         np.testing.assert_allclose(g.contacts, gd["contacts"], rtol=0, atol=1e-12)
     assert saved.meta["source"] == "demo" and saved.meta["scene"] == "demo-heap"
-    # the scene, merged and segmented again in the demo process, is the one the service planned on:
-    # every contact lies on the surface, on vertices labelled with the target's id
-    v, lab = saved.vertices, saved.labels
-    assert len(lab) == len(v) > 10000 and saved.faces.max() < len(v)
+    # the scene came from the service with the plan: the one it planned on
+    _on_the_target(saved)
     assert saved.gripper is not None
-    tree = cKDTree(v)
-    for g in plan.grasps:
-        dist, idx = tree.query(g.contacts, k=8)
-        assert dist[:, 0].max() < 0.003
-        assert (lab[idx] == plan.target).mean() > 0.8
     png = tmp_path / "r.png"
     assert main(["render", str(out), "--png", str(png), "--width", "320", "--height", "240"]) == 0
-    assert io.read_png(png).shape == (240, 320, 3)
+    _shows_the_plan(io.read_png(png), saved, RenderParams(width=320, height=240))
     assert main(["demo", "--out", str(tmp_path / "x.yaml")]) == 2
     assert "--out must end in .json or .msgpack" in capsys.readouterr().err

@@ -7,18 +7,17 @@
 3. a ``GraspClient`` asks for ``--k`` grasps and prints them with the per-stage timings;
 4. writes a PNG (``--png``, headless, CPU only) of the merged scene coloured by segment with the chosen
    grasps drawn, and with ``--out FILE`` (``.json`` or ``.msgpack``) saves the plan with that scene so
-   ``graspsearch render FILE`` draws it again. The plan comes from the service; the reply carries no
-   surface, so the scene is merged and segmented again in this process from the same views (the same
-   deterministic stages with the same default parameters, so the labels match the reply's object ids).
+   ``graspsearch render FILE`` draws it again. Both the plan and the scene come from the service (the
+   request asks for the segmented scene the plan was made on, ``with_scene``): nothing is merged or
+   segmented in this process.
 
-``--json`` prints the plan reply as JSON instead: ``status, scene, grasps`` (each with ``quality,
-contacts, pose, width, joints``), ``objects``, ``timings_ms`` and the rest of the reply.
+``--json`` prints the plan reply as JSON instead (without the scene mesh): ``status, scene, grasps``
+(each with ``quality, contacts, pose, width, joints``), ``objects``, ``timings_ms`` and the rest.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -48,8 +47,7 @@ def run(args: argparse.Namespace) -> int:
 
     os.environ.update(THREAD_ENV)
     from client import GraspClient, GraspSearchError, NotGraspableError, UnknownSceneError, ViewPublisher
-    from client.protocol import as_json
-    from service.commands.plan import format_table
+    from service.commands.plan import format_table, reply_json
     from service.commands.sensors import simulated_views
     from service.config import ServiceConfig
     from service.planfile import SUFFIXES
@@ -75,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
         up = time.perf_counter() - t0
         _say(args, f"service 'demo' up on {endpoint} with {args.workers} worker(s) in {up:.1f} s")
         heap, views = simulated_views(args.seed, args.objects)
+        want_scene = bool(args.out) or not args.no_png
         with ViewPublisher(args.scene, endpoints=[endpoint], prefix=prefix) as pub:
             for v in views:
                 seq = pub.publish(v)
@@ -93,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
                     time.sleep(0.02)
                 t1 = time.perf_counter()
                 try:
-                    reply = c.plan(args.scene, k=args.k, deadline_s=120)
+                    reply = c.plan(args.scene, k=args.k, deadline_s=120, with_scene=want_scene)
                 except NotGraspableError as e:
                     reply = e.reply
                     _say(args, f"not graspable: {e.reason}")
@@ -106,42 +105,42 @@ def run(args: argparse.Namespace) -> int:
     finally:
         svc.stop()
     if args.json:
-        print(json.dumps(as_json(reply), indent=1))
+        print(reply_json(reply))
     else:
         print(format_table(reply))
         print(f"plan round trip {rtt:.0f} ms ({reply.service_ms:.0f} ms inside the service)")
-    if reply is not None and (args.out or not args.no_png):
+    if reply is not None and want_scene:
         try:
-            _draw_and_save(args, views, reply)
+            _draw_and_save(args, reply)
         except (ValueError, OSError) as e:
             print(f"graspsearch demo: {e}", file=sys.stderr)
             return 2
     return 0 if reply is not None and reply.status == "ok" else 3
 
 
-def _draw_and_save(args, views, reply) -> None:
-    """The merged scene coloured by segment with the grasps (``--png``) and the saved plan (``--out``),
-    from the same views, in this process."""
+def _draw_and_save(args, reply) -> None:
+    """The scene the service planned on, coloured by segment with the grasps (``--png``), and the saved
+    plan (``--out``), both from the reply's scene mesh."""
     from graspsearch.gripper import load_gripper
-    from graspsearch.merge import merge_views
     from graspsearch.render import render_plan
-    from graspsearch.segment import segment
     from service.planfile import save_plan, saved_from_reply
 
-    seg = segment(merge_views(views).mesh)
-    gripper = load_gripper(None)
+    if reply.scene_mesh is None:
+        raise ValueError("the service sent no scene with the plan: nothing to draw or save")
+    gripper = load_gripper(None)  # the demo's service plans with the default gripper
+    saved = saved_from_reply(
+        reply, gripper=gripper, meta={"source": "demo", "seed": args.seed, "objects": args.objects}
+    )
     if args.out:
-        meta = {"source": "demo", "seed": args.seed, "objects": args.objects}
-        saved = saved_from_reply(
-            reply,
-            vertices=seg.scene.vertices,
-            faces=seg.scene.faces,
-            labels=seg.labels,
-            gripper=gripper,
-            meta=meta,
-        )
         save_plan(args.out, saved)
-        _say(args, f"wrote {args.out}: the plan and its merged scene ({seg.scene.n_vertices} vertices)")
+        _say(args, f"wrote {args.out}: the plan and its merged scene ({len(saved.vertices)} vertices)")
     if not args.no_png:
-        render_plan(seg.scene, seg.labels, list(reply.grasps), gripper, args.png, target=reply.target)
+        render_plan(
+            (saved.vertices, saved.faces),
+            saved.labels,
+            list(reply.grasps),
+            gripper,
+            args.png,
+            target=reply.target,
+        )
         _say(args, f"wrote {args.png}: merged scene coloured by segment, {len(reply.grasps)} grasps drawn")

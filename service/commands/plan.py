@@ -1,9 +1,11 @@
 """`graspsearch plan --scene NAME [--json]`: ask the service for grasps and print them.
 
 The table shows, per grasp: rank, quality, finger opening, the two contacts and the approach direction
-(tool z), world frame, metres.  ``--json`` prints the whole plan reply.  ``--out FILE`` (``.json`` or
-``.msgpack``) also saves the plan (also a not-graspable one, with its reasons); the reply carries no
-surface, so the file holds the plan and the service's fields (scene, revision, views, instance) alone.
+(tool z), world frame, metres.  ``--json`` prints the whole plan reply (without the scene mesh).
+``--out FILE`` (``.json`` or ``.msgpack``) asks the service for the segmented scene too and saves the plan
+with it (also a not-graspable one, with its reasons) and the service's fields (scene, revision, views,
+instance), so ``graspsearch render FILE --png PIC`` draws it later; a service too old to send the scene
+(protocol 1.0) gives a file with the plan alone, and the command says so.
 Exit status: 0 with grasps, 3 when not graspable (the reason and the rejection counts are printed),
 1 on any other error, 2 when the plan file cannot be written.
 """
@@ -62,6 +64,12 @@ def _save(args, reply) -> bool:
         return True
     from service.planfile import save_plan, saved_from_reply
 
+    if reply.scene_mesh is None:
+        print(
+            f"graspsearch plan: {reply.instance or 'the service'} sent no scene (protocol 1.0):"
+            f" {args.out} holds the plan alone, render cannot draw it",
+            file=sys.stderr,
+        )
     try:
         save_plan(args.out, saved_from_reply(reply, meta={"source": "plan"}))
     except (ValueError, OSError) as e:
@@ -70,10 +78,18 @@ def _save(args, reply) -> bool:
     return True
 
 
+def reply_json(reply) -> str:
+    """The plan reply as indented JSON, without its scene mesh (megabytes of numbers)."""
+    from dataclasses import replace
+
+    from client.protocol import as_json
+
+    return json.dumps(as_json(replace(reply, scene_mesh=None)), indent=1)
+
+
 def run(args: argparse.Namespace) -> int:
     from client import GraspClient, GraspSearchError, NotGraspableError
     from client.keys import DEFAULT_PREFIX
-    from client.protocol import as_json
 
     if args.out:
         from pathlib import Path
@@ -88,10 +104,12 @@ def run(args: argparse.Namespace) -> int:
         with GraspClient(
             args.zenoh_config, endpoints=args.connect, prefix=args.prefix or DEFAULT_PREFIX
         ) as c:
-            reply = c.plan(args.scene, k=args.k, target=target, deadline_s=args.deadline)
+            reply = c.plan(
+                args.scene, k=args.k, target=target, deadline_s=args.deadline, with_scene=bool(args.out)
+            )
     except NotGraspableError as e:
         if args.json and e.reply is not None:
-            print(json.dumps(as_json(e.reply), indent=1))
+            print(reply_json(e.reply))
         else:
             print(f"not graspable: {e.reason}", file=sys.stderr)
             for k, v in e.rejected.items():
@@ -100,5 +118,5 @@ def run(args: argparse.Namespace) -> int:
     except (GraspSearchError, ValueError) as e:
         print(f"graspsearch plan: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
-    print(json.dumps(as_json(reply), indent=1) if args.json else format_table(reply))
+    print(reply_json(reply) if args.json else format_table(reply))
     return 0 if _save(args, reply) else 2
