@@ -19,10 +19,11 @@ cores than instances x workers the instances share them and the speed-up is capp
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
+
+from service.commands._report import write_json
 
 KEYS = ("instances", "clients", "plans", "plans_per_s", "p50_ms", "p99_ms", "lost", "failover_ms")
 
@@ -133,8 +134,7 @@ def run(args: argparse.Namespace) -> int:
         measured_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         runs=[{"run": label, **r} for label, r in runs],
     )
+    write_json(args.json, out)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
         print(f"wrote {args.json}")
     return 0 if all(r["lost"] == 0 for _, r in runs) else 1

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
+
+from service.commands._report import print_values, write_json
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -45,11 +46,6 @@ def run(args: argparse.Namespace) -> int:
         n_max=args.max_objects,
         progress=lambda it: tqdm(it, desc="heaps", unit="heap"),
     )
-    for key in KEYS:
-        v = res[key]
-        print(f"{key:28s} {v:.4g}" if isinstance(v, float) else f"{key:28s} {v}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({k: res[k] for k in KEYS}, f, indent=2)
-            f.write("\n")
+    print_values(res, KEYS)
+    write_json(args.json, {k: res[k] for k in KEYS})
     return 0

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
+
+from service.commands._report import print_values, write_json
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -48,11 +49,6 @@ def run(args: argparse.Namespace) -> int:
     )
     with tqdm(total=args.heaps, desc="heaps", unit="heap") as bar:
         res = run_scene_bench(args.heaps, bp, progress=lambda i: bar.update(1))
-    for key in KEYS:
-        v = res[key]
-        print(f"{key:18s} {v:.4g}" if isinstance(v, float) else f"{key:18s} {v}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({k: res[k] for k in KEYS}, f, indent=2)
-            f.write("\n")
+    print_values(res, KEYS)
+    write_json(args.json, {k: res[k] for k in KEYS})
     return 0

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
+
+from service.commands._report import write_json
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -43,8 +44,5 @@ def run(args: argparse.Namespace) -> int:
         )
     print("median wall times of one search (cog: centre-of-gravity start, rand: random starts);")
     print("goal: < 5 ms at ~700 vertices, < 100 ms at 50 000. Shared machine: timings are noisy.")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump([{k: r[k] for k in KEYS} for r in rows], f, indent=2)
-            f.write("\n")
+    write_json(args.json, [{k: r[k] for k in KEYS} for r in rows])
     return 0

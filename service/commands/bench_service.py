@@ -27,6 +27,8 @@ import tempfile
 import threading
 import time
 
+from service.commands._report import write_json
+
 KEYS = (
     "plan_ms_median",
     "plan_ms_p95",
@@ -232,7 +234,5 @@ def run(args: argparse.Namespace) -> int:
         f"{'goal':>26}: overhead < 10 ms ({out['overhead_ms_median']:.1f}), cached < 5 ms "
         f"({out['cached_plan_ms_median']:.2f}); timings are noisy on a shared machine"
     )
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+    write_json(args.json, out)
     return 0

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
+
+from service.commands._report import write_json
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -54,8 +55,5 @@ def run(args: argparse.Namespace) -> int:
         failed += not ok
         print(f"{'ok  ' if ok else 'FAIL'} {text}")
     print("(times are wall clock on a shared machine: noisy)")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump([{k: r[k] for k in KEYS} for r in rows], f, indent=2)
-            f.write("\n")
+    write_json(args.json, [{k: r[k] for k in KEYS} for r in rows])
     return 1 if failed else 0

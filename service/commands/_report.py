@@ -1,0 +1,25 @@
+"""What every benchmark command does with its numbers: print them as a key/value table, write them as JSON."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+
+def print_values(values: Mapping[str, Any], keys: Iterable[str]) -> None:
+    """Print ``key value`` lines in ``keys`` order, floats with four significant digits."""
+    keys = list(keys)
+    width = max(len(k) for k in keys) + 1
+    for k in keys:
+        v = values[k]
+        print(f"{k:{width}s} {v:.4g}" if isinstance(v, float) else f"{k:{width}s} {v}")
+
+
+def write_json(path: str | None, obj: Any) -> None:
+    """Write ``obj`` to ``path`` as indented JSON with a final newline (nothing when ``path`` is None)."""
+    if not path:
+        return
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=2)
+        f.write("\n")
