@@ -99,9 +99,14 @@ class Prepared:
     r2 : (n,) float64, ``|cog - v|**2``
     e_conc : (n,) float64, ``max(concavity, 0)**2 / sigma_concavity**2`` (the concavity energy per vertex)
     h_short : (n,) float64, ``max(0, height_ref - h)``, object heights (h: height above the base)
-    table : (n, 12) float64, the columns v, nrm, r, r2, e_conc and the height energy
-        ``h_short**2 / sigma_height**2`` side by side, so that one gather per contact fetches all a pair
-        needs (the height energy of a pair is the larger of its contacts')
+    table_i, table_j : (15, n) float64, what a pair needs of its first and of its second contact, one
+        quantity per row (component-major, so that the pairs lie along the fast axes), so that one gather
+        per contact and one sum ``table_i[:, i] + table_j[:, j]`` fetch it all: ``table_i`` holds the
+        rows ``-v, r, -nrm, 0, 0, 0, r2, e_conc, e_h`` and ``table_j`` the rows
+        ``v, 0, 0, 0, 0, 0, 0, nrm, 0, e_conc, e_h`` (``e_h = h_short**2 / sigma_height**2``, the height
+        energy; that of a pair is the larger of its contacts'). The sum's first 12 rows are the vectors
+        ``d = v_j - v_i, r_i, -n_i, n_j`` of a (4, 3) block, exactly (IEEE ``x + (-y)`` is ``x - y``, and
+        adding 0 changes at most the sign of a zero); row 12 is ``r2_i`` and row 13 ``e_conc_i + e_conc_j``
     """
 
     params: QualityParams
@@ -111,7 +116,8 @@ class Prepared:
     r2: np.ndarray
     e_conc: np.ndarray
     h_short: np.ndarray
-    table: np.ndarray
+    table_i: np.ndarray
+    table_j: np.ndarray
 
 
 def prepare(mesh: Mesh, params: QualityParams = QualityParams()) -> Prepared:
@@ -128,9 +134,21 @@ def prepare(mesh: Mesh, params: QualityParams = QualityParams()) -> Prepared:
     r2 = np.einsum("ij,ij->i", r, r)
     e_conc = conc**2 / params.sigma_concavity**2
     h_short = np.maximum(params.height_ref - h, 0.0)
-    table = np.column_stack([v, mesh.normals, r, r2, e_conc, h_short**2 / params.sigma_height**2])
+    nrm = mesh.normals
+    e_h = h_short**2 / params.sigma_height**2
+    zero3, zero = np.zeros_like(v), np.zeros_like(r2)
+    table_i = np.ascontiguousarray(np.column_stack([-v, r, -nrm, zero3, r2, e_conc, e_h]).T)
+    table_j = np.ascontiguousarray(np.column_stack([v, zero3, zero3, nrm, zero, e_conc, e_h]).T)
     out = Prepared(
-        params=params, v=v, nrm=mesh.normals, r=r, r2=r2, e_conc=e_conc, h_short=h_short, table=table
+        params=params,
+        v=v,
+        nrm=nrm,
+        r=r,
+        r2=r2,
+        e_conc=e_conc,
+        h_short=h_short,
+        table_i=table_i,
+        table_j=table_j,
     )
     mesh._cache[key] = out
     return out
@@ -159,41 +177,44 @@ def _friction_sq(c: np.ndarray, mu: float, cap: float) -> np.ndarray:
 def pair_energy(p: Prepared, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """``-log q`` of pairs ``(i, j)`` (index arrays of equal or broadcastable shape, trusted), float64 >= 0.
 
-    The search's inner loop: one gather per contact from ``p.table`` and a few dozen numpy calls over the
-    pairs, no validation. The friction term uses the worse contact, ``min(cos alpha_1, cos alpha_2)``.
+    The search's inner loop: one gather per contact from ``p.table_i`` and ``p.table_j``, one sum that
+    lays out the geometry of every pair as a (4, 3) block of vectors, one product and one sum for their
+    four dot products with ``d = v_j - v_i`` (``d.d, r_i.d, -n_i.d, n_j.d``), then about 25 numpy calls
+    over the pairs, no validation. Small axes (components, contacts, terms) lead and the pairs trail, so
+    every call runs over long contiguous rows. The six energy terms are written into six consecutive rows
+    of the sum (rows 9-14; the concavity term is row 13 already) and added by one reduction, in the order
+    opposite, opening, friction, torque, concavity, height. The friction term uses the worse contact,
+    ``min(cos alpha_1, cos alpha_2)``.
     """
     q = p.params
-    ti = p.table[i]
-    tj = p.table[j]
-    d = tj[..., 0:3] - ti[..., 0:3]
-    add = np.add.reduce
-    l2 = np.maximum(add(d * d, axis=-1), 1e-24)
+    ti = p.table_i.take(i, axis=1)  # (15,) + i.shape, C-contiguous (unlike table_i[:, i])
+    tj = p.table_j.take(j, axis=1)
+    s = ti + tj  # (15,) + pairs: the vectors d, r_i, -n_i, n_j, then r2_i, e_conc_i + e_conc_j (Prepared)
+    g = s[0:12].reshape((4, 3) + s.shape[1:])
+    dots = np.add.reduce(g * g[0:1], axis=1)  # (4,) + pairs: d.d, r_i.d, -n_i.d, n_j.d
+    terms = s[9:15]  # (6,) + pairs: rows 9-11 (n_j) are free now; row 12 (r2_i) is read before written
+    l2 = np.maximum(dots[0], 1e-24)
     inv = 1.0 / np.sqrt(l2)
     # cos alpha of both contacts stacked on a leading axis, so each following call serves both
-    c = np.empty((2,) + l2.shape)
-    add(ti[..., 3:6] * d, axis=-1, out=c[0])
-    add(tj[..., 3:6] * d, axis=-1, out=c[1])
-    c[0] *= -1.0
-    c *= inv
+    c = dots[2:4] * inv
     np.minimum(c, 1.0, out=c)
     np.maximum(c, -1.0, out=c)
     a = np.arccos(c)
     a *= a
-    e = add(a, axis=0) * (1.0 / q.sigma_opposite**2)
+    np.multiply(a[0] + a[1], 1.0 / q.sigma_opposite**2, out=terms[0, ...])
     length = l2 * inv
     w = np.maximum(length - q.max_opening, 0.0)
     if q.min_opening > 0:
         w = np.maximum(w, q.min_opening - length)
-    e += w * w * (1.0 / q.sigma_opening**2)
+    np.multiply(w * w, 1.0 / q.sigma_opening**2, out=terms[1, ...])
     # friction of the worse contact, as _friction_sq (c is already <= 1)
     cm = np.maximum(np.minimum(c[0], c[1]), 1.0 / math.sqrt(1.0 + (q.friction_cap * q.mu) ** 2))
     cm *= cm
-    e += (1.0 / cm - 1.0) * (1.0 / (q.mu * q.sigma_friction) ** 2)
-    rd = add(ti[..., 6:9] * d, axis=-1)
-    e += np.maximum(ti[..., 9] - rd * rd / l2, 0.0) * (1.0 / q.sigma_torque**2)
-    e += ti[..., 10] + tj[..., 10]
-    e += np.maximum(ti[..., 11], tj[..., 11])
-    return e
+    np.multiply(1.0 / cm - 1.0, 1.0 / (q.mu * q.sigma_friction) ** 2, out=terms[2, ...])
+    rd = dots[1]
+    np.multiply(np.maximum(s[12] - rd * rd / l2, 0.0), 1.0 / q.sigma_torque**2, out=terms[3, ...])
+    np.maximum(ti[14], tj[14], out=terms[5, ...])  # terms[4] is e_conc_i + e_conc_j from the sum
+    return np.add.reduce(terms, axis=0)
 
 
 def pair_distance(mesh: Mesh, i: np.ndarray, j: np.ndarray) -> np.ndarray:

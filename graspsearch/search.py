@@ -432,17 +432,19 @@ def tabu_search(
         kb = len(nb)
         ii, jj = na[:, None], nb[None, :]  # the pairs N(a) x N(b) as a broadcast (ka, kb) grid
         q = np.exp(-pair_energy(prep, ii, jj)).ravel()
-        keys = (np.minimum(ii, jj) * n + np.maximum(ii, jj)).ravel()
-        seen.append(keys)
-        cur_key = a * n + b if a < b else b * n + a
-        valid = (ii != jj).ravel() & (keys != cur_key)
+        seen.append((ii * n + jj).ravel())  # ordered keys; made unordered once, after the search
+        na_l, nb_l = na.tolist(), nb.tolist()
+        valid = (ii != jj).ravel()
+        for x, y in ((a, b), (b, a)):  # the current state, in either order (N(p) holds no repeats)
+            if x in na_l and y in nb_l:
+                valid[na_l.index(x) * kb + nb_l.index(y)] = False
         if forbidden:
+            keys = (np.minimum(ii, jj) * n + np.maximum(ii, jj)).ravel()
             valid &= ~(keys[:, None] == forbidden_arr[None, :]).any(axis=1)
         for ra, rb in regions:
             valid &= ~((ra[ii] & rb[jj]) | (ra[jj] & rb[ii])).ravel()
         qv = np.where(valid, q, -1.0)
-        m = int(np.argmax(qv))
-        na_l, nb_l = na.tolist(), nb.tolist()
+        m = int(qv.argmax())
         if qv[m] > q_best:
             # (C) a new optimum
             q_best = float(qv[m])
@@ -454,17 +456,18 @@ def tabu_search(
             # lowers q_next, so candidates are taken in order of q - vertex penalty until none can win
             pen = (vertex_visits[na][:, None] + vertex_visits[nb][None, :]).ravel()
             qn0 = np.where(valid, q - r_vertex * pen, -np.inf)
-            order = np.argsort(-qn0)
-            qn0_l, keys_l = qn0.tolist(), keys.tolist()
+            order = (-qn0).argsort()
+            qn0_l = qn0.tolist()
             best_val, m, m_tabu, best_tabu = -np.inf, -1, -1, -np.inf
             for c in order.tolist():
                 ub = qn0_l[c]
                 if ub == -np.inf or ub <= best_val:
                     break
-                val = ub - r_state * state_visits.get(keys_l[c], 0)
+                x, y = na_l[c // kb], nb_l[c % kb]
+                val = ub - r_state * state_visits.get(x * n + y if x < y else y * n + x, 0)
                 if val <= best_val:
                     continue
-                mk = _move_key(vl, a, b, na_l[c // kb], nb_l[c % kb], bins)
+                mk = _move_key(vl, a, b, x, y, bins)
                 if params.t and mk in recent:
                     if val > best_tabu:
                         m_tabu, best_tabu, mk_tabu = c, val, mk
@@ -519,7 +522,9 @@ def tabu_search(
         forbidden_arr = np.array(forbidden, dtype=np.int64)
         q_best = 0.0
 
-    allkeys = np.sort(np.concatenate(seen))
+    ordered = np.concatenate(seen)
+    lo, hi = np.divmod(ordered, n)
+    allkeys = np.sort(np.minimum(lo, hi) * n + np.maximum(lo, hi))
     allkeys = allkeys[allkeys % (n + 1) != 0]  # drop (i, i): key i * n + i is the only multiple of n + 1
     n_pairs = int(np.count_nonzero(np.r_[True, allkeys[1:] != allkeys[:-1]])) if allkeys.size else 0
     accepted.sort(key=lambda g: -g.q)
@@ -550,11 +555,13 @@ def tabu_search(
 
 
 def exhaustive_search(
-    mesh: Mesh, quality_params: QualityParams = _QUALITY, *, chunk: int = 1 << 20
+    mesh: Mesh, quality_params: QualityParams = _QUALITY, *, chunk: int = 1 << 18
 ) -> tuple[float, int, int]:
     """The global maximum of q over all unordered vertex pairs, in blocks of about ``chunk`` pairs.
 
-    Returns ``(q_max, i, j)`` with ``i < j``. Memory stays bounded by ``chunk`` pairs at a time.
+    Returns ``(q_max, i, j)`` with ``i < j``. Memory stays bounded by ``chunk`` pairs at a time (about
+    320 bytes a pair in :func:`pair_energy`); the result does not depend on ``chunk`` (the first pair of
+    least energy in row-major order wins).
     """
     n = mesh.n_vertices
     prep = prepare(mesh, quality_params)

@@ -76,6 +76,23 @@ def test_same_seed_same_search_and_statistics_are_consistent():
     assert np.allclose(quality(mesh, r1.states[:, 0], r1.states[:, 1]), r1.q, rtol=1e-12)
 
 
+def test_n_pairs_counts_the_distinct_unordered_pairs_the_search_scored():
+    mesh = MESHES["aso"]
+    jp = jump_points(mesh)
+    res = tabu_search(mesh, params=RANDOM, rng=np.random.default_rng(3))
+    # independently: every state but the last scored N(p1) x N(p2), with jumps while q < q_min
+    pairs = set()
+    for (a, b), q in zip(res.states[:-1], res.q[:-1], strict=True):
+        ptr, idx = (jp.nb_indptr, jp.nb_indices) if q < RANDOM.q_min else (jp.ring_indptr, jp.ring_indices)
+        for x in idx[ptr[a] : ptr[a + 1]].tolist():
+            pairs.update((min(x, y), max(x, y)) for y in idx[ptr[b] : ptr[b + 1]].tolist() if x != y)
+    assert res.n_pairs == len(pairs)
+    # and no move went to the state it left or to a pair of one vertex
+    assert all(a != b for a, b in res.states.tolist())
+    steps = zip(res.states[:-1].tolist(), res.states[1:].tolist(), strict=True)
+    assert all(sorted(s) != sorted(t) for s, t in steps)
+
+
 def test_a_mesh_without_a_valid_pair_is_not_graspable_with_a_reason():
     huge = box(size=(0.2, 0.2, 0.2))  # every opposite pair is wider than the 8 cm opening
     res = tabu_search(huge, params=TabuParams(max_iter=300))
