@@ -141,7 +141,8 @@ class _Reader:
             raise self._bad(key, f"has {len(v)} entries, more than {max_len}", "too_large")
         return v
 
-    def float_map(self, key: str, default: Any = ..., *, lo: float | None = None) -> dict[str, float]:
+    def _map(self, key: str, default: Any, read) -> dict:
+        """A map of at most 256 name -> value entries, each value read by ``read(reader, name)``."""
         v = self.get(key, default)
         r = _Reader(v, self._name(key))
         if len(v) > 256:
@@ -150,20 +151,14 @@ class _Reader:
         for k in v:
             if not isinstance(k, str) or not _NAME_RE.fullmatch(k):
                 raise self._bad(key, f"has a bad key {k!r}")
-            out[k] = r.float(k, lo=lo)
+            out[k] = read(r, k)
         return out
 
+    def float_map(self, key: str, default: Any = ..., *, lo: float | None = None) -> dict[str, float]:
+        return self._map(key, default, lambda r, k: r.float(k, lo=lo))
+
     def int_map(self, key: str, default: Any = ...) -> dict[str, int]:
-        v = self.get(key, default)
-        r = _Reader(v, self._name(key))
-        if len(v) > 256:
-            raise self._bad(key, f"has {len(v)} entries, more than 256", "too_large")
-        out = {}
-        for k in v:
-            if not isinstance(k, str) or not _NAME_RE.fullmatch(k):
-                raise self._bad(key, f"has a bad key {k!r}")
-            out[k] = r.int(k, lo=0)
-        return out
+        return self._map(key, default, lambda r, k: r.int(k, lo=0))
 
     def ints(self, key: str, default: Any = ...) -> tuple[int, ...]:
         lst = self.list(key, default)
