@@ -23,3 +23,12 @@ def write_json(path: str | None, obj: Any) -> None:
     with open(path, "w") as f:
         json.dump(obj, f, indent=2)
         f.write("\n")
+
+
+def add_heap_arguments(parser) -> None:
+    """The options of the benchmarks over simulated heaps: how many, which seed, how many objects each."""
+    parser.add_argument("--heaps", type=int, default=20, help="number of random heaps (default 20)")
+    parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the heaps (default 0)")
+    parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
+    parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")

@@ -5,15 +5,11 @@ from __future__ import annotations
 import argparse
 import os
 
-from service.commands._report import print_values, write_json
+from service.commands._report import add_heap_arguments, print_values, write_json
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--heaps", type=int, default=20, help="number of random heaps (default 20)")
-    parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the heaps (default 0)")
-    parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
-    parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
+    add_heap_arguments(parser)
     parser.add_argument(
         "--stride",
         type=int,
