@@ -13,17 +13,13 @@ import json
 import os
 import sys
 
+from service.commands._report import add_local_plan_arguments
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("part", metavar="PART", help="mesh file: .obj .stl .ply .off .glb .gltf .3mf .dae")
     parser.add_argument("--units", default="m", choices=["m", "cm", "mm", "in"], help="unit of the file")
-    parser.add_argument("--k", type=int, default=3, help="at most this many grasps (default 3)")
-    parser.add_argument("--gripper", metavar="FILE", help="gripper JSON file (default: 85 mm hand)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    parser.add_argument("--png", metavar="FILE", help="draw the part and the grasps to a PNG")
-    parser.add_argument("--out", metavar="FILE", help="save the plan (.json or .msgpack)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the search's random start (default 0)")
-    parser.add_argument("--no-arm", action="store_true", help="skip the arm reachability check")
+    add_local_plan_arguments(parser, "the part")
 
 
 def run(args: argparse.Namespace) -> int:
