@@ -224,7 +224,7 @@ def builtin_parts() -> tuple[Part, ...]:
     - ``torus-50/60/70``: outer diameter 50-70 mm, tube 10-16 mm, 16 segments;
     - ``L-60/80``, ``T-60/75``, ``cross-50/70``: bars 40-80 mm long, 18-25 mm wide, 15-30 mm thick;
     - ``plate-5mm/8mm/10mm/15mm``: 40-70 mm sides;
-    - ``bowl-80/100/120``: top diameter 80-120 mm, 35-50 mm tall, wall 3-4 mm;
+    - ``bowl-70/100/120``: top diameter 70-120 mm, 32-50 mm tall, wall 3-4 mm;
     - ``rod-120/140/160``: 10-25 mm across (24-gon), axis along x (they rest lying down);
     - ``multibody-bracket/knob/clamp``: three to four overlapping boxes and cylinders.
     """
@@ -246,7 +246,7 @@ def builtin_parts() -> tuple[Part, ...]:
         ("plate-8mm", "plate", [_box([0.055, 0.045, 0.008], [0.0, 0.0, 0.004])]),
         ("plate-10mm", "plate", [_box([0.070, 0.050, 0.010], [0.0, 0.0, 0.005])]),
         ("plate-15mm", "plate", [_box([0.060, 0.060, 0.015], [0.0, 0.0, 0.0075])]),
-        ("bowl-80", "bowl", _bowl(0.040, 0.025, 0.035, 0.003)),
+        ("bowl-70", "bowl", _bowl(0.035, 0.022, 0.032, 0.003)),
         ("bowl-100", "bowl", _bowl(0.050, 0.030, 0.042, 0.0035)),
         ("bowl-120", "bowl", _bowl(0.060, 0.035, 0.050, 0.004)),
         ("rod-120", "rod", [_cylinder(0.005, [-0.060, 0.0, 0.0], [0.060, 0.0, 0.0])]),

@@ -1,0 +1,230 @@
+"""The benchmark's object set: convex closed pieces, the sizes each kind promises, resting poses, the shared
+set split into the bodies its manifest counts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspsearch.bench.objectset import (
+    KINDS,
+    Part,
+    builtin_parts,
+    default_objects_dir,
+    load_shared_parts,
+    rest_stable,
+    shared_manifest,
+)
+from graspsearch.gripper import load_gripper
+
+MM = 1e-3
+
+
+@pytest.fixture(scope="module")
+def parts() -> dict[str, Part]:
+    return {p.name: p for p in builtin_parts()}
+
+
+@pytest.fixture(scope="module")
+def rested(parts) -> dict[str, trimesh.Trimesh]:
+    """Each builtin part's mesh in its most stable resting pose (rng seed 0)."""
+    out = {}
+    for name, p in parts.items():
+        m = p.mesh
+        m.apply_transform(rest_stable(m, np.random.default_rng(0)))
+        out[name] = m
+    return out
+
+
+def _by_kind(parts, kind):
+    return [p for p in parts.values() if p.kind == kind]
+
+
+def test_builtin_set_names_kinds_and_count(parts):
+    assert 24 <= len(parts) <= 28
+    assert len({p.name for p in builtin_parts()}) == len(builtin_parts())  # names unique
+    for kind in KINDS:
+        n = len(_by_kind(parts, kind))
+        assert (n == 0) if kind == "blob" else (2 <= n <= 4), (kind, n)
+
+
+def test_builtin_set_is_deterministic(parts):
+    again = {p.name: p for p in builtin_parts()}
+    for name, p in parts.items():
+        assert np.array_equal(p.mesh.vertices, again[name].mesh.vertices), name
+
+
+def test_every_piece_is_convex_closed_and_the_mesh_is_their_concatenation(parts):
+    for p in parts.values():
+        for i, piece in enumerate(p.pieces):
+            assert piece.is_watertight, (p.name, i)
+            assert piece.is_convex, (p.name, i)
+            assert piece.volume > 0, (p.name, i)
+        m = p.mesh
+        assert len(m.faces) == sum(len(x.faces) for x in p.pieces)
+        assert len(m.split(only_watertight=False)) == len(p.pieces), p.name
+        assert m is not p.mesh  # a fresh mesh each time: callers may transform it
+
+
+def test_plates_are_5_to_15_mm_thick_lying_flat(parts, rested):
+    plates = _by_kind(parts, "plate")
+    thick = sorted(round(float(rested[p.name].extents[2]) / MM, 6) for p in plates)
+    assert thick == [5.0, 8.0, 10.0, 15.0]
+    for p in plates:
+        e = rested[p.name].extents
+        # lying flat: the thin axis is vertical, both sides 40-70 mm
+        assert e[2] == pytest.approx(min(e), abs=1e-9)
+        assert np.all((e[:2] >= 40 * MM - 1e-9) & (e[:2] <= 70 * MM + 1e-9)), (p.name, e)
+
+
+def test_rods_are_long_and_rest_lying_down(parts, rested):
+    for p in _by_kind(parts, "rod"):
+        e = np.sort(rested[p.name].extents)
+        assert 120 * MM - 1e-9 <= e[2] <= 160 * MM + 1e-9, p.name
+        assert 9.5 * MM <= e[0] and e[1] <= 25 * MM, p.name  # a 24-gon: flat-to-flat 0.991 of the diameter
+        assert rested[p.name].extents[2] < 26 * MM, p.name  # its length lies on the table
+
+
+def test_letters_and_crosses_sizes(parts):
+    for kind in ("L", "T", "cross"):
+        for p in _by_kind(parts, kind):
+            e = p.mesh.extents
+            assert 40 * MM - 1e-9 <= e[:2].max() <= 80 * MM + 1e-9, p.name
+            assert 15 * MM - 1e-9 <= e[2] <= 30 * MM + 1e-9, p.name
+            assert len(p.pieces) == 2, p.name
+
+
+def test_mugs_tori_bowls_sizes(parts):
+    for p in _by_kind(parts, "mug"):
+        e = p.mesh.extents
+        assert 70 * MM - 1e-9 <= e[2] <= 90 * MM + 1e-9, p.name  # tall
+        assert 70 * MM <= e[0] <= 83 * MM, p.name  # across, over the handle
+    assert _by_kind(parts, "mug")[1].name == "mug-80"
+    assert parts["mug-80"].mesh.extents[0] == pytest.approx(75 * MM, abs=2 * MM)
+    for p in _by_kind(parts, "torus"):
+        assert len(p.pieces) == 16, p.name
+        e = p.mesh.extents
+        assert e[0] == pytest.approx(e[1], abs=1e-9) and 45 * MM <= e[0] <= 75 * MM, p.name
+    for p in _by_kind(parts, "bowl"):
+        m = p.mesh
+        h = m.extents[2]
+        # cast a horizontal ray at mid-height from outside towards the axis: it crosses the wall twice
+        ray = trimesh.ray.ray_triangle.RayMeshIntersector(m)
+        locs, _, _ = ray.intersects_location([[1.0, 0.0, 0.5 * h]], [[-1.0, 0.0, 0.0]], multiple_hits=True)
+        xs = np.sort(locs[locs[:, 0] > 0, 0])
+        assert len(xs) >= 2, p.name
+        horizontal = xs[-1] - xs[0]  # outer then inner face of the +x wall
+        v = m.vertices
+        top_r = 0.5 * m.extents[0]
+        bottom_r = float(np.linalg.norm(v[v[:, 2] < 1e-9, :2], axis=1).max())  # the wall's foot, outside
+        cos_slant = h / np.hypot(h, top_r - bottom_r)  # the wall's thickness across it / horizontally
+        assert 2.9 * MM <= horizontal * cos_slant <= 4.1 * MM, (p.name, horizontal)
+
+
+def test_multibody_parts_have_overlapping_bodies(parts):
+    for p in _by_kind(parts, "multibody"):
+        assert 3 <= len(p.pieces) <= 4
+        # overlapping: every piece has part of its volume inside another piece
+        for i, piece in enumerate(p.pieces):
+            pts = trimesh.sample.volume_mesh(piece, 600)
+            others = [o for j, o in enumerate(p.pieces) if j != i]
+            assert any(o.contains(pts).any() for o in others), (p.name, i)
+
+
+def _min_horizontal_width(mesh: trimesh.Trimesh) -> float:
+    """The narrowest width of the mesh's footprint over 360 horizontal directions, metres."""
+    a = np.linspace(0.0, np.pi, 360, endpoint=False)
+    d = np.column_stack([np.cos(a), np.sin(a)])  # (360, 2)
+    proj = mesh.convex_hull.vertices[:, :2] @ d.T  # (n, 360)
+    return float((proj.max(axis=0) - proj.min(axis=0)).min())
+
+
+def test_the_hand_closes_across_most_parts_as_they_rest(rested):
+    reach = load_gripper(None).max_contact_distance
+    too_wide = {name for name, m in rested.items() if _min_horizontal_width(m) > reach}
+    # only the two large bowls are wider than the hand; they are held at their rim
+    assert too_wide == {"bowl-100", "bowl-120"}
+
+
+def test_the_mug_handle_leaves_a_hole(parts):
+    for p in _by_kind(parts, "mug"):
+        m = p.mesh
+        ray = trimesh.ray.ray_triangle.RayMeshIntersector(m)
+        body_r = -m.bounds[0, 0]  # the -x side has no handle
+        handle_out = m.bounds[1, 0]
+        reach = handle_out - body_r
+        z = 0.5 * m.extents[2]
+
+        def hits(x, z=z, ray=ray):
+            return bool(ray.intersects_any([[x, -1.0, z]], [[0.0, 1.0, 0.0]])[0])
+
+        assert not hits(body_r + 0.25 * reach), p.name  # through the opening of the handle: a hole
+        assert hits(handle_out - 0.2 * reach), p.name  # through the handle's bar
+        assert hits(0.0), p.name  # through the body
+        assert not hits(handle_out + 1 * MM), p.name
+
+
+def test_rest_stable_lowest_point_on_the_table_centred_and_rigid(parts, rested):
+    for name, m in rested.items():
+        assert m.bounds[0, 2] == pytest.approx(0.0, abs=1e-12), name
+        assert np.allclose(m.centroid[:2], 0.0, atol=1e-12), name
+    pose = rest_stable(parts["mug-80"].mesh, np.random.default_rng(0))
+    assert pose.shape == (4, 4) and pose.dtype == np.float64
+    assert np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(pose[:3, :3]) == pytest.approx(1.0)
+    assert np.array_equal(pose[3], [0.0, 0.0, 0.0, 1.0])
+
+
+def test_rest_stable_picks_a_most_probable_face_and_rejects_bad_input():
+    # a brick 60 x 40 x 10 mm tipped on its end lies down on a broad face
+    brick = trimesh.creation.box(extents=[0.010, 0.040, 0.060])
+    m = brick.copy()
+    m.apply_transform(rest_stable(brick, np.random.default_rng(3)))
+    assert m.extents[2] == pytest.approx(0.010, abs=1e-12)
+    # a cube: six faces equally probable, each seed gives a face down, all poses rigid and on the table
+    cube = trimesh.creation.box(extents=[0.04, 0.04, 0.04])
+    normals = set()
+    for s in range(12):
+        pose = rest_stable(cube, np.random.default_rng(s))
+        down = pose[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # the part-frame direction facing the table
+        assert np.isclose(np.abs(down).max(), 1.0)
+        normals.add(tuple(np.round(down).astype(int)))
+    assert len(normals) >= 3  # the rng chooses among the equal faces
+    with pytest.raises(ValueError, match="rng"):
+        rest_stable(cube, 0)
+    with pytest.raises(ValueError, match="mesh"):
+        rest_stable(np.zeros((3, 3)), np.random.default_rng(0))
+
+
+def test_part_validation():
+    box = trimesh.creation.box(extents=[0.01, 0.01, 0.01])
+    with pytest.raises(ValueError, match="kind"):
+        Part("x", "sphere", (box,))
+    with pytest.raises(ValueError, match="pieces"):
+        Part("x", "plate", ())
+    with pytest.raises(ValueError, match="name"):
+        Part("", "plate", (box,))
+
+
+def test_load_shared_parts_bad_directory(tmp_path):
+    with pytest.raises(ValueError, match="not found"):
+        load_shared_parts(tmp_path / "missing")
+    with pytest.raises(ValueError, match="no blob"):
+        load_shared_parts(tmp_path)
+
+
+SHARED = default_objects_dir()
+
+
+@pytest.mark.skipif(SHARED is None, reason="the shared object set ../shared/objects is not beside the repo")
+def test_load_shared_parts_matches_the_manifest():
+    parts = load_shared_parts(SHARED)
+    manifest = shared_manifest(SHARED)
+    assert len(parts) == 100 == len(manifest)
+    assert [p.name for p in parts] == sorted(manifest)
+    for p in parts:
+        assert p.kind == "blob"
+        assert len(p.pieces) == manifest[p.name]["components"], p.name
+        assert np.allclose(np.sort(p.mesh.extents) / MM, np.sort(manifest[p.name]["extents_mm"]), atol=0.06)
+        assert all(x.is_watertight and x.is_convex for x in p.pieces), p.name
