@@ -32,6 +32,7 @@ BENCHMARKS: dict[str, str] = {
     "grasps": "service.commands.bench_grasps",
     "scene": "service.commands.bench_scene",
     "cell": "service.commands.bench_cell",
+    "parts": "service.commands.bench_parts",
 }
 
 _HELP: dict[str, str] = {
@@ -51,6 +52,7 @@ _HELP: dict[str, str] = {
     "grasps": "plan on simulated heaps: graspable fraction, independent collision check, IK error, timings",
     "scene": "range views of simulated heaps to segmented objects: merge accuracy, segmentation, timings",
     "cell": "router, 1 and 2 instances, concurrent clients on loopback: plans/s, latency, kill -9, failover",
+    "parts": "single parts through `grasp`, judged on the true meshes: valid grasps, oracle, timings",
 }
 
 

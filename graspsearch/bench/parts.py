@@ -1,0 +1,322 @@
+"""Benchmark of single parts through the path of ``graspsearch grasp FILE``, judged on the true meshes.
+
+For each part of the object set (:mod:`graspsearch.bench.objectset`): the part is laid on its most
+stable face (:func:`~graspsearch.bench.objectset.rest_stable`), its true mesh (every piece, one file) is
+written to a temporary ``.obj`` in metres, and that file goes through exactly what the CLI does with its
+defaults: ``load_part(path, units="m")`` then ``Planner(None, arm=True).plan_mesh(part.mesh, k=3,
+rng=default_rng(0))``. Every returned grasp is judged by the independent judge
+(:mod:`graspsearch.bench.judge`) against the TRUE mesh mapped into the planner's world frame
+(``LoadedMesh.to_world``) and the table at ``z = 0``; the judge's oracle says whether any valid grasp
+exists for the hand. On every 10th part (at least 5) the CLI itself runs as a subprocess, timed.
+
+Frames and units: world frame z up, metres; times in milliseconds.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .objectset import Part, builtin_parts, default_objects_dir, load_shared_parts, rest_stable
+
+__all__ = ["KEYS", "K", "default_parts", "cli_indices", "run"]
+
+#: The keys of the benchmark's JSON object that come first, in order (extra keys follow them).
+KEYS: tuple[str, ...] = (
+    "parts",
+    "planned_fraction",
+    "valid_fraction",
+    "valid_of_returned",
+    "oracle_graspable_fraction",
+    "false_not_graspable",
+    "k3_valid_mean",
+    "ms_plan_median",
+    "ms_load_median",
+    "ms_cli_median",
+)
+
+#: grasps asked for, the CLI's default
+K = 3
+
+
+def default_parts(objects_dir: str | Path | None = None, *, builtin: bool = True) -> tuple[Part, ...]:
+    """The parts the benchmark runs on: the shared set (``objects_dir``, or
+    :func:`~graspsearch.bench.objectset.default_objects_dir` when None and it exists), then, unless
+    ``builtin`` is False, :func:`~graspsearch.bench.objectset.builtin_parts`.
+
+    Raises ValueError when ``objects_dir`` is given but is no object directory, or when no part is left.
+    """
+    d = Path(objects_dir) if objects_dir is not None else default_objects_dir()
+    parts = load_shared_parts(d) if d is not None else ()
+    if builtin:
+        parts = parts + builtin_parts()
+    if not parts:
+        raise ValueError("no parts: no shared object directory found and the builtin parts left out")
+    return parts
+
+
+def cli_indices(n: int, every: int = 10, at_least: int = 5) -> list[int]:
+    """Indices of the parts on which the CLI is timed: every ``every``-th of ``n``, closer spaced so at
+    least ``at_least`` are timed (all of them when ``n <= at_least``)."""
+    if n < 1 or every < 1 or at_least < 0:
+        raise ValueError(f"cli_indices: need n >= 1, every >= 1, at_least >= 0, got {n}, {every}, {at_least}")
+    step = max(1, min(every, n // max(at_least, 1)))
+    return list(range(0, n, step))
+
+
+def _judge_api():
+    """The judge's ``Judge`` and ``oracle`` (imported late: the judge lives in its own module)."""
+    from .judge import Judge, oracle
+
+    return Judge, oracle
+
+
+def _cli_command(path: str) -> list[str]:
+    """``graspsearch grasp PATH --json`` with the console script next to this interpreter, or
+    ``python -m service.cli`` when there is none."""
+    script = Path(sys.executable).with_name("graspsearch")
+    head = [str(script)] if script.is_file() else [sys.executable, "-m", "service.cli"]
+    return [*head, "grasp", path, "--json"]
+
+
+def _time_cli(path: str) -> tuple[float, int, str]:
+    """Wall time (ms) of the CLI on ``path``, its exit code and the last line of its stderr."""
+    env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
+    t0 = time.perf_counter()
+    r = subprocess.run(_cli_command(path), capture_output=True, text=True, env=env, timeout=600)
+    ms = 1e3 * (time.perf_counter() - t0)
+    err = r.stderr.strip().splitlines()
+    return ms, r.returncode, err[-1] if err else ""
+
+
+def _mm(points: np.ndarray | None) -> list | None:
+    return None if points is None else np.round(np.asarray(points) * 1e3, 2).tolist()
+
+
+def _mu(x: float) -> float | None:
+    """mu for JSON: None when no friction of the grid closes the grasp (math.inf)."""
+    return None if not math.isfinite(x) else float(x)
+
+
+def _judgement(j) -> dict:
+    return {
+        "valid": bool(j.valid),
+        "mu": _mu(j.mu),
+        "collision_free": bool(j.collision_free),
+        "reason": j.reason,
+        "contacts_mm": _mm(j.contacts),
+    }
+
+
+def _median(xs: Sequence[float]) -> float | None:
+    return float(statistics.median(xs)) if xs else None
+
+
+def _one_part(part: Part, path: Path, planner, judge_api) -> dict:
+    """Rest, write, load, plan, judge and run the oracle on one part: its record (see :func:`run`)."""
+    from ..meshfile import load_part
+
+    Judge, oracle = judge_api
+    rec: dict = {"name": part.name, "kind": part.kind, "pieces": len(part.pieces)}
+    stage = "rest"
+    try:
+        true = part.mesh
+        true.apply_transform(rest_stable(true, np.random.default_rng(0)))
+        true.export(path)
+        stage = "load"
+        t0 = time.perf_counter()
+        loaded = load_part(path, units="m")
+        rec["ms_load"] = 1e3 * (time.perf_counter() - t0)
+        rec["vertices"] = int(loaded.mesh.n_vertices)
+        stage = "plan"
+        t0 = time.perf_counter()
+        plan = planner.plan_mesh(loaded.mesh, k=K, rng=np.random.default_rng(0))
+        rec["ms_plan"] = 1e3 * (time.perf_counter() - t0)
+        rec.update(
+            status=plan.status,
+            reason=plan.reason,
+            rejected=dict(plan.rejected),
+            qualities=[round(float(g.quality), 4) for g in plan.grasps],
+        )
+        stage = "judge"
+        world = trimesh.Trimesh(loaded.to_world(true.vertices), true.faces, process=False)
+        judge = Judge([world], planner.gripper, base_z=0.0)
+        rec["judged"] = [_judgement(judge.judge(g.pose, g.width)) for g in plan.grasps]
+        stage = "oracle"
+        orc = oracle(judge, 0, rng=np.random.default_rng(0))
+        rec["oracle"] = {
+            "graspable": bool(orc.graspable),
+            "n_candidates": int(orc.n_candidates),
+            "n_force_closure": int(orc.n_force_closure),
+            "n_valid": int(orc.n_valid),
+            "best_mu": None if orc.best is None else _mu(orc.best.mu),
+            "contacts_mm": None if orc.best is None else _mm(orc.best.contacts),
+            "width_mm": None if orc.width is None else round(1e3 * float(orc.width), 2),
+        }
+    except Exception as e:  # one part's failure is recorded, never aborts the run
+        rec["error"] = {
+            "stage": stage,
+            "type": type(e).__name__,
+            "message": str(e),
+            "where": _where(e),
+        }
+    return rec
+
+
+def _where(e: BaseException) -> str:
+    """``module.py:line in function`` of the innermost frame of ``e``'s traceback."""
+    tb = traceback.extract_tb(e.__traceback__)
+    if not tb:
+        return ""
+    f = tb[-1]
+    return f"{Path(f.filename).name}:{f.lineno} in {f.name}"
+
+
+def _failure(rec: dict) -> dict | None:
+    """What a part whose best grasp is invalid, or that was called not graspable while the oracle found a
+    grasp, needs for a diagnosis; None for the others."""
+    if "error" in rec:
+        return None
+    orc = rec["oracle"]
+    base = {"name": rec["name"], "kind": rec["kind"], "vertices": rec.get("vertices")}
+    if rec["judged"] and not rec["judged"][0]["valid"]:
+        best = rec["judged"][0]
+        return {
+            **base,
+            "what": "invalid best grasp",
+            "reason": best["reason"],
+            "mu": best["mu"],
+            "quality": rec["qualities"][0],
+            "contacts_mm": best["contacts_mm"],
+            "oracle_graspable": orc["graspable"],
+        }
+    if not rec["judged"] and orc["graspable"]:
+        return {
+            **base,
+            "what": f"planner said {rec['status']}, the oracle found a grasp",
+            "reason": rec["reason"],
+            "rejected": rec["rejected"],
+            "mu": orc["best_mu"],
+            "oracle_contacts_mm": orc["contacts_mm"],
+            "oracle_width_mm": orc["width_mm"],
+            "oracle_n_valid": orc["n_valid"],
+        }
+    return None
+
+
+def _summary(recs: Sequence[dict]) -> dict:
+    """The fractions of :data:`KEYS` (all but the timings) over the records ``recs``."""
+    n = len(recs)
+    ok = [r for r in recs if "error" not in r]
+    planned = [r for r in ok if r["judged"]]
+    best_valid = sum(r["judged"][0]["valid"] for r in planned)
+    oracle_yes = [r for r in ok if r["oracle"]["graspable"]]
+    false_ng = sum(not r["judged"] for r in oracle_yes)
+    return {
+        "parts": n,
+        "planned_fraction": len(planned) / n,
+        "valid_fraction": best_valid / n,
+        "valid_of_returned": best_valid / len(planned) if planned else None,
+        "oracle_graspable_fraction": len(oracle_yes) / n,
+        "false_not_graspable": false_ng / n,
+        "k3_valid_mean": sum(sum(j["valid"] for j in r["judged"][:K]) for r in planned) / n,
+    }
+
+
+def run(
+    parts: Sequence[Part],
+    *,
+    planner=None,
+    cli_every: int = 10,
+    cli_at_least: int = 5,
+    progress: Callable | None = None,
+    judge_api: tuple | None = None,
+) -> dict:
+    """Run the benchmark on ``parts`` and return its JSON object: :data:`KEYS` first, then
+
+    - ``seconds``: wall time of the whole run;
+    - ``by_kind``: {kind: {parts, planned_fraction, valid_fraction, oracle_graspable_fraction, ...}};
+    - ``errors``: [{name, stage, type, message, where}] for parts where loading, planning, judging or the
+      CLI raised or failed (errored parts count as neither planned nor graspable);
+    - ``failures``: [{name, kind, what, reason, mu, ...}] for parts whose best grasp the judge refuses
+      (the judge's reason and mu) or that were called not graspable while the oracle found a grasp (the
+      planner's reason and rejections, the oracle's mu, contacts and width);
+    - ``per_part``: each part's record (status, reason, qualities, judgements, oracle, timings).
+
+    Parameters
+    ----------
+    parts : the parts, in their own frames
+    planner : a ``graspsearch.pipeline.Planner``; default ``Planner(None, arm=True)`` (the CLI's)
+    cli_every, cli_at_least : which parts the CLI is timed on (:func:`cli_indices`); ``cli_every=0``
+        skips the CLI (``ms_cli_median`` is then None)
+    progress : wraps the iterator over the parts (e.g. ``tqdm``)
+    judge_api : ``(Judge, oracle)``; default those of :mod:`graspsearch.bench.judge`
+
+    Fractions are over all parts; ``valid_of_returned`` is None when no part got a grasp, a median None
+    when it has no sample. Times in milliseconds.
+    """
+    if not parts:
+        raise ValueError("bench parts: no parts to run on")
+    if len({p.name for p in parts}) != len(parts):
+        raise ValueError("bench parts: part names must be unique")
+    if planner is None:
+        from ..pipeline import Planner
+
+        planner = Planner(None, arm=True)
+    judge_api = judge_api if judge_api is not None else _judge_api()
+    cli = set(cli_indices(len(parts), cli_every, cli_at_least)) if cli_every > 0 else set()
+    t_start = time.perf_counter()
+    recs: list[dict] = []
+    cli_ms: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="bench-parts-") as tmp:
+        items = enumerate(parts)
+        for i, part in progress(items) if progress is not None else items:
+            path = Path(tmp) / f"{part.name}.obj"
+            rec = _one_part(part, path, planner, judge_api)
+            if i in cli:
+                ms, code, last = _time_cli(str(path))
+                cli_ms.append(ms)
+                rec["cli"] = {"ms": ms, "exit": code}
+                if code not in (0, 1):
+                    rec.setdefault("cli_error", last)
+            recs.append(rec)
+    out = _summary(recs)
+    out["ms_plan_median"] = _median([r["ms_plan"] for r in recs if "ms_plan" in r])
+    out["ms_load_median"] = _median([r["ms_load"] for r in recs if "ms_load" in r])
+    out["ms_cli_median"] = _median(cli_ms)
+    out["seconds"] = time.perf_counter() - t_start
+    kinds = sorted({r["kind"] for r in recs})
+    out["by_kind"] = {}
+    for kind in kinds:
+        s = _summary([r for r in recs if r["kind"] == kind])
+        out["by_kind"][kind] = {
+            k: s[k]
+            for k in (
+                "parts",
+                "planned_fraction",
+                "valid_fraction",
+                "oracle_graspable_fraction",
+                "false_not_graspable",
+                "k3_valid_mean",
+            )
+        }
+    out["errors"] = [{"name": r["name"], **r["error"]} for r in recs if "error" in r]
+    out["errors"] += [
+        {"name": r["name"], "stage": "cli", "type": "exit", "message": r["cli_error"], "where": ""}
+        for r in recs
+        if "cli_error" in r
+    ]
+    out["failures"] = [f for f in (_failure(r) for r in recs) if f is not None]
+    out["per_part"] = recs
+    return out

@@ -1,0 +1,210 @@
+"""`graspsearch bench parts`: single parts through the CLI's path, judged on their true meshes."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspsearch.bench import parts as bench
+from graspsearch.bench.objectset import Part, builtin_parts
+
+
+# -- a stand-in for graspsearch.bench.judge until it lands (same API, simpler checks) --------------------
+@dataclass(frozen=True)
+class _Judgement:
+    valid: bool
+    mu: float
+    collision_free: bool
+    contacts: np.ndarray | None
+    normals: np.ndarray | None
+    reason: str
+
+
+@dataclass(frozen=True)
+class _OracleResult:
+    graspable: bool
+    n_candidates: int
+    n_force_closure: int
+    n_valid: int
+    best: _Judgement | None
+    pose: np.ndarray | None
+    width: float | None
+
+
+class _Judge:
+    def __init__(self, meshes, hand, *, base_z=0.0, mu_valid=0.4):
+        self.meshes, self.hand, self.base_z, self.mu_valid = list(meshes), hand, base_z, mu_valid
+        self.ray = trimesh.ray.ray_triangle.RayMeshIntersector(self.meshes[0])
+        self.manager = trimesh.collision.CollisionManager()
+        self.manager.add_object("m0", self.meshes[0])
+
+    def judge(self, pose, width, target=0):
+        y, o = pose[:3, 1], pose[:3, 3]
+        starts = np.array([o - 0.5 * width * y, o + 0.5 * width * y])
+        dirs = np.array([y, -y])
+        loc, idx_ray, idx_tri = self.ray.intersects_location(starts, dirs, multiple_hits=False)
+        if len(set(idx_ray.tolist())) < 2:
+            return _Judgement(False, math.inf, False, None, None, "the closing line misses the target")
+        order = np.argsort(idx_ray)
+        c, n = loc[order], self.meshes[0].face_normals[idx_tri[order]]
+        n = np.where((np.einsum("ij,ij->i", n, dirs) > 0)[:, None], -n, n)
+        d = c[::-1] - c
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        need = np.tan(np.arccos(np.clip(np.einsum("ij,ij->i", -n, d), -1, 1))).max()
+        mu = next((m for m in np.arange(1, 13) / 10 if m >= need - 1e-9), math.inf)
+        sizes, centres = self.hand.boxes(width, self.hand.pregrasp_distance)
+        free = self.hand.box_corners(pose, width, self.hand.pregrasp_distance)[..., 2].min() >= self.base_z
+        for s, ce in zip(sizes, centres, strict=True):
+            local = np.eye(4)
+            local[:3, 3] = ce
+            free &= not self.manager.in_collision_single(trimesh.creation.box(extents=s), pose @ local)
+        ok = mu <= self.mu_valid and free
+        return _Judgement(ok, mu, free, c, n, "" if ok else f"mu {mu} or collision ({not free})")
+
+
+def _oracle(judge, target=0, *, rng, n_points=600, n_approach=16, max_valid=1):
+    return _OracleResult(True, 1, 1, 1, None, None, None)
+
+
+def _api():
+    try:
+        from graspsearch.bench.judge import Judge, oracle
+    except ImportError:
+        return _Judge, _oracle
+    return Judge, oracle
+
+
+@pytest.fixture(scope="module")
+def planner():
+    from graspsearch.pipeline import Planner
+
+    return Planner(None, arm=True)
+
+
+@pytest.fixture(scope="module")
+def three(planner):
+    parts = [p for p in builtin_parts() if p.name in ("plate-15mm", "rod-140", "L-60")]
+    return bench.run(parts, planner=planner, cli_every=10, cli_at_least=1, judge_api=_api())
+
+
+def test_three_parts_every_key_and_consistent_counts(three):
+    res = three
+    assert list(res)[: len(bench.KEYS)] == list(bench.KEYS)
+    assert res["parts"] == 3
+    fractions = ("planned_fraction", "valid_fraction", "oracle_graspable_fraction", "false_not_graspable")
+    for k in fractions:
+        assert 0.0 <= res[k] <= 1.0, k
+        assert round(res[k] * 3, 9) == int(round(res[k] * 3)), k  # a count of parts over 3
+    assert res["valid_fraction"] <= res["planned_fraction"]
+    assert res["false_not_graspable"] <= res["oracle_graspable_fraction"]
+    assert res["false_not_graspable"] <= 1.0 - res["planned_fraction"] + 1e-12
+    assert 0.0 <= res["k3_valid_mean"] <= 3.0
+    assert res["k3_valid_mean"] >= res["valid_fraction"]  # the best grasp is one of the three
+    if res["planned_fraction"] > 0:
+        vr = res["valid_of_returned"]
+        assert 0.0 <= vr <= 1.0
+        assert vr == pytest.approx(res["valid_fraction"] / res["planned_fraction"])
+    else:
+        assert res["valid_of_returned"] is None
+    for k in ("ms_plan_median", "ms_load_median", "ms_cli_median"):
+        assert res[k] > 0.0, k
+    assert res["errors"] == []
+    per = {r["name"]: r for r in res["per_part"]}
+    assert set(per) == {"plate-15mm", "rod-140", "L-60"}
+    assert sum("cli" in r for r in per.values()) == 1  # cli_at_least=1 of 3 parts: part 0 only
+    assert all(r["cli"]["exit"] in (0, 1) for r in per.values() if "cli" in r)
+    # the per-kind breakdown covers the three kinds and adds up
+    assert set(res["by_kind"]) == {"plate", "rod", "L"}
+    assert sum(v["parts"] for v in res["by_kind"].values()) == 3
+    n_valid = sum(v["valid_fraction"] * v["parts"] for v in res["by_kind"].values())
+    assert n_valid == pytest.approx(res["valid_fraction"] * 3)
+    # failures: exactly the parts whose best grasp is refused or that were wrongly called not graspable
+    expect = {
+        n
+        for n, r in per.items()
+        if (r["judged"] and not r["judged"][0]["valid"]) or (not r["judged"] and r["oracle"]["graspable"])
+    }
+    assert {f["name"] for f in res["failures"]} == expect
+    for f in res["failures"]:
+        assert f["reason"] and "mu" in f and f["what"]
+    json.dumps(res)  # the whole object is JSON
+
+
+def test_a_cube_gets_a_grasp_the_judge_accepts(planner):
+    cube = Part("cube-40", "multibody", (trimesh.creation.box(extents=[0.04, 0.04, 0.04]),))
+    res = bench.run([cube], planner=planner, cli_every=0, judge_api=_api())
+    rec = res["per_part"][0]
+    assert "error" not in rec, rec.get("error")
+    assert rec["status"] == "ok", rec["reason"]
+    assert rec["judged"][0]["valid"], rec["judged"][0]
+    assert res["valid_fraction"] == 1.0 and res["valid_of_returned"] == 1.0
+    assert res["ms_cli_median"] is None
+
+
+def test_a_planner_exception_is_recorded_and_the_run_goes_on(planner):
+    class Flaky:
+        gripper = planner.gripper
+
+        def __init__(self):
+            self.calls = 0
+
+        def plan_mesh(self, mesh, **kw):
+            self.calls += 1
+            if self.calls == 1:
+                raise RuntimeError("boom in the search")
+            return planner.plan_mesh(mesh, **kw)
+
+    box = trimesh.creation.box(extents=[0.04, 0.03, 0.05])
+    parts = [Part("a", "multibody", (box,)), Part("b", "multibody", (box.copy(),))]
+    res = bench.run(parts, planner=Flaky(), cli_every=0, judge_api=_api())
+    assert res["errors"][0]["name"] == "a"
+    assert res["errors"][0]["stage"] == "plan"
+    assert res["errors"][0]["message"] == "boom in the search"
+    assert res["errors"][0]["type"] == "RuntimeError"
+    assert len(res["errors"]) == 1
+    assert res["parts"] == 2
+    assert res["planned_fraction"] <= 0.5  # the errored part is not planned
+    assert "status" in res["per_part"][1]
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="no parts"):
+        bench.run([], judge_api=_api())
+    p = builtin_parts()[0]
+    with pytest.raises(ValueError, match="unique"):
+        bench.run([p, p], judge_api=_api())
+    with pytest.raises(ValueError, match="cli_indices"):
+        bench.cli_indices(0)
+
+
+def test_cli_indices():
+    assert bench.cli_indices(125) == list(range(0, 125, 10))
+    assert bench.cli_indices(30) == [0, 6, 12, 18, 24]
+    assert bench.cli_indices(3) == [0, 1, 2]
+    assert bench.cli_indices(3, at_least=1) == [0]
+    for n in (5, 12, 49, 50, 51, 126):
+        idx = bench.cli_indices(n)
+        assert len(idx) >= 5 and len(idx) >= n // 10 and idx == sorted(set(idx)) and idx[-1] < n
+
+
+def test_default_parts(tmp_path):
+    with pytest.raises(ValueError, match="not found"):
+        bench.default_parts(tmp_path / "missing")
+    names = [p.name for p in bench.default_parts(builtin=True)]
+    assert names[-len(builtin_parts()) :] == [p.name for p in builtin_parts()]
+
+
+def test_command_refuses_bad_options(tmp_path, capsys):
+    from service.cli import main
+
+    assert main(["bench", "parts", "--limit", "0"]) == 2
+    assert "--limit" in capsys.readouterr().out
+    assert main(["bench", "parts", "--objects", str(tmp_path / "missing")]) == 2
+    assert "not found" in capsys.readouterr().out
+    assert main(["bench", "parts", "--objects", str(tmp_path), "--no-builtin"]) == 2
+    assert "no blob" in capsys.readouterr().out
