@@ -8,6 +8,11 @@ by casting rays from points sampled on both surfaces (Open3D ``RaycastingScene``
 stack but do not interpenetrate (up to the sampling density, well under a millimetre). Everything is
 deterministic for a given ``rng``.
 
+:func:`make_heap_of` builds a heap of any objects made of convex pieces (the object set's parts, your own
+meshes): ``n`` of them drawn from the given parts, dropped onto the base plane and settled by a physics
+engine (:func:`graspsearch.settle.settle`, MuJoCo), so they rest on each other as real parts do. Each
+object's true mesh is its settled pieces concatenated (a multi-body mesh, as the object set's files are).
+
 Frames and units: world frame, z up, metres; the base plane is ``z = base_z``.
 """
 
@@ -19,7 +24,17 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-__all__ = ["HeapParams", "HeapObject", "Heap", "make_heap", "sample_surface", "KINDS"]
+__all__ = [
+    "HeapParams",
+    "HeapObject",
+    "Heap",
+    "make_heap",
+    "make_heap_of",
+    "settle_report",
+    "support_pairs",
+    "sample_surface",
+    "KINDS",
+]
 
 #: The object kinds the generator draws from.
 KINDS: tuple[str, ...] = ("box", "cylinder", "sphere", "ellipsoid", "capsule", "hull")
@@ -58,11 +73,17 @@ class HeapParams:
 
 @dataclass(frozen=True, eq=False)
 class HeapObject:
-    """One object of the heap: ``id`` >= 1, its ground-truth mesh in the world frame and its kind."""
+    """One object of the heap: ``id`` >= 1, its ground-truth mesh in the world frame and its kind.
+
+    ``pieces`` are its convex pieces in the world frame when it was built of pieces (``mesh`` is then
+    their concatenation), else empty; ``name`` names the part it was made from ("" for primitives).
+    """
 
     id: int
     mesh: trimesh.Trimesh
     kind: str
+    pieces: tuple[trimesh.Trimesh, ...] = ()
+    name: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -215,3 +236,116 @@ def make_heap(n_objects: int, rng: np.random.Generator, *, params: HeapParams | 
     return Heap(
         objects=tuple(objects), base_z=float(p.base_z), center=(float(p.center[0]), float(p.center[1]))
     )
+
+
+def _part_pieces(part, i: int) -> tuple[tuple[trimesh.Trimesh, ...], str, str]:
+    """(pieces, kind, name) of one part: an object with ``pieces`` (and ``kind``, ``name``), a sequence of
+    meshes, or one mesh."""
+    if isinstance(part, trimesh.Trimesh):
+        return (part,), "mesh", f"mesh{i}"
+    if hasattr(part, "pieces"):
+        return tuple(part.pieces), str(getattr(part, "kind", "part")), str(getattr(part, "name", f"part{i}"))
+    pieces = tuple(part)
+    if not pieces or not all(isinstance(q, trimesh.Trimesh) for q in pieces):
+        raise ValueError(f"parts[{i}] must be a mesh, a sequence of meshes or a part with pieces")
+    return pieces, "pieces", f"part{i}"
+
+
+def make_heap_of(
+    parts,
+    n_objects: int,
+    rng: np.random.Generator,
+    *,
+    params=None,
+    replace: bool = False,
+) -> tuple[Heap, object]:
+    """A heap of ``n_objects`` objects drawn from ``parts`` and settled by physics (ids 1..n).
+
+    Parameters
+    ----------
+    parts : the parts to draw from: objects with ``pieces`` (convex closed ``trimesh.Trimesh``, metres;
+        ``kind`` and ``name`` are kept when present), sequences of such pieces, or single convex meshes
+    n_objects : number of objects, >= 1 (at most ``len(parts)`` unless ``replace``)
+    rng : the source of randomness (which parts, their start poses); the same state gives the same heap
+    params : :class:`graspsearch.settle.SettleParams` (its ``base_z`` and ``center`` are the heap's)
+    replace : draw parts with replacement
+
+    Returns
+    -------
+    (heap, settle_result): the :class:`Heap` (objects' meshes are their settled pieces concatenated, in
+    the world frame) and the :class:`graspsearch.settle.SettleResult` (rest, interpenetration, heights).
+
+    Raises
+    ------
+    ValueError
+        bad ``n_objects``, ``rng`` or parts, or more objects than parts without ``replace``.
+    """
+    from graspsearch.settle import SettleParams, settle
+
+    p = params or SettleParams()
+    if isinstance(n_objects, bool) or not isinstance(n_objects, int | np.integer) or n_objects < 1:
+        raise ValueError(f"n_objects must be an integer >= 1, got {n_objects!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    parts = list(parts)
+    if not parts:
+        raise ValueError("parts must hold at least one part")
+    if not replace and n_objects > len(parts):
+        raise ValueError(f"n_objects {n_objects} is more than the {len(parts)} parts (use replace=True)")
+    chosen = rng.choice(len(parts), size=int(n_objects), replace=replace)
+    described = [_part_pieces(parts[int(c)], int(c)) for c in chosen]
+    res = settle([d[0] for d in described], rng, p)
+    objects = tuple(
+        HeapObject(id=i + 1, mesh=res.meshes[i], kind=kind, pieces=res.pieces[i], name=name)
+        for i, (_, kind, name) in enumerate(described)
+    )
+    heap = Heap(objects=objects, base_z=float(p.base_z), center=(float(p.center[0]), float(p.center[1])))
+    return heap, res
+
+
+def settle_report(res) -> dict[str, float | bool]:
+    """The settling checks of a :class:`graspsearch.settle.SettleResult` as plain values: ``at_rest``,
+    ``max_penetration_mm``, ``min_height_mm`` (lowest point above the plane), ``sim_time_s``."""
+    return {
+        "at_rest": bool(res.at_rest),
+        "max_penetration_mm": 1e3 * float(res.max_penetration),
+        "min_height_mm": 1e3 * float(res.min_height),
+        "sim_time_s": float(res.sim_time),
+    }
+
+
+def support_pairs(heap: Heap, *, tol: float = 0.002, n_samples: int = 3000, seed: int = 0) -> set:
+    """Set of (a, b) object ids: object a rests on object b (ground truth).
+
+    a rests on b when points of a's surface lie within ``tol`` metres of b's surface and above b there
+    (the contact's outward normal on b points up, cosine > 0.3), and a is not lower than b overall.
+    ``n_samples`` points are sampled on each object (``seed`` makes it deterministic).
+    """
+    rng = np.random.default_rng(seed)
+    out: set = set()
+    objs = heap.objects
+    samples = [
+        np.vstack([np.asarray(o.mesh.vertices), sample_surface(*_vf(o.mesh), n_samples, rng)]) for o in objs
+    ]
+    for b in objs:  # one step per pair of objects, all points at once
+        q = trimesh.proximity.ProximityQuery(b.mesh)
+        lo, hi = b.mesh.bounds
+        for a, pts in zip(objs, samples, strict=True):
+            if a is b:
+                continue
+            near = pts[((pts >= lo - tol) & (pts <= hi + tol)).all(axis=1)]
+            if len(near) == 0:
+                continue
+            closest, dist, tri = q.on_surface(near)
+            ok = dist < tol
+            if not ok.any():
+                continue
+            up = np.asarray(b.mesh.face_normals)[tri[ok], 2]
+            above = near[ok, 2] >= closest[ok, 2] - tol
+            if ((up > 0.3) & above).sum() >= 3 and a.mesh.bounds[0, 2] >= b.mesh.bounds[0, 2] - tol:
+                out.add((a.id, b.id))
+    return out
+
+
+def _vf(m: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(m.vertices), np.asarray(m.faces)

@@ -10,7 +10,11 @@
 3. Objects: over-segmentation (the paper's "phantom" objects) is undone by merging tiny patches into
    their neighbour and merging adjacent patches whose common crease is convex (the edges of one object
    bend outwards, the creases where two objects touch bend inwards). Fragments still too small to be an
-   object join the neighbour they share most edges with, or are dropped when isolated.
+   object join the neighbour they share most edges with, or are dropped when isolated. A concave crease
+   alone is no evidence of two objects (a cross, an L, a bowl's inside bend inwards too): segments also
+   join when their common border is seen as continuous surface, not as a gap (where two objects touch,
+   one surface passes behind the other and the views see a depth jump along most of the border; the
+   mesh has holes or long edges there), see :func:`_join_continuous`.
 4. Centre of gravity: each object's is estimated from its visible surface (:func:`graspsearch.mesh.
    estimate_cog`) as the solid between that surface and the object's OWN lowest point, not the base
    plane: an object resting on others would otherwise get prisms down to the floor and a centre of
@@ -72,6 +76,11 @@ class SegmentParams:
     convex_frac: float = 0.6  #: adjacent patches merge when this fraction of their crease is convex
     min_crease_edges: int = 4  #: ... and the crease has at least this many edges
     min_object_vertices: int = 150  #: smaller segments are merged into a neighbour or dropped
+    #: two segments join when their border vertices next to the other across a gap are at most this many
+    #: per vertex on the short edges joining them (continuous surface: one object; 0 turns it off)
+    gap_ratio: float = 0.8
+    gap_radius: float = 0.005  #: a border vertex within this distance of another patch is a gap there
+    gap_neighbours: int = 12  #: nearest vertices examined per border vertex
     support_radius: float = 0.006  #: contact distance for "rests on"
     support_band: float = 0.015  #: a contact counts if within this height of the object's lowest point
     support_min: int = 5  #: contact vertex pairs needed for "rests on"
@@ -225,6 +234,85 @@ def _absorb(small: np.ndarray, pairs: np.ndarray, cnt: np.ndarray) -> np.ndarray
     return target
 
 
+def _join_continuous(v, f, oid, vo, seg, ea, eb, elen, p: SegmentParams) -> np.ndarray:
+    """Join segments whose common border the views saw as continuous surface.
+
+    Where two objects touch, the views see a depth jump along most of their common border (one surface
+    passes behind the other, leaving a hole or a long edge in the mesh next to the other segment), and
+    the surfaces are joined by mesh edges only near the contact. The creases between the convex pieces
+    of one object (a cross, an L, a T, a mug's handle) are surface all along. Two segments join when the
+    vertices on short edges between them are at least ``1 / gap_ratio`` times the border vertices next
+    to the other segment across a gap, and at least ``min_crease_edges`` of them.
+    Returns the new (m,) segment labels of the object vertices."""
+    n_seg = int(seg.max()) + 1
+    cross = (seg[ea] != seg[eb]) & (elen <= p.max_edge)
+    if not cross.any():
+        return seg
+    u = np.concatenate([ea[cross], eb[cross]])
+    w = np.concatenate([eb[cross], ea[cross]])
+    lo, hi = np.minimum(seg[u], seg[w]), np.maximum(seg[u], seg[w])
+    k3 = np.unique((lo.astype(np.int64) * n_seg + hi) * len(vo) + u)  # each border vertex once per pair
+    kp = k3 // len(vo)
+    start = np.flatnonzero(np.r_[True, kp[1:] != kp[:-1]])
+    conn = np.diff(np.r_[start, len(kp)]).astype(np.float64)
+    keys = kp[start]
+    gp, gc = _gap_evidence(v, f, oid, vo, seg, elen > p.max_edge, ea, eb, n_seg, p)
+    g = np.zeros(len(keys))
+    if len(gp):
+        gk = gp[:, 0] * n_seg + gp[:, 1]
+        pos = np.searchsorted(keys, gk)
+        hit = (pos < len(keys)) & (keys[np.minimum(pos, len(keys) - 1)] == gk)
+        np.add.at(g, pos[hit], gc[hit])
+    join = (conn >= p.min_crease_edges) & (g <= p.gap_ratio * conn)
+    if not join.any():
+        return seg
+    group = _components(n_seg, keys[join] // n_seg, keys[join] % n_seg)
+    return group[seg]
+
+
+def _gap_evidence(v, f, oid, vo, patch, long_edge, ea, eb, n_patch, p: SegmentParams):
+    """Where the views saw a gap between two patches: the mesh's border vertices (on a boundary edge of
+    the whole scene mesh, or at an edge longer than ``max_edge``) with a vertex of another patch within
+    ``gap_radius``. Returns (pairs (k, 2) int64 sorted patch pairs lo < hi, counts (k,) of such border
+    vertices, each counted once per pair)."""
+    n = len(v)
+    e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key = np.minimum(e[:, 0], e[:, 1]).astype(np.int64) * n + np.maximum(e[:, 0], e[:, 1])
+    ks = np.sort(key)
+    first = np.r_[True, ks[1:] != ks[:-1]]
+    last = np.r_[ks[1:] != ks[:-1], True]
+    single = ks[first & last]
+    border = np.zeros(n, dtype=bool)
+    border[single // n] = True
+    border[single % n] = True
+    bo = border[oid]  # object vertices on the scene's boundary
+    bo[ea[long_edge]] = True
+    bo[eb[long_edge]] = True
+    bi = np.flatnonzero(bo)
+    empty = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
+    if len(bi) == 0:
+        return empty
+    kk = min(p.gap_neighbours, len(vo))
+    _, nb = cKDTree(vo).query(vo[bi], k=kk, distance_upper_bound=p.gap_radius)
+    nb = nb.reshape(len(bi), kk)
+    ok = nb < len(vo)
+    pu = np.broadcast_to(patch[bi][:, None], nb.shape)[ok]
+    pw = patch[np.where(ok, nb, 0)][ok]
+    u = np.broadcast_to(bi[:, None], nb.shape)[ok]
+    other = pu != pw
+    pu, pw, u = pu[other], pw[other], u[other]
+    if len(u) == 0:
+        return empty
+    lo, hi = np.minimum(pu, pw), np.maximum(pu, pw)
+    k3 = (lo.astype(np.int64) * n_patch + hi) * len(vo) + u  # one count per border vertex and pair
+    k3 = np.unique(k3)
+    kp = k3 // len(vo)
+    start = np.flatnonzero(np.r_[True, kp[1:] != kp[:-1]])
+    cnt = np.diff(np.r_[start, len(kp)]).astype(np.float64)
+    up = kp[start]
+    return np.stack([up // n_patch, up % n_patch], axis=1), cnt
+
+
 def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | None = None) -> Segmentation:
     """Segment the merged scene ``mesh`` into objects on the base plane, ranked for picking.
 
@@ -305,6 +393,8 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
     small = size < p.min_object_vertices
     tgt = _absorb(small, sp_[inner], scnt[inner])
     seg2 = tgt[seg]
+    if p.gap_ratio > 0:
+        seg2 = _join_continuous(v, f, oid, vo, seg2, ea, eb, elen, p)
     size2 = np.bincount(seg2, minlength=n_seg)
     alive = size2 >= p.min_object_vertices
     new_id = np.full(n_seg, -1, dtype=np.int32)

@@ -1,0 +1,306 @@
+"""Objects made of convex pieces dropped onto the base plane and settled by a physics engine (MuJoCo).
+
+:func:`settle` builds an MJCF model in memory: the base plane ``z = base_z``, and one free body per
+object with one mesh geom per convex piece (MuJoCo collides the convex hull of a mesh geom, which is the
+piece itself, so contacts are exact for convex pieces; the pieces of one body never collide with each
+other). The objects start at random orientations, one above the other over a small disc, so they fall
+onto each other and stack; the simulation steps until every body is at rest (linear and angular speeds
+below the thresholds for a while) or the time limit. Each body's pose is read back and applied to its
+pieces.
+
+:func:`penetration_depths` measures, independently of the engine, how deep the settled objects overlap:
+the surface of every object (its vertices and points sampled on its faces) against the half-space
+representation of every piece of every other object. :class:`SettleResult` reports the largest depth,
+whether everything came to rest and the lowest point above the plane.
+
+Everything is deterministic for a given ``rng`` (MuJoCo itself is deterministic).
+
+Frames and units: world frame, z up, metres, seconds; poses are (4, 4) ``world_M_object``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+__all__ = ["SettleParams", "SettleResult", "settle", "penetration_depths", "random_rotation"]
+
+
+@dataclass(frozen=True)
+class SettleParams:
+    """Parameters of the drop and the simulation (metres, seconds, kg / m^3)."""
+
+    drop_radius: float = 0.04  #: objects start above a disc of this radius around ``center``
+    drop_gap: float = 0.005  #: vertical gap between successive objects at the start
+    timestep: float = 0.002  #: simulation step
+    max_time: float = 4.0  #: simulated time limit
+    min_time: float = 0.3  #: never stop before this
+    rest_linear: float = 0.005  #: m/s: a body is at rest below this speed ...
+    rest_angular: float = 0.05  #: rad/s: ... and this angular speed
+    rest_time: float = 0.2  #: ... for this long, every body at once
+    density: float = 700.0  #: kg / m^3 of every piece
+    friction: float = 0.8  #: sliding friction of every contact
+    margin_check: int = 2000  #: surface points sampled per object for the penetration check
+    base_z: float = 0.0  #: height of the base plane
+    center: tuple[float, float] = (0.0, 0.0)  #: (x, y) of the drop disc's centre
+
+    def __post_init__(self) -> None:
+        for name in ("drop_radius", "timestep", "max_time", "rest_linear", "rest_angular", "density"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"settle.{name} must be a finite number > 0, got {v!r}")
+        if not (0 <= self.min_time <= self.max_time):
+            raise ValueError(f"settle.min_time must be in [0, max_time], got {self.min_time}")
+        if not (self.friction > 0 and self.drop_gap >= 0 and self.rest_time >= 0):
+            raise ValueError("settle.friction must be > 0, drop_gap and rest_time >= 0")
+        if self.margin_check < 10:
+            raise ValueError(f"settle.margin_check must be >= 10, got {self.margin_check}")
+
+
+@dataclass(frozen=True, eq=False)
+class SettleResult:
+    """What :func:`settle` returns.
+
+    Attributes
+    ----------
+    poses : (k, 4, 4) float64, ``world_M_object`` of each object: its settled pieces are its input pieces
+        (in their own frame) transformed by it
+    pieces : per object, its settled convex pieces (world frame, metres)
+    meshes : per object, its pieces concatenated into one multi-body mesh (world frame)
+    at_rest : every body slower than the rest thresholds at the end
+    sim_time : simulated seconds
+    max_speed : (k,) float64, m/s, each body's final linear speed
+    max_penetration : metres, the largest overlap of two objects (:func:`penetration_depths`)
+    min_height : metres, the lowest point of any object above the base plane (negative: below it)
+    """
+
+    poses: np.ndarray
+    pieces: tuple[tuple[trimesh.Trimesh, ...], ...]
+    meshes: tuple[trimesh.Trimesh, ...]
+    at_rest: bool
+    sim_time: float
+    max_speed: np.ndarray
+    max_penetration: float
+    min_height: float
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """(3, 3) float64 rotation drawn uniformly (a normalised Gaussian quaternion)."""
+    q = rng.standard_normal(4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _check_objects(objects) -> list[tuple[trimesh.Trimesh, ...]]:
+    out = []
+    if len(objects) == 0:
+        raise ValueError("objects must hold at least one object")
+    for i, obj in enumerate(objects):
+        pieces = (obj,) if isinstance(obj, trimesh.Trimesh) else tuple(obj)
+        if not pieces:
+            raise ValueError(f"objects[{i}] has no pieces")
+        for j, p in enumerate(pieces):
+            if not isinstance(p, trimesh.Trimesh):
+                raise ValueError(f"objects[{i}][{j}] must be a trimesh.Trimesh, got {type(p).__name__}")
+            v = np.asarray(p.vertices)
+            if len(v) < 4 or not np.isfinite(v).all():
+                raise ValueError(f"objects[{i}][{j}] needs at least 4 finite vertices")
+            if np.linalg.matrix_rank(v - v.mean(axis=0), tol=1e-6) < 3:
+                raise ValueError(f"objects[{i}][{j}] is flat: a piece must have volume")
+        out.append(pieces)
+    return out
+
+
+def _fmt(a: np.ndarray) -> str:
+    return " ".join(f"{x:.9g}" for x in np.asarray(a, dtype=np.float64).ravel())
+
+
+def _mjcf(local: list[tuple[np.ndarray, ...]], starts: np.ndarray, p: SettleParams) -> str:
+    """The model: ``local`` pieces' vertices per object (object frame), start poses (k, 4, 4)."""
+    assets, bodies = [], []
+    for i, pieces in enumerate(local):  # one step per object (and piece), not per vertex
+        geoms = []
+        for j, v in enumerate(pieces):
+            assets.append(f'<mesh name="m{i}_{j}" vertex="{_fmt(v)}"/>')
+            geoms.append(f'<geom type="mesh" mesh="m{i}_{j}"/>')
+        pos = starts[i, :3, 3]
+        quat = _quat(starts[i, :3, :3])
+        bodies.append(
+            f'<body name="o{i}" pos="{_fmt(pos)}" quat="{_fmt(quat)}"><freejoint/>{"".join(geoms)}</body>'
+        )
+    return (
+        '<mujoco model="heap">'
+        f'<option timestep="{p.timestep}" integrator="implicitfast" cone="elliptic" noslip_iterations="3"/>'
+        f'<default><geom density="{p.density}" friction="{p.friction} 0.005 0.0001" condim="4"'
+        ' solref="0.004 1" solimp="0.95 0.99 0.0005"/></default>'
+        f"<asset>{''.join(assets)}</asset>"
+        "<worldbody>"
+        f'<geom name="base" type="plane" size="0 0 1" pos="0 0 {p.base_z}"/>'
+        f"{''.join(bodies)}"
+        "</worldbody></mujoco>"
+    )
+
+
+def _quat(r: np.ndarray) -> np.ndarray:
+    """(4,) unit quaternion (w, x, y, z) of a rotation matrix (3, 3)."""
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, dtype=np.float64).ravel())
+    return q
+
+
+def _start_poses(local, rng: np.random.Generator, p: SettleParams) -> np.ndarray:
+    """Random orientations over the drop disc, each object's lowest point ``drop_gap`` above the previous
+    one's highest (so no two overlap at the start, whatever their horizontal positions)."""
+    k = len(local)
+    starts = np.repeat(np.eye(4)[None], k, axis=0)
+    z = p.base_z
+    for i, pieces in enumerate(local):  # one step per object
+        rot = random_rotation(rng)
+        vz = np.vstack(pieces) @ rot[2]  # heights of the rotated vertices over the object's centre
+        r = p.drop_radius * math.sqrt(rng.random())
+        a = rng.uniform(0.0, 2 * math.pi)
+        starts[i, :3, :3] = rot
+        starts[i, :3, 3] = (p.center[0] + r * math.cos(a), p.center[1] + r * math.sin(a), z - vz.min())
+        z += float(vz.max() - vz.min()) + p.drop_gap
+    return starts
+
+
+def settle(
+    objects: Sequence[Sequence[trimesh.Trimesh] | trimesh.Trimesh],
+    rng: np.random.Generator,
+    params: SettleParams | None = None,
+) -> SettleResult:
+    """Drop ``objects`` onto the base plane and let them come to rest.
+
+    Parameters
+    ----------
+    objects : per object, its convex closed pieces (``trimesh.Trimesh``, metres, any frame; a single mesh
+        is one piece). Each object is re-centred on its pieces' mean vertex before the drop.
+    rng : the source of the start poses; the same state gives the same heap
+    params : drop and simulation parameters
+
+    Returns
+    -------
+    SettleResult with the settled pieces and poses, whether everything is at rest, the largest
+    interpenetration (measured on the true pieces, not by the engine) and the lowest height.
+
+    Raises
+    ------
+    ValueError
+        no objects, a piece that is not a mesh, has fewer than 4 finite vertices or no volume.
+    """
+    import mujoco
+
+    p = params or SettleParams()
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    objs = _check_objects(objects)
+    centres = [np.vstack([np.asarray(q.vertices) for q in pieces]).mean(axis=0) for pieces in objs]
+    local = [
+        tuple(np.asarray(q.vertices, dtype=np.float64) - c for q in pieces)
+        for pieces, c in zip(objs, centres, strict=True)
+    ]
+    starts = _start_poses(local, rng, p)
+    model = mujoco.MjModel.from_xml_string(_mjcf(local, starts, p))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    # the body frame MuJoCo uses is its inertial frame: remember where the object's own frame sits in it
+    k = len(objs)
+    bid = np.array([model.body(f"o{i}").id for i in range(k)])
+    body0 = _body_poses(data, bid)
+    body_M_obj = np.linalg.inv(body0) @ starts
+    steps_rest = max(int(round(p.rest_time / p.timestep)), 1)
+    still = 0
+    n_max = int(round(p.max_time / p.timestep))
+    n_min = int(round(p.min_time / p.timestep))
+    speed = np.zeros(k)
+    n = 0
+    while n < n_max:  # one step per simulation step (the engine integrates all bodies at once)
+        mujoco.mj_step(model, data, nstep=10)
+        n += 10
+        qv = data.qvel.reshape(k, 6)
+        speed = np.linalg.norm(qv[:, :3], axis=1)
+        spin = np.linalg.norm(qv[:, 3:], axis=1)
+        still = still + 10 if ((speed < p.rest_linear).all() and (spin < p.rest_angular).all()) else 0
+        if still >= steps_rest and n >= n_min:
+            break
+    poses = _body_poses(data, bid) @ body_M_obj
+    pieces = tuple(
+        tuple(
+            trimesh.Trimesh(_apply(poses[i], v), np.asarray(q.faces), process=False)
+            for q, v in zip(objs[i], local[i], strict=True)
+        )
+        for i in range(k)
+    )
+    meshes = tuple(trimesh.util.concatenate(list(ps)) for ps in pieces)
+    depth = penetration_depths(pieces, rng, n_samples=p.margin_check)
+    low = min(float(np.asarray(m.vertices)[:, 2].min()) for m in meshes) - p.base_z
+    return SettleResult(
+        poses=poses,
+        pieces=pieces,
+        meshes=meshes,
+        at_rest=bool(still >= steps_rest),
+        sim_time=n * p.timestep,
+        max_speed=speed.copy(),
+        max_penetration=float(depth.max()) if depth.size else 0.0,
+        min_height=low,
+    )
+
+
+def _body_poses(data, bid: np.ndarray) -> np.ndarray:
+    out = np.repeat(np.eye(4)[None], len(bid), axis=0)
+    out[:, :3, :3] = data.xmat[bid].reshape(-1, 3, 3)
+    out[:, :3, 3] = data.xpos[bid]
+    return out
+
+
+def _apply(m: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return v @ m[:3, :3].T + m[:3, 3]
+
+
+def _halfspaces(piece: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals (f, 3) and offsets (f,) of a convex piece: inside where n . x < d."""
+    hull = piece if piece.is_convex else piece.convex_hull
+    n = np.asarray(hull.face_normals, dtype=np.float64)
+    d = np.einsum("ij,ij->i", n, np.asarray(hull.vertices)[np.asarray(hull.faces)[:, 0]])
+    return n, d
+
+
+def penetration_depths(
+    objects: Sequence[Sequence[trimesh.Trimesh]], rng: np.random.Generator, *, n_samples: int = 2000
+) -> np.ndarray:
+    """(k, k) float64 metres: how deep object i's surface reaches into object j (0 when apart, 0 on the
+    diagonal), over i's vertices and ``n_samples`` points sampled on its faces, against the half-spaces of
+    each of j's convex pieces (the depth of a point inside a convex piece is its distance to the nearest
+    face plane)."""
+    k = len(objects)
+    out = np.zeros((k, k))
+    pts = []
+    for pieces in objects:  # one step per object
+        m = trimesh.util.concatenate(list(pieces))
+        s, _ = trimesh.sample.sample_surface(m, n_samples, seed=int(rng.integers(2**31)))
+        pts.append(np.vstack([np.asarray(m.vertices), s]))
+    boxes = [np.array([p.min(axis=0), p.max(axis=0)]) for p in pts]
+    for j, pieces in enumerate(objects):
+        planes = [_halfspaces(q) for q in pieces]
+        for i in range(k):
+            if i == j or (boxes[i][0] > boxes[j][1]).any() or (boxes[i][1] < boxes[j][0]).any():
+                continue
+            best = 0.0
+            for n, d in planes:  # one step per piece: all points against all its planes at once
+                depth = (d[None, :] - pts[i] @ n.T).min(axis=1)
+                best = max(best, float(depth.max(initial=0.0)))
+            out[i, j] = best
+    return out
