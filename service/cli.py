@@ -33,6 +33,7 @@ BENCHMARKS: dict[str, str] = {
     "scene": "service.commands.bench_scene",
     "cell": "service.commands.bench_cell",
     "parts": "service.commands.bench_parts",
+    "heaps": "service.commands.bench_heaps",
 }
 
 _HELP: dict[str, str] = {
@@ -53,6 +54,7 @@ _HELP: dict[str, str] = {
     "scene": "range views of simulated heaps to segmented objects: merge accuracy, segmentation, timings",
     "cell": "router, 1 and 2 instances, concurrent clients on loopback: plans/s, latency, kill -9, failover",
     "parts": "single parts through `grasp`, judged on the true meshes: valid grasps, oracle, timings",
+    "heaps": "heaps of real parts settled by physics: segmentation, plans judged on the truth, oracle",
 }
 
 

@@ -1,0 +1,237 @@
+"""Benchmark on heaps of real parts settled by physics: segmentation, plans and their truth.
+
+For each heap: 4-8 parts drawn from the object set (the built-in kinds and the shared parts) are dropped
+and settled by MuJoCo (:func:`graspsearch.heap.make_heap_of`), the default rig renders three views
+(:func:`graspsearch.sensors.simulate_views`), and ``Planner().plan_scene(views, k=3, rng=...)`` plans.
+
+- Segmentation is scored against the renderer's labels exactly as ``bench scene`` does
+  (:func:`graspsearch.bench.scene.segmentation_scores`: purity and coverage per visible object, means
+  per heap); ``seg_count_exact_fraction`` counts the heaps with one segment per visible object (an
+  object is visible with at least ``min_visible`` merged vertices carrying its label).
+- The best grasp is judged on the true meshes by the independent judge (:class:`graspsearch.bench.judge.
+  Judge`, every true mesh and the table), with ``target`` the true object the plan's segment is: the
+  majority of its vertices' true labels (each merged vertex's label is the object its pixel's ray hit,
+  i.e. the true surface nearest to it).
+- The oracle (:func:`graspsearch.bench.judge.oracle`) tries every FREE true object (nothing rests on it,
+  from the settled meshes: :func:`graspsearch.heap.support_pairs`), highest first, until one is
+  graspable. A "not graspable" answer on a heap where the oracle found one is a false "not graspable".
+
+Fractions are over heaps; times are the planner's ``timings_ms["total"]`` (views to grasps), median and
+90th percentile, milliseconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..heap import Heap, make_heap_of, settle_report, support_pairs
+from ..merge import merge_views
+from ..pipeline import Planner
+from ..sensors import simulate_views
+from .scene import segmentation_scores, truth_labels
+
+__all__ = ["KEYS", "HeapsBenchParams", "object_set", "run", "free_objects", "target_object"]
+
+#: The keys of the benchmark's JSON object, in order (extra keys follow them).
+KEYS: tuple[str, ...] = (
+    "heaps",
+    "objects_per_heap",
+    "seg_count_exact_fraction",
+    "purity",
+    "coverage",
+    "planned_fraction",
+    "valid_fraction",
+    "oracle_graspable_fraction",
+    "false_not_graspable",
+    "ms_total_median",
+    "ms_total_p90",
+)
+
+
+@dataclass(frozen=True)
+class HeapsBenchParams:
+    """What the heaps benchmark builds and how it measures."""
+
+    n_min: int = 4  #: fewest objects per heap
+    n_max: int = 8  #: most objects per heap
+    seed: int = 0  #: heap i uses the generator seeded (seed, i)
+    k: int = 3  #: grasps asked for
+    min_visible: int = 50  #: merged vertices an object needs to count as visible
+    oracle_points: int = 600  #: the oracle's samples on each object's surface
+    oracle_approach: int = 16  #: the oracle's approach directions per closing line
+
+    def __post_init__(self) -> None:
+        if not (1 <= self.n_min <= self.n_max):
+            raise ValueError(f"need 1 <= n_min <= n_max, got {self.n_min}, {self.n_max}")
+        if self.k < 1 or self.min_visible < 1 or self.oracle_points < 1 or self.oracle_approach < 1:
+            raise ValueError("k, min_visible, oracle_points and oracle_approach must be >= 1")
+
+
+def object_set(objects_dir: str | Path | None = None) -> tuple:
+    """The parts heaps are drawn from: the built-in kinds and the shared parts of ``objects_dir`` (the
+    default shared directory when None and present)."""
+    from .objectset import builtin_parts, default_objects_dir, load_shared_parts
+
+    d = Path(objects_dir) if objects_dir is not None else default_objects_dir()
+    if objects_dir is not None and not Path(objects_dir).is_dir():
+        raise ValueError(f"objects directory {str(objects_dir)!r} does not exist")
+    shared = load_shared_parts(d) if d is not None else ()
+    return tuple(builtin_parts()) + tuple(shared)
+
+
+def free_objects(heap: Heap, rests: set) -> list[int]:
+    """Indices (into ``heap.objects``) of the objects nothing rests on, highest top first; ``rests`` are
+    (a, b) id pairs: a rests on b."""
+    below = {b for _, b in rests}
+    idx = [i for i, o in enumerate(heap.objects) if o.id not in below]
+    return sorted(idx, key=lambda i: -float(heap.objects[i].mesh.bounds[1, 2]))
+
+
+def target_object(heap: Heap, vertex_ids: np.ndarray, truth: np.ndarray) -> int | None:
+    """Index into ``heap.objects`` of the true object a segment is: the majority true label of its
+    scene vertices ``vertex_ids`` (``truth`` (n,) int32 per scene vertex); None when none is an object."""
+    lab = truth[vertex_ids]
+    lab = lab[lab > 0]
+    if len(lab) == 0:
+        return None
+    oid = int(np.bincount(lab).argmax())
+    ids = [o.id for o in heap.objects]
+    return ids.index(oid) if oid in ids else None
+
+
+def run(
+    heaps: int = 30,
+    *,
+    params: HeapsBenchParams | None = None,
+    objects_dir: str | Path | None = None,
+    parts: Sequence | None = None,
+    planner: Planner | None = None,
+    progress: Callable | None = None,
+) -> dict:
+    """Build, plan and judge ``heaps`` heaps; returns the benchmark's numbers (keys :data:`KEYS` first,
+    then ``per_heap`` rows, ``settle`` summaries and ``rejected_by_reason``).
+
+    ``parts`` overrides the object set (else :func:`object_set` of ``objects_dir``); ``progress`` wraps
+    the heap iterator (e.g. ``tqdm``).
+    """
+    from .judge import Judge, oracle
+
+    bp = params or HeapsBenchParams()
+    if isinstance(heaps, bool) or not isinstance(heaps, int) or heaps < 1:
+        raise ValueError(f"heaps must be an integer >= 1, got {heaps!r}")
+    parts = tuple(parts) if parts is not None else object_set(objects_dir)
+    if len(parts) < bp.n_max:
+        raise ValueError(f"the object set has {len(parts)} parts, fewer than n_max = {bp.n_max}")
+    planner = planner if planner is not None else Planner()
+    rows = []
+    it = range(heaps) if progress is None else progress(range(heaps))
+    for h in it:  # one step per heap
+        rng = np.random.default_rng([bp.seed, h])
+        heap, res = make_heap_of(parts, int(rng.integers(bp.n_min, bp.n_max + 1)), rng)
+        rendered = simulate_views(heap, rng)
+        views = [v for v, _ in rendered]
+        sp = planner.plan_scene(views, k=bp.k, rng=rng)
+        plan, seg = sp.plan, sp.segmentation
+        mp = planner.merge_params
+        merged = merge_views(views) if mp is None else merge_views(views, mp)  # for the source pixels
+        if merged.mesh.n_vertices != seg.scene.n_vertices:
+            raise RuntimeError("merging the same views twice gave different meshes")
+        truth = truth_labels(merged, [lab for _, lab in rendered])
+        sc = segmentation_scores(seg.labels, truth, bp.min_visible)
+        visible = np.bincount(truth[truth > 0], minlength=len(heap.objects) + 2)
+        n_visible = int((visible >= bp.min_visible).sum())
+        judge = Judge([o.mesh for o in heap.objects], planner.gripper, base_z=heap.base_z)
+        row = {
+            "heap": h,
+            "parts": [o.name for o in heap.objects],
+            "n_objects": len(heap.objects),
+            "n_visible": n_visible,
+            "n_segments": len(seg.objects),
+            "purity": sc["purity"],
+            "coverage": sc["coverage"],
+            "status": plan.status,
+            "planner_reason": plan.reason,
+            "rejected": dict(plan.rejected),
+            "ms_total": float(plan.timings_ms.get("total", 0.0)),
+            "settle": settle_report(res),
+            "valid": False,
+            "judge_reason": "",
+            "target_object": None,
+        }
+        if plan.status == "ok" and plan.grasps:
+            g = plan.grasps[0]
+            ti = target_object(heap, seg.by_id(plan.target).vertex_ids, truth)
+            row["target_object"] = None if ti is None else heap.objects[ti].name
+            if ti is None:
+                row["judge_reason"] = "the grasped segment is no true object"
+            else:
+                j = judge.judge(g.pose, g.width, target=ti)
+                row["valid"] = bool(j.valid)
+                row["judge_reason"] = j.reason
+                row["judge_mu"] = float(j.mu)
+        free = free_objects(heap, support_pairs(heap))
+        row["free_objects"] = [heap.objects[i].name for i in free]
+        row["oracle_graspable"] = False
+        row["oracle_object"] = None
+        for i in free:  # one oracle per free object, until one is graspable
+            orc = oracle(judge, i, rng=rng, n_points=bp.oracle_points, n_approach=bp.oracle_approach)
+            if orc.graspable:
+                row["oracle_graspable"] = True
+                row["oracle_object"] = heap.objects[i].name
+                break
+        rows.append(row)
+    return _summary(rows)
+
+
+def _summary(rows: list[dict]) -> dict:
+    n = len(rows)
+    ms = np.array([r["ms_total"] for r in rows])
+    planned = [r["status"] == "ok" for r in rows]
+    out: dict = {
+        "heaps": n,
+        "objects_per_heap": float(np.mean([r["n_objects"] for r in rows])),
+        "seg_count_exact_fraction": float(np.mean([r["n_segments"] == r["n_visible"] for r in rows])),
+        "purity": float(np.mean([r["purity"] for r in rows])),
+        "coverage": float(np.mean([r["coverage"] for r in rows])),
+        "planned_fraction": float(np.mean(planned)),
+        "valid_fraction": float(np.mean([r["valid"] for r in rows])),
+        "oracle_graspable_fraction": float(np.mean([r["oracle_graspable"] for r in rows])),
+        "false_not_graspable": float(
+            np.mean([(not p) and r["oracle_graspable"] for p, r in zip(planned, rows, strict=True)])
+        ),
+        "ms_total_median": float(np.median(ms)),
+        "ms_total_p90": float(np.percentile(ms, 90)),
+    }
+    out["settle_at_rest_fraction"] = float(np.mean([r["settle"]["at_rest"] for r in rows]))
+    out["settle_max_penetration_mm"] = float(max(r["settle"]["max_penetration_mm"] for r in rows))
+    out["settle_min_height_mm"] = float(min(r["settle"]["min_height_mm"] for r in rows))
+    rej: dict[str, int] = {}
+    for r in rows:
+        for k, v in r["rejected"].items():
+            rej[k] = rej.get(k, 0) + int(v)
+    out["rejected_by_reason"] = rej
+    out["failures"] = [
+        {
+            k: r.get(k)
+            for k in (
+                "heap",
+                "parts",
+                "n_visible",
+                "n_segments",
+                "status",
+                "planner_reason",
+                "target_object",
+                "judge_reason",
+                "oracle_graspable",
+                "oracle_object",
+            )
+        }
+        for r in rows
+        if not r["valid"] or r["n_segments"] != r["n_visible"]
+    ]
+    out["per_heap"] = rows
+    return out
