@@ -3,80 +3,12 @@
 from __future__ import annotations
 
 import json
-import math
-from dataclasses import dataclass
 
-import numpy as np
 import pytest
 import trimesh
 
 from graspsearch.bench import parts as bench
 from graspsearch.bench.objectset import Part, builtin_parts
-
-
-# -- a stand-in for graspsearch.bench.judge until it lands (same API, simpler checks) --------------------
-@dataclass(frozen=True)
-class _Judgement:
-    valid: bool
-    mu: float
-    collision_free: bool
-    contacts: np.ndarray | None
-    normals: np.ndarray | None
-    reason: str
-
-
-@dataclass(frozen=True)
-class _OracleResult:
-    graspable: bool
-    n_candidates: int
-    n_force_closure: int
-    n_valid: int
-    best: _Judgement | None
-    pose: np.ndarray | None
-    width: float | None
-
-
-class _Judge:
-    def __init__(self, meshes, hand, *, base_z=0.0, mu_valid=0.4):
-        self.meshes, self.hand, self.base_z, self.mu_valid = list(meshes), hand, base_z, mu_valid
-        self.ray = trimesh.ray.ray_triangle.RayMeshIntersector(self.meshes[0])
-        self.manager = trimesh.collision.CollisionManager()
-        self.manager.add_object("m0", self.meshes[0])
-
-    def judge(self, pose, width, target=0):
-        y, o = pose[:3, 1], pose[:3, 3]
-        starts = np.array([o - 0.5 * width * y, o + 0.5 * width * y])
-        dirs = np.array([y, -y])
-        loc, idx_ray, idx_tri = self.ray.intersects_location(starts, dirs, multiple_hits=False)
-        if len(set(idx_ray.tolist())) < 2:
-            return _Judgement(False, math.inf, False, None, None, "the closing line misses the target")
-        order = np.argsort(idx_ray)
-        c, n = loc[order], self.meshes[0].face_normals[idx_tri[order]]
-        n = np.where((np.einsum("ij,ij->i", n, dirs) > 0)[:, None], -n, n)
-        d = c[::-1] - c
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        need = np.tan(np.arccos(np.clip(np.einsum("ij,ij->i", -n, d), -1, 1))).max()
-        mu = next((m for m in np.arange(1, 13) / 10 if m >= need - 1e-9), math.inf)
-        sizes, centres = self.hand.boxes(width, self.hand.pregrasp_distance)
-        free = self.hand.box_corners(pose, width, self.hand.pregrasp_distance)[..., 2].min() >= self.base_z
-        for s, ce in zip(sizes, centres, strict=True):
-            local = np.eye(4)
-            local[:3, 3] = ce
-            free &= not self.manager.in_collision_single(trimesh.creation.box(extents=s), pose @ local)
-        ok = mu <= self.mu_valid and free
-        return _Judgement(ok, mu, free, c, n, "" if ok else f"mu {mu} or collision ({not free})")
-
-
-def _oracle(judge, target=0, *, rng, n_points=600, n_approach=16, max_valid=1):
-    return _OracleResult(True, 1, 1, 1, None, None, None)
-
-
-def _api():
-    try:
-        from graspsearch.bench.judge import Judge, oracle
-    except ImportError:
-        return _Judge, _oracle
-    return Judge, oracle
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +21,7 @@ def planner():
 @pytest.fixture(scope="module")
 def three(planner):
     parts = [p for p in builtin_parts() if p.name in ("plate-15mm", "rod-140", "L-60")]
-    return bench.run(parts, planner=planner, cli_every=10, cli_at_least=1, judge_api=_api())
+    return bench.run(parts, planner=planner, cli_every=10, cli_at_least=1)
 
 
 def test_three_parts_every_key_and_consistent_counts(three):
@@ -137,7 +69,7 @@ def test_three_parts_every_key_and_consistent_counts(three):
 
 def test_a_cube_gets_a_grasp_the_judge_accepts(planner):
     cube = Part("cube-40", "multibody", (trimesh.creation.box(extents=[0.04, 0.04, 0.04]),))
-    res = bench.run([cube], planner=planner, cli_every=0, judge_api=_api())
+    res = bench.run([cube], planner=planner, cli_every=0)
     rec = res["per_part"][0]
     assert "error" not in rec, rec.get("error")
     assert rec["status"] == "ok", rec["reason"]
@@ -161,7 +93,7 @@ def test_a_planner_exception_is_recorded_and_the_run_goes_on(planner):
 
     box = trimesh.creation.box(extents=[0.04, 0.03, 0.05])
     parts = [Part("a", "multibody", (box,)), Part("b", "multibody", (box.copy(),))]
-    res = bench.run(parts, planner=Flaky(), cli_every=0, judge_api=_api())
+    res = bench.run(parts, planner=Flaky(), cli_every=0)
     assert res["errors"][0]["name"] == "a"
     assert res["errors"][0]["stage"] == "plan"
     assert res["errors"][0]["message"] == "boom in the search"
@@ -174,10 +106,10 @@ def test_a_planner_exception_is_recorded_and_the_run_goes_on(planner):
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="no parts"):
-        bench.run([], judge_api=_api())
+        bench.run([])
     p = builtin_parts()[0]
     with pytest.raises(ValueError, match="unique"):
-        bench.run([p, p], judge_api=_api())
+        bench.run([p, p])
     with pytest.raises(ValueError, match="cli_indices"):
         bench.cli_indices(0)
 
