@@ -234,7 +234,7 @@ def _absorb(small: np.ndarray, pairs: np.ndarray, cnt: np.ndarray) -> np.ndarray
     return target
 
 
-def _join_continuous(v, f, oid, vo, seg, ea, eb, elen, p: SegmentParams) -> np.ndarray:
+def _join_continuous(v, f, oid, vo, ns, seg, ea, eb, elen, p: SegmentParams) -> np.ndarray:
     """Join segments whose common border the views saw as continuous surface.
 
     Where two objects touch, the views see a depth jump along most of their common border (one surface
@@ -242,7 +242,8 @@ def _join_continuous(v, f, oid, vo, seg, ea, eb, elen, p: SegmentParams) -> np.n
     the surfaces are joined by mesh edges only near the contact. The creases between the convex pieces
     of one object (a cross, an L, a T, a mug's handle) are surface all along. Two segments join when the
     vertices on short edges between them are at least ``1 / gap_ratio`` times the border vertices next
-    to the other segment across a gap, and at least ``min_crease_edges`` of them.
+    to the other segment across a gap, and at least ``min_crease_edges`` of them, unless one rests on
+    the other (:func:`_supports`: support is evidence of two objects).
     Returns the new (m,) segment labels of the object vertices."""
     n_seg = int(seg.max()) + 1
     cross = (seg[ea] != seg[eb]) & (elen <= p.max_edge)
@@ -264,6 +265,18 @@ def _join_continuous(v, f, oid, vo, seg, ea, eb, elen, p: SegmentParams) -> np.n
         hit = (pos < len(keys)) & (keys[np.minimum(pos, len(keys) - 1)] == gk)
         np.add.at(g, pos[hit], gc[hit])
     join = (conn >= p.min_crease_edges) & (g <= p.gap_ratio * conn)
+    if join.any():
+        # support is evidence of two objects: one resting on the other is never joined to it
+        lab = np.full(len(v), -1, dtype=np.int32)
+        lab[oid] = seg + 1
+        snorm = np.zeros_like(v)
+        snorm[oid] = ns
+        rest = _supports(v, lab, snorm, f, p)
+        if rest:
+            a, b = keys // n_seg + 1, keys % n_seg + 1
+            pairs = zip(a[join], b[join], strict=True)
+            vetoed = np.array([(x, y) in rest or (y, x) in rest for x, y in pairs])  # one per joined pair
+            join[np.flatnonzero(join)[vetoed]] = False
     if not join.any():
         return seg
     group = _components(n_seg, keys[join] // n_seg, keys[join] % n_seg)
@@ -394,7 +407,7 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
     tgt = _absorb(small, sp_[inner], scnt[inner])
     seg2 = tgt[seg]
     if p.gap_ratio > 0:
-        seg2 = _join_continuous(v, f, oid, vo, seg2, ea, eb, elen, p)
+        seg2 = _join_continuous(v, f, oid, vo, ns, seg2, ea, eb, elen, p)
     size2 = np.bincount(seg2, minlength=n_seg)
     alive = size2 >= p.min_object_vertices
     new_id = np.full(n_seg, -1, dtype=np.int32)

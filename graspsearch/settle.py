@@ -3,10 +3,11 @@
 :func:`settle` builds an MJCF model in memory: the base plane ``z = base_z``, and one free body per
 object with one mesh geom per convex piece (MuJoCo collides the convex hull of a mesh geom, which is the
 piece itself, so contacts are exact for convex pieces; the pieces of one body never collide with each
-other). The objects start at random orientations, one above the other over a small disc, so they fall
-onto each other and stack; the simulation steps until every body is at rest (linear and angular speeds
-below the thresholds for a while) or the time limit. Each body's pose is read back and applied to its
-pieces.
+other). The objects are dropped one at a time, each in a random orientation over a small disc with its
+lowest point just above the heap's highest, once everything dropped before is at rest (so they stack
+into a heap instead of bouncing apart); the simulation steps until every body is at rest (linear and
+angular speeds below the thresholds for a while) or the time limit. Each body's pose is read back and
+applied to its pieces.
 
 :func:`penetration_depths` measures, independently of the engine, how deep the settled objects overlap:
 the surface of every object (its vertices and points sampled on its faces) against the half-space
@@ -35,26 +36,33 @@ class SettleParams:
     """Parameters of the drop and the simulation (metres, seconds, kg / m^3)."""
 
     drop_radius: float = 0.04  #: objects start above a disc of this radius around ``center``
-    drop_gap: float = 0.005  #: vertical gap between successive objects at the start
+    drop_gap: float = 0.005  #: an object is released this far above the heap's highest point
     timestep: float = 0.002  #: simulation step
-    max_time: float = 4.0  #: simulated time limit
-    min_time: float = 0.3  #: never stop before this
+    max_time: float = 8.0  #: simulated time limit of the whole heap
+    max_time_each: float = 1.0  #: the next object is dropped after this long even if the heap still moves
+    min_time: float = 0.3  #: never stop sooner than this after the last drop
     rest_linear: float = 0.005  #: m/s: a body is at rest below this speed ...
     rest_angular: float = 0.05  #: rad/s: ... and this angular speed
     rest_time: float = 0.2  #: ... for this long, every body at once
     density: float = 700.0  #: kg / m^3 of every piece
     friction: float = 0.8  #: sliding friction of every contact
+    #: N m s / rad (and N s / m) damping of every body's free joint: stops a 4 cm cylinder rolling on its
+    #: side within about a second (rotational time constant about 0.3 s), negligible for the fall (linear
+    #: time constant several minutes); it adds no static force, so rest poses are those of free bodies
+    damping: float = 1e-4
     margin_check: int = 2000  #: surface points sampled per object for the penetration check
     base_z: float = 0.0  #: height of the base plane
     center: tuple[float, float] = (0.0, 0.0)  #: (x, y) of the drop disc's centre
 
     def __post_init__(self) -> None:
-        for name in ("drop_radius", "timestep", "max_time", "rest_linear", "rest_angular", "density"):
+        for name in ("drop_radius", "timestep", "max_time", "max_time_each", "rest_linear", "rest_angular"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"settle.{name} must be a finite number > 0, got {v!r}")
         if not (0 <= self.min_time <= self.max_time):
             raise ValueError(f"settle.min_time must be in [0, max_time], got {self.min_time}")
+        if not (self.density > 0 and self.damping >= 0):
+            raise ValueError(f"settle.density must be > 0, damping >= 0: {self.density}, {self.damping}")
         if not (self.friction > 0 and self.drop_gap >= 0 and self.rest_time >= 0):
             raise ValueError("settle.friction must be > 0, drop_gap and rest_time >= 0")
         if self.margin_check < 10:
@@ -136,7 +144,8 @@ def _mjcf(local: list[tuple[np.ndarray, ...]], starts: np.ndarray, p: SettlePara
         pos = starts[i, :3, 3]
         quat = _quat(starts[i, :3, :3])
         bodies.append(
-            f'<body name="o{i}" pos="{_fmt(pos)}" quat="{_fmt(quat)}"><freejoint/>{"".join(geoms)}</body>'
+            f'<body name="o{i}" pos="{_fmt(pos)}" quat="{_fmt(quat)}">'
+            f'<joint type="free" damping="{p.damping}"/>{"".join(geoms)}</body>'
         )
     return (
         '<mujoco model="heap">'
@@ -160,21 +169,21 @@ def _quat(r: np.ndarray) -> np.ndarray:
     return q
 
 
-def _start_poses(local, rng: np.random.Generator, p: SettleParams) -> np.ndarray:
-    """Random orientations over the drop disc, each object's lowest point ``drop_gap`` above the previous
-    one's highest (so no two overlap at the start, whatever their horizontal positions)."""
+def _drops(local, rng: np.random.Generator, p: SettleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each object's random orientation (k, 3, 3), horizontal start (k, 2) over the drop disc, and the
+    heights (k, 2) of its lowest and highest vertex over its centre in that orientation."""
     k = len(local)
-    starts = np.repeat(np.eye(4)[None], k, axis=0)
-    z = p.base_z
+    rots = np.empty((k, 3, 3))
+    xy = np.empty((k, 2))
+    span = np.empty((k, 2))
     for i, pieces in enumerate(local):  # one step per object
-        rot = random_rotation(rng)
-        vz = np.vstack(pieces) @ rot[2]  # heights of the rotated vertices over the object's centre
+        rots[i] = random_rotation(rng)
+        vz = np.vstack(pieces) @ rots[i][2]
+        span[i] = vz.min(), vz.max()
         r = p.drop_radius * math.sqrt(rng.random())
         a = rng.uniform(0.0, 2 * math.pi)
-        starts[i, :3, :3] = rot
-        starts[i, :3, 3] = (p.center[0] + r * math.cos(a), p.center[1] + r * math.sin(a), z - vz.min())
-        z += float(vz.max() - vz.min()) + p.drop_gap
-    return starts
+        xy[i] = p.center[0] + r * math.cos(a), p.center[1] + r * math.sin(a)
+    return rots, xy, span
 
 
 def settle(
@@ -212,31 +221,58 @@ def settle(
         tuple(np.asarray(q.vertices, dtype=np.float64) - c for q in pieces)
         for pieces, c in zip(objs, centres, strict=True)
     ]
-    starts = _start_poses(local, rng, p)
-    model = mujoco.MjModel.from_xml_string(_mjcf(local, starts, p))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    # the body frame MuJoCo uses is its inertial frame: remember where the object's own frame sits in it
     k = len(objs)
+    rots, xy, span = _drops(local, rng, p)
+    # objects wait far from the heap, held still, and are released one at a time just above the heap
+    # once everything released so far is at rest (a heap, not a scatter of parts bouncing off each other)
+    parked = np.repeat(np.eye(4)[None], k, axis=0)
+    parked[:, 0, 3] = p.center[0] + 1.0 + 0.3 * np.arange(k)
+    parked[:, 1, 3] = p.center[1] + 2.0
+    parked[:, 2, 3] = p.base_z + 1.0
+    model = mujoco.MjModel.from_xml_string(_mjcf(local, parked, p))
+    data = mujoco.MjData(model)
     bid = np.array([model.body(f"o{i}").id for i in range(k)])
-    body0 = _body_poses(data, bid)
-    body_M_obj = np.linalg.inv(body0) @ starts
+    jq = np.array([model.jnt_qposadr[model.body_jntadr[b]] for b in bid])
+    jv = np.array([model.jnt_dofadr[model.body_jntadr[b]] for b in bid])
+    hold_q = np.array([data.qpos[q : q + 7] for q in jq])
+    all_verts = [np.vstack(pieces) for pieces in local]
     steps_rest = max(int(round(p.rest_time / p.timestep)), 1)
-    still = 0
     n_max = int(round(p.max_time / p.timestep))
     n_min = int(round(p.min_time / p.timestep))
+    n_obj = int(round(p.max_time_each / p.timestep))
+    chunk = 10
+    released = 0
+    since = 0  # steps since the last release
+    still = 0
     speed = np.zeros(k)
     n = 0
-    while n < n_max:  # one step per simulation step (the engine integrates all bodies at once)
-        mujoco.mj_step(model, data, nstep=10)
-        n += 10
-        qv = data.qvel.reshape(k, 6)
-        speed = np.linalg.norm(qv[:, :3], axis=1)
+    while n < n_max:  # one step per chunk of simulation steps (the engine integrates all bodies at once)
+        if released < k and (released == 0 or still >= steps_rest or since >= n_obj):
+            i = released
+            top = p.base_z
+            if released:
+                cur = _body_poses(data, bid[:released])
+                top = max(float((_apply(cur[j], all_verts[j])[:, 2]).max()) for j in range(released))
+            data.qpos[jq[i] : jq[i] + 3] = (xy[i, 0], xy[i, 1], top + p.drop_gap - span[i, 0])
+            data.qpos[jq[i] + 3 : jq[i] + 7] = _quat(rots[i])
+            data.qvel[jv[i] : jv[i] + 6] = 0.0
+            released += 1
+            since = still = 0
+        mujoco.mj_step(model, data, nstep=chunk)
+        n += chunk
+        since += chunk
+        for j in range(released, k):  # the waiting objects stay where they are
+            data.qpos[jq[j] : jq[j] + 7] = hold_q[j]
+            data.qvel[jv[j] : jv[j] + 6] = 0.0
+        qv = np.array([data.qvel[d : d + 6] for d in jv[:released]])
+        speed = np.zeros(k)
+        speed[:released] = np.linalg.norm(qv[:, :3], axis=1)
         spin = np.linalg.norm(qv[:, 3:], axis=1)
-        still = still + 10 if ((speed < p.rest_linear).all() and (spin < p.rest_angular).all()) else 0
-        if still >= steps_rest and n >= n_min:
+        calm = (speed[:released] < p.rest_linear).all() and (spin < p.rest_angular).all()
+        still = still + chunk if calm else 0
+        if released == k and still >= steps_rest and since >= n_min:
             break
-    poses = _body_poses(data, bid) @ body_M_obj
+    poses = _body_poses(data, bid)
     pieces = tuple(
         tuple(
             trimesh.Trimesh(_apply(poses[i], v), np.asarray(q.faces), process=False)
@@ -251,7 +287,7 @@ def settle(
         poses=poses,
         pieces=pieces,
         meshes=meshes,
-        at_rest=bool(still >= steps_rest),
+        at_rest=bool(released == k and still >= steps_rest),
         sim_time=n * p.timestep,
         max_speed=speed.copy(),
         max_penetration=float(depth.max()) if depth.size else 0.0,

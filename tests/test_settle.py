@@ -1,0 +1,117 @@
+"""Settling by physics: objects of convex pieces come to rest on the plane, stacked, without overlapping."""
+
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspsearch.settle import SettleParams, penetration_depths, settle
+
+
+def _box(extents, centre) -> trimesh.Trimesh:
+    m = trimesh.creation.box(extents=extents)
+    m.apply_translation(centre)
+    return m
+
+
+def letters() -> list[list[trimesh.Trimesh]]:
+    """A cross, a T, an L (two overlapping boxes each), a 4 mm plate, a cylinder and a block."""
+    return [
+        [_box((0.07, 0.022, 0.02), (0, 0, 0)), _box((0.022, 0.07, 0.02), (0, 0, 0))],
+        [_box((0.065, 0.022, 0.025), (0, 0.0215, 0)), _box((0.022, 0.045, 0.025), (0, -0.012, 0))],
+        [_box((0.06, 0.02, 0.03), (0.02, 0, 0)), _box((0.02, 0.05, 0.03), (0, 0.015, 0))],
+        [_box((0.06, 0.05, 0.004), (0, 0, 0))],
+        [trimesh.creation.cylinder(radius=0.02, height=0.05, sections=24)],
+        [_box((0.05, 0.04, 0.03), (0.1, 0.1, 0.1))],
+    ]
+
+
+@pytest.fixture(scope="module")
+def settled():
+    objs = letters() + letters()[:2]  # 8 objects
+    t0 = time.perf_counter()
+    res = settle(objs, np.random.default_rng(6))
+    return objs, res, time.perf_counter() - t0
+
+
+def _signed_inside(points: np.ndarray, piece: trimesh.Trimesh) -> np.ndarray:
+    """Depth inside a closed piece (positive inside), by trimesh's own signed distance."""
+    return trimesh.proximity.signed_distance(piece, points)
+
+
+def test_every_object_at_rest_above_the_table_without_interpenetration(settled):
+    objs, res, seconds = settled
+    assert res.at_rest and res.sim_time < SettleParams().max_time
+    assert (res.max_speed < SettleParams().rest_linear).all()
+    assert res.poses.shape == (8, 4, 4) and len(res.meshes) == len(res.pieces) == 8
+    low = np.array([m.vertices[:, 2].min() for m in res.meshes])
+    assert low.min() > -0.001 and res.min_height > -0.001
+    assert seconds < 5.0  # a heap of 8 in a second or two on a quiet core
+    # independent of the engine and of penetration_depths: trimesh's signed distance of sampled points
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for i, mi in enumerate(res.meshes):
+        pts, _ = trimesh.sample.sample_surface(mi, 1500, seed=int(rng.integers(1000)))
+        for j, pieces in enumerate(res.pieces):
+            if i != j:
+                worst = max(worst, max(float(_signed_inside(pts, q).max()) for q in pieces))
+    assert worst < 0.001
+    assert res.max_penetration < 0.001
+    # a heap, not a scatter: something rests on something else and all lie within 15 cm of the centre
+    centres = np.array([m.bounds.mean(axis=0) for m in res.meshes])
+    assert np.linalg.norm(centres[:, :2], axis=1).max() < 0.15
+    assert (low > 0.003).sum() >= 2  # objects stacked on others
+
+
+def test_pieces_keep_their_shape_and_the_poses_map_them(settled):
+    objs, res, _ = settled
+    for obj, pieces, pose in zip(objs, res.pieces, res.poses, strict=True):
+        c = np.vstack([q.vertices for q in obj]).mean(axis=0)
+        for q0, q in zip(obj, pieces, strict=True):
+            moved = (np.asarray(q0.vertices) - c) @ pose[:3, :3].T + pose[:3, 3]
+            np.testing.assert_allclose(q.vertices, moved, atol=1e-9)
+            assert abs(q.volume - q0.volume) < 1e-12
+        np.testing.assert_allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-9)
+
+
+def test_same_rng_same_heap_other_rng_other_heap(settled):
+    objs, res, _ = settled
+    again = settle(objs, np.random.default_rng(6))
+    np.testing.assert_array_equal(again.poses, res.poses)
+    other = settle(objs, np.random.default_rng(7))
+    assert not np.allclose(other.poses, res.poses)
+
+
+def test_a_settled_plate_lies_flat():
+    plate = letters()[3]
+    for seed in range(3):
+        res = settle([plate], np.random.default_rng(seed))
+        z = res.meshes[0].vertices[:, 2]
+        assert res.at_rest
+        assert -0.0005 < z.min() < 0.0005 and 0.0035 < z.max() < 0.0045  # 4 mm thick, flat on z = 0
+        assert abs(res.poses[0, 2, 2]) > np.cos(np.radians(2.0))  # its thin axis vertical
+
+
+def test_penetration_depths_measures_overlap():
+    a = [_box((0.04, 0.04, 0.04), (0, 0, 0))]
+    b = [_box((0.04, 0.04, 0.04), (0.037, 0, 0))]  # 3 mm overlap along x
+    d = penetration_depths([a, b], np.random.default_rng(0))
+    assert d.shape == (2, 2) and d[0, 0] == d[1, 1] == 0.0
+    assert 0.0014 < d[0, 1] <= 0.003 + 1e-9 and 0.0014 < d[1, 0] <= 0.003 + 1e-9
+    apart = penetration_depths([a, [_box((0.04, 0.04, 0.04), (0.05, 0, 0))]], np.random.default_rng(0))
+    assert apart.max() == 0.0
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="at least one object"):
+        settle([], np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"objects\[0\]\[0\] must be a trimesh"):
+        settle([["box"]], np.random.default_rng(0))
+    flat = trimesh.Trimesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]]), [[0, 1, 2], [1, 3, 2]])
+    with pytest.raises(ValueError, match="flat"):
+        settle([[flat]], np.random.default_rng(0))
+    with pytest.raises(ValueError, match="rng"):
+        settle(letters()[:1], 3)
+    with pytest.raises(ValueError, match="settle.timestep"):
+        SettleParams(timestep=0.0)
