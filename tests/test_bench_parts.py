@@ -20,7 +20,7 @@ def planner():
 
 @pytest.fixture(scope="module")
 def three(planner):
-    parts = [p for p in builtin_parts() if p.name in ("plate-15mm", "rod-140", "L-60")]
+    parts = [p for p in builtin_parts() if p.name in ("plate-15mm", "multibody-clamp", "L-60")]
     return bench.run(parts, planner=planner, cli_every=10, cli_at_least=1)
 
 
@@ -47,11 +47,11 @@ def test_three_parts_every_key_and_consistent_counts(three):
         assert res[k] > 0.0, k
     assert res["errors"] == []
     per = {r["name"]: r for r in res["per_part"]}
-    assert set(per) == {"plate-15mm", "rod-140", "L-60"}
+    assert set(per) == {"plate-15mm", "multibody-clamp", "L-60"}
     assert sum("cli" in r for r in per.values()) == 1  # cli_at_least=1 of 3 parts: part 0 only
     assert all(r["cli"]["exit"] in (0, 1) for r in per.values() if "cli" in r)
     # the per-kind breakdown covers the three kinds and adds up
-    assert set(res["by_kind"]) == {"plate", "rod", "L"}
+    assert set(res["by_kind"]) == {"plate", "multibody", "L"}
     assert sum(v["parts"] for v in res["by_kind"].values()) == 3
     n_valid = sum(v["valid_fraction"] * v["parts"] for v in res["by_kind"].values())
     assert n_valid == pytest.approx(res["valid_fraction"] * 3)
@@ -59,7 +59,8 @@ def test_three_parts_every_key_and_consistent_counts(three):
     expect = {
         n
         for n, r in per.items()
-        if (r["judged"] and not r["judged"][0]["valid"]) or (not r["judged"] and r["oracle"]["graspable"])
+        if (r["judged"] and not r["judged"][0]["valid"])
+        or (r["status"] == "not_graspable" and r["oracle"]["graspable"])
     }
     assert {f["name"] for f in res["failures"]} == expect
     for f in res["failures"]:
@@ -71,7 +72,7 @@ def test_a_cube_gets_a_grasp_the_judge_accepts(planner):
     cube = Part("cube-40", "multibody", (trimesh.creation.box(extents=[0.04, 0.04, 0.04]),))
     res = bench.run([cube], planner=planner, cli_every=0)
     rec = res["per_part"][0]
-    assert "error" not in rec, rec.get("error")
+    assert rec["errors"] == []
     assert rec["status"] == "ok", rec["reason"]
     assert rec["judged"][0]["valid"], rec["judged"][0]
     assert res["valid_fraction"] == 1.0 and res["valid_of_returned"] == 1.0
@@ -100,8 +101,14 @@ def test_a_planner_exception_is_recorded_and_the_run_goes_on(planner):
     assert res["errors"][0]["type"] == "RuntimeError"
     assert len(res["errors"]) == 1
     assert res["parts"] == 2
-    assert res["planned_fraction"] <= 0.5  # the errored part is not planned
-    assert "status" in res["per_part"][1]
+    a, b = res["per_part"]
+    assert a["status"] == "error" and a["n_grasps"] == 0 and a["judged"] == []
+    assert b["status"] in ("ok", "not_graspable") and b["errors"] == []
+    assert res["planned_fraction"] == (b["n_grasps"] > 0) / 2  # the errored part is not planned
+    # the oracle runs on the errored part's true mesh too: the same box, the same answer
+    assert a["oracle"] is not None and a["oracle"]["graspable"] == b["oracle"]["graspable"]
+    assert res["errors"][0]["oracle_graspable"] == a["oracle"]["graspable"]
+    assert res["oracle_graspable_fraction"] == (2 if a["oracle"]["graspable"] else 0) / 2
 
 
 def test_bad_arguments():

@@ -123,12 +123,29 @@ def _median(xs: Sequence[float]) -> float | None:
     return float(statistics.median(xs)) if xs else None
 
 
+def _error(stage: str, e: BaseException) -> dict:
+    return {"stage": stage, "type": type(e).__name__, "message": str(e), "where": _where(e)}
+
+
 def _one_part(part: Part, path: Path, planner, judge_api) -> dict:
-    """Rest, write, load, plan, judge and run the oracle on one part: its record (see :func:`run`)."""
+    """Rest, write, load, plan, judge and run the oracle on one part: its record (see :func:`run`).
+
+    The oracle runs on the true mesh whatever the planner did (when loading or planning failed, on the
+    rested mesh as written, which the loader would only have moved by its 1 um snap)."""
     from ..meshfile import load_part
 
     Judge, oracle = judge_api
-    rec: dict = {"name": part.name, "kind": part.kind, "pieces": len(part.pieces)}
+    rec: dict = {
+        "name": part.name,
+        "kind": part.kind,
+        "pieces": len(part.pieces),
+        "status": "error",
+        "n_grasps": 0,
+        "judged": [],
+        "oracle": None,
+        "errors": [],
+    }
+    loaded = plan = None
     stage = "rest"
     try:
         true = part.mesh
@@ -147,12 +164,19 @@ def _one_part(part: Part, path: Path, planner, judge_api) -> dict:
             status=plan.status,
             reason=plan.reason,
             rejected=dict(plan.rejected),
+            n_grasps=len(plan.grasps),
             qualities=[round(float(g.quality), 4) for g in plan.grasps],
         )
-        stage = "judge"
-        world = trimesh.Trimesh(loaded.to_world(true.vertices), true.faces, process=False)
-        judge = Judge([world], planner.gripper, base_z=0.0)
-        rec["judged"] = [_judgement(judge.judge(g.pose, g.width)) for g in plan.grasps]
+    except Exception as e:  # one part's failure is recorded, never aborts the run
+        rec["errors"].append(_error(stage, e))
+    if stage == "rest":  # nothing was written to judge on
+        return rec
+    stage = "judge"
+    try:
+        v = loaded.to_world(true.vertices) if loaded is not None else np.asarray(true.vertices)
+        judge = Judge([trimesh.Trimesh(v, true.faces, process=False)], planner.gripper, base_z=0.0)
+        if plan is not None and plan.grasps:
+            rec["judged"] = [_judgement(judge.judge(g.pose, g.width)) for g in plan.grasps]
         stage = "oracle"
         orc = oracle(judge, 0, rng=np.random.default_rng(0))
         rec["oracle"] = {
@@ -164,13 +188,8 @@ def _one_part(part: Part, path: Path, planner, judge_api) -> dict:
             "contacts_mm": None if orc.best is None else _mm(orc.best.contacts),
             "width_mm": None if orc.width is None else round(1e3 * float(orc.width), 2),
         }
-    except Exception as e:  # one part's failure is recorded, never aborts the run
-        rec["error"] = {
-            "stage": stage,
-            "type": type(e).__name__,
-            "message": str(e),
-            "where": _where(e),
-        }
+    except Exception as e:
+        rec["errors"].append(_error(stage, e))
     return rec
 
 
@@ -185,9 +204,7 @@ def _where(e: BaseException) -> str:
 
 def _failure(rec: dict) -> dict | None:
     """What a part whose best grasp is invalid, or that was called not graspable while the oracle found a
-    grasp, needs for a diagnosis; None for the others."""
-    if "error" in rec:
-        return None
+    grasp, needs for a diagnosis; None for the others (errors are listed apart)."""
     orc = rec["oracle"]
     base = {"name": rec["name"], "kind": rec["kind"], "vertices": rec.get("vertices")}
     if rec["judged"] and not rec["judged"][0]["valid"]:
@@ -199,9 +216,10 @@ def _failure(rec: dict) -> dict | None:
             "mu": best["mu"],
             "quality": rec["qualities"][0],
             "contacts_mm": best["contacts_mm"],
-            "oracle_graspable": orc["graspable"],
+            "valid_of_k": sum(j["valid"] for j in rec["judged"]),
+            "oracle_graspable": None if orc is None else orc["graspable"],
         }
-    if not rec["judged"] and orc["graspable"]:
+    if rec["status"] not in ("ok", "error") and orc is not None and orc["graspable"]:
         return {
             **base,
             "what": f"planner said {rec['status']}, the oracle found a grasp",
@@ -218,11 +236,10 @@ def _failure(rec: dict) -> dict | None:
 def _summary(recs: Sequence[dict]) -> dict:
     """The fractions of :data:`KEYS` (all but the timings) over the records ``recs``."""
     n = len(recs)
-    ok = [r for r in recs if "error" not in r]
-    planned = [r for r in ok if r["judged"]]
-    best_valid = sum(r["judged"][0]["valid"] for r in planned)
-    oracle_yes = [r for r in ok if r["oracle"]["graspable"]]
-    false_ng = sum(not r["judged"] for r in oracle_yes)
+    planned = [r for r in recs if r["n_grasps"] > 0]
+    best_valid = sum(bool(r["judged"]) and r["judged"][0]["valid"] for r in planned)
+    oracle_yes = [r for r in recs if r["oracle"] is not None and r["oracle"]["graspable"]]
+    false_ng = sum(r["status"] not in ("ok", "error") for r in oracle_yes)
     return {
         "parts": n,
         "planned_fraction": len(planned) / n,
@@ -247,8 +264,9 @@ def run(
 
     - ``seconds``: wall time of the whole run;
     - ``by_kind``: {kind: {parts, planned_fraction, valid_fraction, oracle_graspable_fraction, ...}};
-    - ``errors``: [{name, stage, type, message, where}] for parts where loading, planning, judging or the
-      CLI raised or failed (errored parts count as neither planned nor graspable);
+    - ``errors``: [{name, stage, type, message, where, oracle_graspable}] for each part and stage (rest,
+      load, plan, judge, oracle, cli) that raised or failed; a part whose load or plan raised counts as
+      not planned (and not as a "not graspable" answer), its oracle still runs on the true mesh;
     - ``failures``: [{name, kind, what, reason, mu, ...}] for parts whose best grasp the judge refuses
       (the judge's reason and mu) or that were called not graspable while the oracle found a grasp (the
       planner's reason and rejections, the oracle's mu, contacts and width);
@@ -289,7 +307,9 @@ def run(
                 cli_ms.append(ms)
                 rec["cli"] = {"ms": ms, "exit": code}
                 if code not in (0, 1):
-                    rec.setdefault("cli_error", last)
+                    rec["errors"].append(
+                        {"stage": "cli", "type": f"exit {code}", "message": last, "where": ""}
+                    )
             recs.append(rec)
     out = _summary(recs)
     out["ms_plan_median"] = _median([r["ms_plan"] for r in recs if "ms_plan" in r])
@@ -311,11 +331,10 @@ def run(
                 "k3_valid_mean",
             )
         }
-    out["errors"] = [{"name": r["name"], **r["error"]} for r in recs if "error" in r]
-    out["errors"] += [
-        {"name": r["name"], "stage": "cli", "type": "exit", "message": r["cli_error"], "where": ""}
+    out["errors"] = [
+        {"name": r["name"], **e, "oracle_graspable": (r["oracle"] or {}).get("graspable")}
         for r in recs
-        if "cli_error" in r
+        for e in r["errors"]
     ]
     out["failures"] = [f for f in (_failure(r) for r in recs) if f is not None]
     out["per_part"] = recs

@@ -31,7 +31,9 @@ def _print_extras(res: dict) -> None:
         )
     print(f"errors: {len(res['errors'])}")
     for e in res["errors"]:
-        print(f"  {e['name']}: {e['stage']}: {e['type']}: {e['message']} ({e['where']})")
+        where = f" ({e['where']})" if e["where"] else ""
+        orc = {True: "graspable", False: "not graspable", None: "not run"}[e["oracle_graspable"]]
+        print(f"  {e['name']}: {e['stage']}: {e['type']}: {e['message']}{where}; oracle: {orc}")
     print(f"failures: {len(res['failures'])}")
     for f in res["failures"]:
         mu = "-" if f["mu"] is None else f"{f['mu']:.1f}"
