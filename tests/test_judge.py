@@ -246,6 +246,72 @@ def test_judge_many_agrees_with_judge():
             np.testing.assert_array_equal(a.contacts, b.contacts)
 
 
+def lumpy_part() -> trimesh.Trimesh:
+    """A non-convex part of four overlapping closed bodies in one mesh (internal faces included)."""
+    pieces = [
+        trimesh.creation.icosphere(2, radius=0.018).apply_translation((0.0, 0.0, 0.018)),
+        trimesh.creation.icosphere(2, radius=0.012).apply_translation((0.02, 0.01, 0.015)),
+        box((0.05, 0.012, 0.012), (0.0, -0.012, 0.006)),
+        trimesh.creation.cylinder(0.006, 0.05, sections=16).apply_translation((-0.01, 0.01, 0.025)),
+    ]
+    return trimesh.util.concatenate(pieces)
+
+
+def random_grasps(rng, centre, k):
+    poses = [
+        tool_pose(centre + rng.uniform(-0.015, 0.015, 3), rng.normal(size=3), rng.normal(size=3) + (0, 0, -1))
+        for _ in range(k)
+    ]
+    return np.array(poses), rng.uniform(0.02, 0.085, k)
+
+
+def test_first_touch_agrees_with_trimesh_ray_casting():
+    part = lumpy_part()
+    judge = Judge([part], HAND)
+    rays = trimesh.ray.ray_triangle.RayMeshIntersector(part)
+    poses, widths = random_grasps(np.random.default_rng(5), part.bounds.mean(0), 120)
+    misses = 0
+    for j, pose, w in zip(judge.judge_many(poses, widths), poses, widths, strict=True):
+        y = pose[:3, 1]
+        start = pose[:3, 3] - 0.5 * w * y
+        loc, _, _ = rays.intersects_location(start[None], y[None], multiple_hits=True)
+        t = (np.asarray(loc).reshape(-1, 3) - start) @ y
+        t = t[(t >= 0) & (t <= w)]
+        if len(t) == 0:
+            misses += 1
+            assert j.contacts is None
+            continue
+        np.testing.assert_allclose(j.contacts, [start + t.min() * y, start + t.max() * y], atol=1e-9)
+    assert 0 < misses < 60
+
+
+def test_swept_collision_agrees_with_a_stepped_check():
+    """The swept boxes against poses every 2 mm along the approach (trimesh's manager, the same hand
+    boxes): a swept box holds every stepped one, so free when swept means free at every step."""
+    part = lumpy_part()
+    judge = Judge([part], HAND)
+    manager = trimesh.collision.CollisionManager()
+    manager.add_object("part", part)
+    poses, widths = random_grasps(np.random.default_rng(6), part.bounds.mean(0), 40)
+    poses[:, :3, 3] += poses[:, :3, 2] * -0.02  # 2 cm back along the approach: about half are free
+    boxes = [trimesh.creation.box(extents=s) for s in HAND.boxes(0.05)[0]]  # sizes do not depend on width
+    agree = free = 0
+    for j, pose, w in zip(judge.judge_many(poses, widths), poses, widths, strict=True):
+        centres = HAND.boxes(w)[1]
+        stepped = HAND.box_corners(pose, w, HAND.pregrasp_distance)[..., 2].min() >= 0.0
+        for back in np.linspace(0.0, HAND.pregrasp_distance, 31):
+            at = pose.copy()
+            at[:3, 3] -= back * pose[:3, 2]
+            for b, c in zip(boxes, centres, strict=True):
+                local = np.eye(4)
+                local[:3, 3] = c
+                stepped = stepped and not manager.in_collision_single(b, transform=at @ local)
+        assert stepped or not j.collision_free
+        agree += stepped == j.collision_free
+        free += j.collision_free
+    assert 5 <= free <= 35 and agree >= 38
+
+
 def test_bad_input_names_the_problem():
     judge = Judge([cube40()], HAND)
     with pytest.raises(ValueError, match="pose must be"):

@@ -318,8 +318,8 @@ class Judge:
         # exact pass, float64: the line's side against each edge (Pluecker permuted inner product)
         lines = np.concatenate([dirs, np.cross(o, dirs)], axis=1)  # (k, 6): (direction, moment)
         side = np.einsum("nj,nej->ne", lines[li], self._edges[fi])  # (n, 3)
-        lo, hi = side.min(axis=1), side.max(axis=1)
-        ok = (lo >= -self._eps) | (hi <= self._eps)
+        a, b, c = side[:, 0], side[:, 1], side[:, 2]
+        ok = (np.minimum(np.minimum(a, b), c) >= -self._eps) | (np.maximum(np.maximum(a, b), c) <= self._eps)
         li, fi = li[ok], fi[ok]
         nd = np.sum(self._normals[fi] * dirs[li], axis=1)
         ok = np.abs(nd) > 1e-12
