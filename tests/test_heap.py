@@ -4,7 +4,17 @@ import numpy as np
 import pytest
 import trimesh
 
-from graspsearch.heap import KINDS, Heap, HeapParams, make_heap, sample_surface
+from graspsearch.heap import (
+    KINDS,
+    Heap,
+    HeapObject,
+    HeapParams,
+    make_heap,
+    make_heap_of,
+    sample_surface,
+    settle_report,
+    support_pairs,
+)
 
 
 @pytest.fixture(scope="module")
@@ -92,3 +102,80 @@ def test_bad_arguments_name_the_field():
         HeapParams(size_min=0.08, size_max=0.07)
     h = make_heap(2, np.random.default_rng(0), params=HeapParams(kinds=("box",)))
     assert [o.kind for o in h.objects] == ["box", "box"]
+
+
+# -- heaps of any parts, settled by physics --------------------------------------------------------------
+
+
+def _piece(extents, centre) -> trimesh.Trimesh:
+    m = trimesh.creation.box(extents=extents)
+    m.apply_translation(centre)
+    return m
+
+
+class _Part:
+    """A stand-in for the object set's parts: name, kind and convex pieces."""
+
+    def __init__(self, name, kind, pieces):
+        self.name, self.kind, self.pieces = name, kind, tuple(pieces)
+
+
+def _parts():
+    return [
+        _Part("cross", "cross", [_piece((0.07, 0.022, 0.02), (0, 0, 0)), _piece((0.022, 0.07, 0.02), 0)]),
+        _Part(
+            "L", "L", [_piece((0.06, 0.02, 0.03), (0.02, 0, 0)), _piece((0.02, 0.05, 0.03), (0, 0.015, 0.0))]
+        ),
+        _Part("plate", "plate", [_piece((0.06, 0.05, 0.004), (0, 0, 0))]),
+        [trimesh.creation.cylinder(radius=0.02, height=0.05, sections=24)],  # a plain sequence of pieces
+        trimesh.creation.icosphere(subdivisions=2, radius=0.02),  # a single convex mesh
+    ]
+
+
+@pytest.fixture(scope="module")
+def settled_heap():
+    return make_heap_of(_parts(), 5, np.random.default_rng(2))
+
+
+def test_make_heap_of_settles_the_parts_into_a_heap(settled_heap):
+    heap, res = settled_heap
+    assert isinstance(heap, Heap) and [o.id for o in heap.objects] == [1, 2, 3, 4, 5]
+    assert sorted(o.name for o in heap.objects) == ["L", "cross", "mesh4", "part3", "plate"]
+    assert res.at_rest and res.max_penetration < 1e-3 and res.min_height > -1e-3
+    for o in heap.objects:
+        # the true mesh is the settled pieces concatenated (a multi-body mesh, as the judge expects)
+        assert len(o.mesh.faces) == sum(len(q.faces) for q in o.pieces)
+        np.testing.assert_array_equal(o.mesh.vertices, np.vstack([q.vertices for q in o.pieces]))
+        assert o.mesh.vertices[:, 2].min() > heap.base_z - 1e-3
+    rep = settle_report(res)
+    assert rep["at_rest"] is True and rep["max_penetration_mm"] < 1.0
+    # the sensors render it as any heap: every object is seen, with its own id
+    from graspsearch.sensors import simulate_views
+
+    labels = np.concatenate([lab.ravel() for _, lab in simulate_views(heap, np.random.default_rng(0))])
+    counts = np.bincount(labels[labels > 0], minlength=6)
+    assert (counts[1:] > 200).all()
+
+
+def test_make_heap_of_is_deterministic_and_checks_its_input(settled_heap):
+    heap, _ = settled_heap
+    again, _ = make_heap_of(_parts(), 5, np.random.default_rng(2))
+    for a, b in zip(heap.objects, again.objects, strict=True):
+        assert a.name == b.name and np.array_equal(a.mesh.vertices, b.mesh.vertices)
+    with pytest.raises(ValueError, match="more than the 5 parts"):
+        make_heap_of(_parts(), 6, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="n_objects"):
+        make_heap_of(_parts(), 0, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="rng"):
+        make_heap_of(_parts(), 2, 7)
+    with pytest.raises(ValueError, match=r"parts\[0\]"):
+        make_heap_of([["not a mesh"]], 1, np.random.default_rng(0))
+
+
+def test_support_pairs_are_the_true_rests_on_relations():
+    base = HeapObject(1, _piece((0.08, 0.08, 0.02), (0, 0, 0.01)), "box")
+    top = HeapObject(2, _piece((0.04, 0.04, 0.02), (0.01, 0, 0.03)), "box")  # on 1
+    beside = HeapObject(3, _piece((0.03, 0.03, 0.03), (0.08, 0, 0.015)), "box")  # touches 1's side
+    far = HeapObject(4, _piece((0.03, 0.03, 0.03), (-0.2, 0, 0.015)), "box")
+    heap = Heap(objects=(base, top, beside, far))
+    assert support_pairs(heap) == {(2, 1)}
