@@ -138,6 +138,23 @@ def test_two_overlapping_pieces_in_one_file_touch_on_the_outer_surface():
     assert along_x.mu == 0.1
 
 
+def test_an_open_mesh_gets_normals_facing_the_fingers():
+    """A cube without its top (not closed) and a cube wound inside-out: the contacts and the normals are
+    those of the closed cube."""
+    cup = cube40()
+    cup.update_faces(np.flatnonzero(cup.face_normals[:, 2] < 0.5))  # the two top triangles removed
+    assert not cup.is_watertight
+    inverted = cube40()
+    inverted.invert()
+    for mesh in (cup, inverted):
+        j = Judge([mesh], HAND).judge(FACE_POSE, 0.05)
+        assert j.valid and j.mu == 0.1
+        np.testing.assert_allclose(j.contacts, [[-0.02, 0.0, 0.025], [0.02, 0.0, 0.025]], atol=1e-12)
+        np.testing.assert_allclose(j.normals, [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]], atol=1e-12)
+    res = oracle(Judge([cup], HAND), rng=np.random.default_rng(0))
+    assert res.graspable and Judge([cup], HAND).judge(res.pose, res.width).valid
+
+
 def test_contacts_on_another_object_are_refused():
     small = box((0.004, 0.01, 0.01), (-0.024, 0.0, 0.025))  # between finger 1 and the cube
     j = Judge([cube40(), small], HAND).judge(FACE_POSE, 0.06)
@@ -203,6 +220,11 @@ def test_a_hand_wholly_inside_a_closed_body_collides():
     j = judge.judge(FACE_POSE, 0.05)
     assert j.mu == 0.1 and not j.collision_free and j.reason == "the hand collides with object 1"
     assert Judge([cube40()], HAND, base_z=-1.0).judge(FACE_POSE, 0.05).valid
+    # the same shell wound inside-out (normals inwards) is still a closed body around the hand
+    inverted = shell.copy()
+    inverted.invert()
+    j = Judge([cube40(), inverted], HAND, base_z=-1.0).judge(FACE_POSE, 0.05)
+    assert not j.collision_free and j.reason == "the hand collides with object 1"
 
 
 def test_a_finger_inside_one_piece_of_a_multibody_part_collides():

@@ -21,10 +21,10 @@ A grasp (pose ``world_M_tool`` (4, 4), opening ``w``) is judged as grasp data se
    from each side is that finger's contact.  Rays that start outside hit the outer surface first, so the
    internal faces of a part stored as overlapping closed pieces never become contacts.  The normal there is
    the hit triangle's face normal, turned to face the finger.
-2. **Friction.** Two point contacts with Coulomb friction ``mu`` are in force closure when the line between
-   them lies inside both friction cones: the angle ``alpha_i`` between contact i's inward normal and the
-   direction to the other contact is at most ``atan(mu)``.  The judgement's ``mu`` is the smallest value of
-   :data:`MU_GRID` at or above ``max(tan alpha_1, tan alpha_2)``, ``inf`` above 1.2.
+2. **Friction.** Two point contacts with friction coefficient ``mu`` are in force closure when the line
+   between them lies inside both friction cones: the angle ``alpha_i`` between contact i's inward normal
+   and the direction to the other contact is at most ``atan(mu)``.  The judgement's ``mu`` is the smallest
+   value of :data:`MU_GRID` at or above ``max(tan alpha_1, tan alpha_2)``, ``inf`` above 1.2.
 3. **Collision.** The two finger boxes (at the width) and the palm box, each swept along the approach,
    against every mesh (the target too) with trimesh's collision manager; every swept corner at or above
    the table (``z >= base_z``); and no box centre inside a closed body (a box wholly inside a body touches
@@ -34,9 +34,11 @@ A grasp is valid when its contacts lie on the target, ``mu <= mu_valid`` (0.4 by
 collision-free.  :func:`oracle` samples the true target surface densely for antipodal pairs and judges its
 candidates with the same :meth:`Judge.judge_many`, so the oracle and the judge cannot disagree.
 
-Ray casting is done here with Pluecker coordinates: the side of a line against each triangle edge is one
-linear form, so all lines against all edges is one matrix product, and a line crosses a triangle where its
-three sides share a sign (zero included, so a line through an edge hits both faces beside it).
+Ray casting is done here in two passes: a float32 cull (all lines against all faces' bounding spheres, as
+matrix products), then an exact float64 test with line coordinates (direction, moment): the side of a line
+against a triangle edge is the sum ``d . m_e + e . m`` of the line's direction ``d`` and moment ``m`` with
+the edge's ``e``, ``m_e``, and a line crosses a triangle where its three sides share a sign (zero
+included, so a line through an edge hits both faces beside it).
 """
 
 from __future__ import annotations
@@ -267,7 +269,7 @@ class Judge:
         self._face_closed = self._body_closed[self._face_body]
         self._normals = _unit(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))  # (F, 3) outward
         self._plane = np.sum(self._normals * tri[:, 0], axis=1)  # (F,) n . v0
-        # Pluecker coordinates of the edges v0->v1, v1->v2, v2->v0: (moment, direction) per edge
+        # line coordinates of the edges v0->v1, v1->v2, v2->v0: (moment, direction) per edge
         blocks = []
         for a, b in ((0, 1), (1, 2), (2, 0)):
             pa, pb = tri[:, a], tri[:, b]
@@ -315,7 +317,7 @@ class Judge:
             fi.append(f)
         li = np.concatenate(li)
         fi = np.concatenate(fi)
-        # exact pass, float64: the line's side against each edge (Pluecker permuted inner product)
+        # exact pass, float64: the line's side against each edge, d . m_e + e . m
         lines = np.concatenate([dirs, np.cross(o, dirs)], axis=1)  # (k, 6): (direction, moment)
         side = np.einsum("nj,nej->ne", lines[li], self._edges[fi])  # (n, 3)
         a, b, c = side[:, 0], side[:, 1], side[:, 2]
