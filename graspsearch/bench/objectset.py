@@ -3,7 +3,7 @@
 The shared set (``../shared/objects/blobNNN.obj``, read by :func:`load_shared_parts`) holds irregular
 unions of convex pieces; :func:`builtin_parts` adds the kinds it lacks: mugs with a handle, tori, L, T
 and cross shapes, flat plates, thin-walled bowls, long rods and parts of several overlapping bodies,
-each in 2-4 sizes (26 parts, deterministic).
+each in 2-4 sizes (27 parts, deterministic).
 
 Every piece is a closed convex ``trimesh.Trimesh`` (a physics engine collides convex pieces only, so
 these parts can be dropped into simulated heaps as they are); :attr:`Part.mesh` concatenates them into
@@ -218,10 +218,10 @@ def _multibody(variant: int) -> list[trimesh.Trimesh]:
 
 
 def builtin_parts() -> tuple[Part, ...]:
-    """The object set of our own kinds (26 parts, deterministic), sizes in metres:
+    """The object set of our own kinds (27 parts, deterministic), sizes in metres:
 
     - ``mug-70/80/90``: 70-90 mm tall, 54-62 mm across the body, 71-82 mm over the handle, 4 mm wall;
-    - ``torus-50/60/70``: outer diameter 50-70 mm, tube 10-16 mm, 16 segments;
+    - ``torus-50/60/70/70-thick``: outer diameter 50-70 mm, tube 10-16 mm (26 mm thick), 16 segments;
     - ``L-60/80``, ``T-60/75``, ``cross-50/70``: bars 40-80 mm long, 18-25 mm wide, 15-30 mm thick;
     - ``plate-5mm/8mm/10mm/15mm``: 40-70 mm sides;
     - ``bowl-70/100/120``: top diameter 70-120 mm, 32-50 mm tall, wall 3-4 mm;
@@ -235,6 +235,7 @@ def builtin_parts() -> tuple[Part, ...]:
         ("torus-50", "torus", _torus(0.020, 0.005)),
         ("torus-60", "torus", _torus(0.024, 0.006)),
         ("torus-70", "torus", _torus(0.027, 0.008)),
+        ("torus-70-thick", "torus", _torus(0.022, 0.013)),
         ("L-60", "L", _letter("L", 0.060, 0.045, 0.020, 0.015)),
         ("L-80", "L", _letter("L", 0.080, 0.060, 0.025, 0.022)),
         ("L-50-thick", "L", _letter("L", 0.050, 0.040, 0.020, 0.030)),

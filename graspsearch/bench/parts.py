@@ -156,6 +156,7 @@ def _one_part(part: Part, path: Path, planner, judge_api) -> dict:
         loaded = load_part(path, units="m")
         rec["ms_load"] = 1e3 * (time.perf_counter() - t0)
         rec["vertices"] = int(loaded.mesh.n_vertices)
+        rec["notes"] = list(loaded.notes)
         stage = "plan"
         t0 = time.perf_counter()
         plan = planner.plan_mesh(loaded.mesh, k=K, rng=np.random.default_rng(0))
@@ -176,7 +177,15 @@ def _one_part(part: Part, path: Path, planner, judge_api) -> dict:
         v = loaded.to_world(true.vertices) if loaded is not None else np.asarray(true.vertices)
         judge = Judge([trimesh.Trimesh(v, true.faces, process=False)], planner.gripper, base_z=0.0)
         if plan is not None and plan.grasps:
-            rec["judged"] = [_judgement(judge.judge(g.pose, g.width)) for g in plan.grasps]
+            rec["judged"] = [
+                {
+                    **_judgement(judge.judge(g.pose, g.width)),
+                    "quality": round(float(g.quality), 4),
+                    "width_mm": round(1e3 * float(g.width), 2),
+                    "planner_contacts_mm": _mm(g.contacts),
+                }
+                for g in plan.grasps
+            ]
         stage = "oracle"
         orc = oracle(judge, 0, rng=np.random.default_rng(0))
         rec["oracle"] = {
@@ -206,7 +215,13 @@ def _failure(rec: dict) -> dict | None:
     """What a part whose best grasp is invalid, or that was called not graspable while the oracle found a
     grasp, needs for a diagnosis; None for the others (errors are listed apart)."""
     orc = rec["oracle"]
-    base = {"name": rec["name"], "kind": rec["kind"], "vertices": rec.get("vertices")}
+    base = {
+        "name": rec["name"],
+        "kind": rec["kind"],
+        "pieces": rec["pieces"],
+        "vertices": rec.get("vertices"),
+        "notes": rec.get("notes", []),
+    }
     if rec["judged"] and not rec["judged"][0]["valid"]:
         best = rec["judged"][0]
         return {
@@ -216,6 +231,8 @@ def _failure(rec: dict) -> dict | None:
             "mu": best["mu"],
             "quality": rec["qualities"][0],
             "contacts_mm": best["contacts_mm"],
+            "planner_contacts_mm": best["planner_contacts_mm"],
+            "width_mm": best["width_mm"],
             "valid_of_k": sum(j["valid"] for j in rec["judged"]),
             "oracle_graspable": None if orc is None else orc["graspable"],
         }
@@ -270,7 +287,8 @@ def run(
     - ``failures``: [{name, kind, what, reason, mu, ...}] for parts whose best grasp the judge refuses
       (the judge's reason and mu) or that were called not graspable while the oracle found a grasp (the
       planner's reason and rejections, the oracle's mu, contacts and width);
-    - ``per_part``: each part's record (status, reason, qualities, judgements, oracle, timings).
+    - ``per_part``: each part's record (status, reason, rejections, the loader's notes, each grasp's
+      quality, width and contacts beside its judgement, the oracle, timings).
 
     Parameters
     ----------
