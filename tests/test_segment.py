@@ -181,3 +181,39 @@ def test_cog_of_heap_objects_is_estimated_down_to_their_own_lowest_point():
             lo = o.mesh.vertices[:, 2].min()
             assert lo < o.mesh.cog[2] < o.mesh.vertices[:, 2].max()
             assert o.info.cog == pytest.approx(o.mesh.cog) and o.mesh.base_z == seg.base_z
+
+
+def _box_piece(extents, centre) -> trimesh.Trimesh:
+    b = trimesh.creation.box(extents=extents)
+    b.apply_translation(centre)
+    return b
+
+
+def test_a_settled_heap_of_a_cross_a_t_an_l_and_a_4mm_plate_gives_one_segment_each():
+    """Non-convex objects stay whole and a 4 mm plate lying flat is found (ground truth: the renderer)."""
+    from graspsearch.heap import make_heap_of
+
+    parts = [
+        [_box_piece((0.07, 0.022, 0.02), (0, 0, 0)), _box_piece((0.022, 0.07, 0.02), (0, 0, 0))],
+        [
+            _box_piece((0.065, 0.022, 0.025), (0, 0.0215, 0)),
+            _box_piece((0.022, 0.045, 0.025), (0, -0.012, 0)),
+        ],
+        [_box_piece((0.06, 0.02, 0.03), (0.02, 0, 0)), _box_piece((0.02, 0.05, 0.03), (0, 0.015, 0))],
+        [_box_piece((0.06, 0.05, 0.004), (0, 0, 0))],
+    ]
+    rng = np.random.default_rng(0)
+    heap, res = make_heap_of(parts, 4, rng)
+    assert res.at_rest
+    plate = next(o for o in heap.objects if len(o.pieces) == 1)
+    assert np.ptp(plate.mesh.vertices[:, 2]) < 0.0045  # lying flat
+    seg, merged, truth = _run(heap, rng)
+    assert len(seg.objects) == 4
+    sc = segmentation_scores(seg.labels, truth)
+    assert sc["n_visible"] == 4 and sc["phantoms"] == 0
+    assert sc["purity"] >= 0.95 and sc["coverage"] >= 0.9
+    for o in heap.objects:  # each object is the majority of exactly one segment, which holds most of it
+        mine = seg.labels[truth == o.id]
+        best = np.bincount(mine[mine > 0]).argmax()
+        assert (mine == best).mean() > 0.85, o.kind
+        assert (truth[seg.labels == best] == o.id).mean() > 0.95, o.kind
