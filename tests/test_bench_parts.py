@@ -147,3 +147,23 @@ def test_command_refuses_bad_options(tmp_path, capsys):
     assert "not found" in capsys.readouterr().out
     assert main(["bench", "parts", "--objects", str(tmp_path), "--no-builtin"]) == 2
     assert "no blob" in capsys.readouterr().out
+
+
+def test_command_runs_and_writes_the_json(tmp_path, capsys):
+    from service.cli import main
+
+    objects = tmp_path / "objects"
+    objects.mkdir()
+    shape = next(p for p in builtin_parts() if p.name == "L-60")
+    shape.mesh.export(objects / "blob001.obj")
+    out = tmp_path / "parts.json"
+    assert main(["bench", "parts", "--objects", str(objects), "--no-builtin", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    res = json.loads(out.read_text())
+    assert list(res)[: len(bench.KEYS)] == list(bench.KEYS)
+    assert res["parts"] == 1 and [r["name"] for r in res["per_part"]] == ["blob001"]
+    assert res["per_part"][0]["pieces"] == 2  # the file's two bodies
+    assert res["ms_cli_median"] > 0  # the one part is also timed through the CLI
+    lines = printed.splitlines()
+    for k in bench.KEYS:
+        assert any(line.split()[:1] == [k] for line in lines), k
