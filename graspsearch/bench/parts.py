@@ -90,11 +90,15 @@ def _cli_command(path: str) -> list[str]:
     return [*head, "grasp", path, "--json"]
 
 
-def _time_cli(path: str) -> tuple[float, int, str]:
-    """Wall time (ms) of the CLI on ``path``, its exit code and the last line of its stderr."""
+def _time_cli(path: str, timeout_s: float = 300.0) -> tuple[float, int, str]:
+    """Wall time (ms) of the CLI on ``path``, its exit code and the last line of its stderr (exit code -1
+    and the reason when it could not be started or ran longer than ``timeout_s``)."""
     env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
     t0 = time.perf_counter()
-    r = subprocess.run(_cli_command(path), capture_output=True, text=True, env=env, timeout=600)
+    try:
+        r = subprocess.run(_cli_command(path), capture_output=True, text=True, env=env, timeout=timeout_s)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return 1e3 * (time.perf_counter() - t0), -1, f"{type(e).__name__}: {e}"
     ms = 1e3 * (time.perf_counter() - t0)
     err = r.stderr.strip().splitlines()
     return ms, r.returncode, err[-1] if err else ""
