@@ -1,0 +1,131 @@
+"""bench heaps: settled heaps planned and judged on the truth; the service plans them as plan-files does."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspsearch.bench.heaps import KEYS, HeapsBenchParams, free_objects, run, target_object
+from graspsearch.heap import make_heap_of, support_pairs
+from service.cli import main
+
+PREFIX = "test/cell"
+
+
+def _piece(extents, centre) -> trimesh.Trimesh:
+    m = trimesh.creation.box(extents=extents)
+    m.apply_translation(centre)
+    return m
+
+
+class _Part:
+    def __init__(self, name, kind, pieces):
+        self.name, self.kind, self.pieces = name, kind, tuple(pieces)
+
+
+def _parts():
+    """Small parts of the kinds the object set holds: a cross, a T, an L, a 5 mm plate, a block."""
+    return [
+        _Part(
+            "cross", "cross", [_piece((0.07, 0.022, 0.02), (0, 0, 0)), _piece((0.022, 0.07, 0.02), (0, 0, 0))]
+        ),
+        _Part(
+            "T",
+            "T",
+            [_piece((0.065, 0.022, 0.025), (0, 0.02, 0)), _piece((0.022, 0.045, 0.025), (0, -0.01, 0))],
+        ),
+        _Part(
+            "L", "L", [_piece((0.06, 0.02, 0.03), (0.02, 0, 0)), _piece((0.02, 0.05, 0.03), (0, 0.015, 0))]
+        ),
+        _Part("plate", "plate", [_piece((0.06, 0.05, 0.005), (0, 0, 0))]),
+        _Part("block", "block", [_piece((0.05, 0.035, 0.03), (0, 0, 0))]),
+    ]
+
+
+def test_bench_heaps_on_two_heaps_returns_every_key():
+    bp = HeapsBenchParams(n_min=4, n_max=4, oracle_points=200, oracle_approach=8)
+    res = run(2, params=bp, parts=_parts())
+    assert list(res)[: len(KEYS)] == list(KEYS)
+    assert res["heaps"] == 2 and res["objects_per_heap"] == 4.0
+    for k in KEYS[2:9]:
+        assert 0.0 <= res[k] <= 1.0, k
+    assert res["valid_fraction"] <= res["planned_fraction"]
+    assert res["false_not_graspable"] <= res["oracle_graspable_fraction"]
+    assert res["false_not_graspable"] <= 1.0 - res["planned_fraction"]
+    assert 0 < res["ms_total_median"] <= res["ms_total_p90"]
+    assert res["settle_at_rest_fraction"] == 1.0 and res["settle_max_penetration_mm"] < 1.0
+    rows = res["per_heap"]
+    assert len(rows) == 2 and all(r["n_objects"] == 4 for r in rows)
+    for r in rows:
+        assert r["n_visible"] <= 4 and r["status"] in ("ok", "not_graspable", "no_objects")
+        assert set(r["free_objects"]) <= {p.name for p in _parts()} and r["free_objects"]
+        assert (r["status"] == "ok") == bool(r["target_object"]) or r["judge_reason"]
+        if not r["valid"] or r["n_segments"] != r["n_visible"]:
+            assert r["heap"] in [f["heap"] for f in res["failures"]]
+    json.dumps(res)  # all plain values
+
+
+def test_free_objects_and_segment_targets():
+    heap, _ = make_heap_of(_parts(), 5, np.random.default_rng(6))
+    rests = support_pairs(heap)
+    free = free_objects(heap, rests)
+    below = {b for _, b in rests}
+    assert [heap.objects[i].id for i in free] == [
+        o.id
+        for o in sorted((o for o in heap.objects if o.id not in below), key=lambda o: -o.mesh.bounds[1, 2])
+    ]
+    truth = np.array([0, 2, 2, 3, 2, -1], dtype=np.int32)
+    assert heap.objects[target_object(heap, np.array([1, 2, 3, 4]), truth)].id == 2
+    assert target_object(heap, np.array([0, 5]), truth) is None
+
+
+def _wait_for_revision(endpoint: str, scene: str, revision: int) -> None:
+    from client import GraspClient, UnknownSceneError
+
+    with GraspClient(endpoints=[endpoint], prefix=PREFIX) as c:
+        end = time.monotonic() + 10
+        while time.monotonic() < end:
+            try:
+                if c.scene_status(scene).revision >= revision:
+                    return
+            except UnknownSceneError:
+                pass
+            time.sleep(0.05)
+    raise AssertionError(f"scene {scene} never reached revision {revision}")
+
+
+def test_the_service_plans_a_settled_heap_as_plan_files_does(service, tmp_path, capsys):
+    from graspsearch import io
+    from graspsearch.sensors import simulate_views
+
+    rng = np.random.default_rng(4)
+    heap, res = make_heap_of(_parts(), 5, rng)
+    assert res.at_rest
+    files = []
+    for view, _ in simulate_views(heap, rng):
+        files.append(io.record_view(view, tmp_path, fmt="png"))
+    # through the service: serve (the session's service on loopback), publish each file, plan
+    for d, c in files:
+        argv = ["publish", "--scene", "settled", "--depth", str(d), "--camera", str(c)]
+        assert main([*argv, "--connect", service.endpoint, "--prefix", PREFIX]) == 0
+    _wait_for_revision(service.endpoint, "settled", len(files))
+    capsys.readouterr()
+    code = main(["plan", "--scene", "settled", "--json", "--connect", service.endpoint, "--prefix", PREFIX])
+    remote = json.loads(capsys.readouterr().out)
+    # locally on the same files
+    argv = ["plan-files", "--json"]
+    for d, c in files:
+        argv += ["--depth", str(d), "--camera", str(c)]
+    local_code = main(argv)
+    local = json.loads(capsys.readouterr().out)
+    assert remote["status"] == local["status"] and (code == 0) == (local_code == 0)
+    assert remote["target"] == local["target"] and remote["reason"] == local["reason"]
+    assert remote["rejected"] == local["rejected"]
+    assert remote["status"] == "ok" and len(remote["grasps"]) == len(local["grasps"]) >= 1
+    for a, b in zip(remote["grasps"], local["grasps"], strict=True):
+        np.testing.assert_allclose(a["contacts"], b["contacts"], atol=1e-6)
+        np.testing.assert_allclose(a["pose"], b["pose"], atol=1e-6)
+        assert a["quality"] == pytest.approx(b["quality"], abs=1e-6)
+        assert a["width"] == pytest.approx(b["width"], abs=1e-6)
