@@ -200,7 +200,9 @@ class Judge:
 
     ``meshes``: the scene's true meshes, world frame, metres; object ``i`` in the reasons is
     ``meshes[i]``.  A mesh may hold several bodies (overlapping closed pieces in one file).  Everything
-    that depends only on the scene (triangle tables, bodies, collision objects) is built here, once.
+    that depends only on the scene (triangle tables, bodies, collision objects) is built here, once: do
+    not change the meshes afterwards.  A judge moves its own hand boxes in its collision manager, so use
+    one judge per thread.
     """
 
     def __init__(
