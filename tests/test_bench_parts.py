@@ -65,6 +65,7 @@ def test_three_parts_every_key_and_consistent_counts(three):
     assert {f["name"] for f in res["failures"]} == expect
     for f in res["failures"]:
         assert f["reason"] and "mu" in f and f["what"]
+    assert sum(res["failure_counts"].values()) == len(res["failures"])
     json.dumps(res)  # the whole object is JSON
 
 

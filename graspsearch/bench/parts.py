@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 import traceback
+from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -254,6 +256,13 @@ def _failure(rec: dict) -> dict | None:
     return None
 
 
+def _reason_key(f: dict) -> str:
+    """A failure's kind and reason, its numbers replaced by N and parentheses dropped, to count alike."""
+    reason = re.sub(r"\s*\([^)]*\)", "", f["reason"] or "no reason given")
+    reason = re.sub(r"\d+(\.\d+)?", "N", reason)
+    return f"{f['what'].split(',')[0]}: {reason}"
+
+
 def _summary(recs: Sequence[dict]) -> dict:
     """The fractions of :data:`KEYS` (all but the timings) over the records ``recs``."""
     n = len(recs)
@@ -291,6 +300,7 @@ def run(
     - ``failures``: [{name, kind, what, reason, mu, ...}] for parts whose best grasp the judge refuses
       (the judge's reason and mu) or that were called not graspable while the oracle found a grasp (the
       planner's reason and rejections, the oracle's mu, contacts and width);
+    - ``failure_counts``: {"what: reason with numbers as N": count}, most frequent first;
     - ``per_part``: each part's record (status, reason, rejections, the loader's notes, each grasp's
       quality, width and contacts beside its judgement, the oracle, timings).
 
@@ -359,5 +369,6 @@ def run(
         for e in r["errors"]
     ]
     out["failures"] = [f for f in (_failure(r) for r in recs) if f is not None]
+    out["failure_counts"] = dict(Counter(_reason_key(f) for f in out["failures"]).most_common())
     out["per_part"] = recs
     return out

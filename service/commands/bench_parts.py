@@ -38,6 +38,9 @@ def _print_extras(res: dict) -> None:
     for f in res["failures"]:
         mu = "-" if f["mu"] is None else f"{f['mu']:.1f}"
         print(f"  {f['name']}: {f['what']}: {f['reason']} (mu {mu})")
+    print("failures by reason:")
+    for reason, n in res["failure_counts"].items():
+        print(f"  {n:4d}  {reason}")
     print(f"seconds {res['seconds']:.1f}")
 
 
