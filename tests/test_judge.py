@@ -334,6 +334,20 @@ def test_swept_collision_agrees_with_a_stepped_check():
     assert 5 <= free <= 35 and agree >= 38
 
 
+def test_one_judgement_takes_milliseconds():
+    import time
+
+    part = lumpy_part()
+    judge = Judge([part], HAND)
+    poses, widths = random_grasps(np.random.default_rng(7), part.bounds.mean(0), 30)
+    times = []
+    for pose, w in zip(poses, widths, strict=True):
+        t = time.perf_counter()
+        judge.judge(pose, w)
+        times.append(time.perf_counter() - t)
+    assert np.median(times) < 0.01  # measured 0.4-0.8 ms; building collision objects per call would not fit
+
+
 def test_bad_input_names_the_problem():
     judge = Judge([cube40()], HAND)
     with pytest.raises(ValueError, match="pose must be"):
@@ -389,6 +403,14 @@ def test_oracle_finds_a_grasp_on_simple_solids(name, mesh):
     judge = Judge([mesh], HAND)
     res = oracle(judge, rng=np.random.default_rng(0))
     check_found(judge, res, mesh)
+    assert res.best.mu == 0.1  # the least friction first: these solids have exactly opposed faces
+    again = oracle(judge, rng=np.random.default_rng(0))  # the same generator state, the same grasp
+    np.testing.assert_array_equal(again.pose, res.pose)
+    assert (again.n_candidates, again.n_force_closure, again.width) == (
+        res.n_candidates,
+        res.n_force_closure,
+        res.width,
+    )
 
 
 def test_oracle_finds_none_on_a_part_wider_than_the_hand():
