@@ -421,28 +421,12 @@ class Judge:
         _, mu = _mu_from_cos(-np.sum(n1 * y, axis=1), np.sum(n2 * y, axis=1))
         mu = np.where(hit, mu, np.inf)
         dist = t2 - t1
+        per = dict(hit=hit, f1=f1, f2=f2, c1=c1, c2=c2, n1=n1, n2=n2, mu=mu, dist=dist, width=widths)
         out = []
         for i in range(k):
-            free, hit_obj = self._collision_free(poses[i], centres_t[i], below[i], inside[i])
-            out.append(
-                self._verdict(
-                    i,
-                    target,
-                    hit[i],
-                    f1[i],
-                    f2[i],
-                    c1[i],
-                    c2[i],
-                    n1[i],
-                    n2[i],
-                    float(mu[i]),
-                    float(dist[i]),
-                    float(widths[i]),
-                    free,
-                    below[i],
-                    hit_obj,
-                )
-            )
+            free, obj = self._collision_free(poses[i], centres_t[i], below[i], inside[i])
+            at = {key: v[i] for key, v in per.items()}
+            out.append(self._verdict(target, at, free, bool(below[i]), obj))
         return out
 
     def _collision_free(self, pose, centres_t, below, inside) -> tuple[bool, int]:
@@ -460,7 +444,11 @@ class Judge:
             hit = [int(b) for _, b in names]
         return (not below and not collides), min(hit, default=-1)
 
-    def _verdict(self, i, target, hit, f1, f2, c1, c2, n1, n2, mu, dist, width, free, below, obj):
+    def _verdict(self, target: int, g: dict, free: bool, below: bool, obj: int) -> Judgement:
+        """The judgement of one grasp from its contact geometry ``g`` (the values of :meth:`judge_many`
+        at that grasp) and its collision results; the reason names the first failed check."""
+        hit, f1, f2, c1, c2, n1, n2 = (g[key] for key in ("hit", "f1", "f2", "c1", "c2", "n1", "n2"))
+        mu, dist, width = float(g["mu"]), float(g["dist"]), float(g["width"])
         h = self.hand
         contacts = np.stack([c1, c2]) if hit else None
         normals = np.stack([n1, n2]) if hit else None
