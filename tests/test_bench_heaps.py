@@ -100,7 +100,7 @@ def test_the_service_plans_a_settled_heap_as_plan_files_does(service, tmp_path, 
     from graspsearch import io
     from graspsearch.sensors import simulate_views
 
-    rng = np.random.default_rng(4)
+    rng = np.random.default_rng(0)  # a heap the planner finds grasps on, so the grasps are compared
     heap, res = make_heap_of(_parts(), 5, rng)
     assert res.at_rest
     files = []
