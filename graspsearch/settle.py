@@ -75,8 +75,8 @@ class SettleResult:
 
     Attributes
     ----------
-    poses : (k, 4, 4) float64, ``world_M_object`` of each object: its settled pieces are its input pieces
-        (in their own frame) transformed by it
+    poses : (k, 4, 4) float64, ``world_M_object`` of each object: its settled pieces are its input pieces,
+        shifted so that their mean vertex is the origin, transformed by it
     pieces : per object, its settled convex pieces (world frame, metres)
     meshes : per object, its pieces concatenated into one multi-body mesh (world frame)
     at_rest : every body slower than the rest thresholds at the end
@@ -114,7 +114,12 @@ def _check_objects(objects) -> list[tuple[trimesh.Trimesh, ...]]:
     if len(objects) == 0:
         raise ValueError("objects must hold at least one object")
     for i, obj in enumerate(objects):
-        pieces = (obj,) if isinstance(obj, trimesh.Trimesh) else tuple(obj)
+        if isinstance(obj, trimesh.Trimesh):
+            pieces = (obj,)
+        elif isinstance(obj, Sequence):
+            pieces = tuple(obj)
+        else:
+            raise ValueError(f"objects[{i}] must be a mesh or a sequence of meshes, got {type(obj).__name__}")
         if not pieces:
             raise ValueError(f"objects[{i}] has no pieces")
         for j, p in enumerate(pieces):

@@ -111,6 +111,8 @@ def test_bad_input_is_named():
     flat = trimesh.Trimesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]]), [[0, 1, 2], [1, 3, 2]])
     with pytest.raises(ValueError, match="flat"):
         settle([[flat]], np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"objects\[0\] must be a mesh or a sequence"):
+        settle([3], np.random.default_rng(0))
     with pytest.raises(ValueError, match="rng"):
         settle(letters()[:1], 3)
     with pytest.raises(ValueError, match="settle.timestep"):
