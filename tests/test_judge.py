@@ -123,6 +123,14 @@ def test_a_line_that_misses_has_no_contacts():
     assert j.reason == "the closing line misses the target" and j.collision_free
 
 
+def test_fingers_opened_inside_the_part():
+    """Opened to 30 mm in the middle of the 40 mm cube: no surface between the fingers, and they are
+    inside it."""
+    j = Judge([cube40()], HAND).judge(FACE_POSE, 0.03)
+    assert not j.valid and j.contacts is None and not j.collision_free
+    assert j.reason == "the fingers start inside object 0"
+
+
 def test_two_overlapping_pieces_in_one_file_touch_on_the_outer_surface():
     """A 40 mm cube and a 60 x 20 x 20 mm bar through it, concatenated as one mesh: the bar's faces
     inside the cube are not contacts, its ends outside it are."""

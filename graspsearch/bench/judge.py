@@ -78,8 +78,9 @@ class Judgement:
     """The verdict on one grasp.
 
     ``contacts`` (2, 3) float64, metres, world frame: finger 1's (-y) and finger 2's (+y) first touch on
-    the true surface, ``None`` when the closing line misses every mesh; ``normals`` (2, 3) float64, unit,
-    world frame: the true face normals there, each facing its finger.
+    the true surface, ``None`` when no surface lies between the opened fingers (the line misses, or
+    the fingers start inside a body); ``normals`` (2, 3) float64, unit, world frame: the true face
+    normals there, each facing its finger.
     """
 
     valid: bool  #: mu <= mu_valid, collision-free and both contacts on the target
@@ -390,12 +391,15 @@ class Judge:
         below = corner_z.min(axis=(1, 2)) < self.base_z
         # one batch of lines: the closing lines, then the inside-test rays from the box centres
         start = p - 0.5 * widths[:, None] * y  # finger 1's inner face on the closing line
-        origins = np.concatenate([start, centres.reshape(-1, 3)])
-        dirs = np.concatenate([y, np.broadcast_to(_PARITY_DIR, (3 * k, 3))])
+        # (and from finger 1's inner face: a closing line with no hit may lie wholly inside a body)
+        probes = np.concatenate([centres, start[:, None]], axis=1).reshape(-1, 3)  # (4k, 3)
+        origins = np.concatenate([start, probes])
+        dirs = np.concatenate([y, np.broadcast_to(_PARITY_DIR, (4 * k, 3))])
         li, fi, t = self._cast(origins, dirs)
         closing = li < k
-        inside = self._inside(centres.reshape(-1, 3), li[~closing] - k, fi[~closing], t[~closing])
-        inside = inside.reshape(k, 3)
+        inside = self._inside(probes, li[~closing] - k, fi[~closing], t[~closing]).reshape(k, 4)
+        start_in = inside[:, 3]
+        inside = inside[:, :3]
         li, fi, t = li[closing], fi[closing], t[closing]
         tol = 1e-12
         on = (t >= -tol) & (t <= widths[li] + tol)
@@ -422,6 +426,7 @@ class Judge:
         mu = np.where(hit, mu, np.inf)
         dist = t2 - t1
         per = dict(hit=hit, f1=f1, f2=f2, c1=c1, c2=c2, n1=n1, n2=n2, mu=mu, dist=dist, width=widths)
+        per["start_in"] = start_in
         out = []
         for i in range(k):
             free, obj = self._collision_free(poses[i], centres_t[i], below[i], inside[i])
@@ -454,7 +459,9 @@ class Judge:
         normals = np.stack([n1, n2]) if hit else None
         on_target = hit and self._face_mesh[f1] == target and self._face_mesh[f2] == target
         reason = ""
-        if not hit:
+        if not hit and g["start_in"] >= 0:
+            reason = f"the fingers start inside object {int(g['start_in'])}"
+        elif not hit:
             reason = "the closing line misses the target"
         elif not on_target:
             other = int(self._face_mesh[f1] if self._face_mesh[f1] != target else self._face_mesh[f2])
