@@ -234,6 +234,13 @@ def _absorb(small: np.ndarray, pairs: np.ndarray, cnt: np.ndarray) -> np.ndarray
     return target
 
 
+def _unique(a: np.ndarray) -> np.ndarray:
+    """Sorted distinct values of a 1-d array (sorting and comparing neighbours: ``np.unique`` is many
+    times slower on this numpy)."""
+    s = np.sort(a)
+    return s[np.r_[True, s[1:] != s[:-1]]] if len(s) else s
+
+
 def _join_continuous(v, f, oid, vo, ns, seg, ea, eb, elen, p: SegmentParams) -> np.ndarray:
     """Join segments whose common border the views saw as continuous surface.
 
@@ -252,7 +259,7 @@ def _join_continuous(v, f, oid, vo, ns, seg, ea, eb, elen, p: SegmentParams) -> 
     u = np.concatenate([ea[cross], eb[cross]])
     w = np.concatenate([eb[cross], ea[cross]])
     lo, hi = np.minimum(seg[u], seg[w]), np.maximum(seg[u], seg[w])
-    k3 = np.unique((lo.astype(np.int64) * n_seg + hi) * len(vo) + u)  # each border vertex once per pair
+    k3 = _unique((lo.astype(np.int64) * n_seg + hi) * len(vo) + u)  # each border vertex once per pair
     kp = k3 // len(vo)
     start = np.flatnonzero(np.r_[True, kp[1:] != kp[:-1]])
     conn = np.diff(np.r_[start, len(kp)]).astype(np.float64)
@@ -289,7 +296,10 @@ def _gap_evidence(v, f, oid, vo, patch, long_edge, ea, eb, n_patch, p: SegmentPa
     ``gap_radius``. Returns (pairs (k, 2) int64 sorted patch pairs lo < hi, counts (k,) of such border
     vertices, each counted once per pair)."""
     n = len(v)
-    e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    is_obj = np.zeros(n, dtype=bool)
+    is_obj[oid] = True
+    near = f[is_obj[f].any(axis=1)]  # the faces touching an object: every edge at an object vertex
+    e = near[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     key = np.minimum(e[:, 0], e[:, 1]).astype(np.int64) * n + np.maximum(e[:, 0], e[:, 1])
     ks = np.sort(key)
     first = np.r_[True, ks[1:] != ks[:-1]]
@@ -318,7 +328,7 @@ def _gap_evidence(v, f, oid, vo, patch, long_edge, ea, eb, n_patch, p: SegmentPa
         return empty
     lo, hi = np.minimum(pu, pw), np.maximum(pu, pw)
     k3 = (lo.astype(np.int64) * n_patch + hi) * len(vo) + u  # one count per border vertex and pair
-    k3 = np.unique(k3)
+    k3 = _unique(k3)
     kp = k3 // len(vo)
     start = np.flatnonzero(np.r_[True, kp[1:] != kp[:-1]])
     cnt = np.diff(np.r_[start, len(kp)]).astype(np.float64)
