@@ -264,21 +264,30 @@ def _join_continuous(v, f, oid, vo, ns, seg, ea, eb, elen, p: SegmentParams) -> 
     start = np.flatnonzero(np.r_[True, kp[1:] != kp[:-1]])
     conn = np.diff(np.r_[start, len(kp)]).astype(np.float64)
     keys = kp[start]
-    gp, gc = _gap_evidence(v, f, oid, vo, seg, elen > p.max_edge, ea, eb, n_seg, p)
+    cand = conn >= p.min_crease_edges
+    if not cand.any():
+        return seg
+    in_pair = np.zeros(n_seg, dtype=bool)  # only segments that may join need their gap evidence
+    in_pair[keys[cand] // n_seg] = True
+    in_pair[keys[cand] % n_seg] = True
+    is_obj = np.zeros(len(v), dtype=bool)
+    is_obj[oid] = True
+    near = f[is_obj[f].any(axis=1)]  # the faces touching an object: every edge at an object vertex
+    gp, gc = _gap_evidence(v, near, oid, vo, seg, elen > p.max_edge, ea, eb, n_seg, p, in_pair)
     g = np.zeros(len(keys))
     if len(gp):
         gk = gp[:, 0] * n_seg + gp[:, 1]
         pos = np.searchsorted(keys, gk)
         hit = (pos < len(keys)) & (keys[np.minimum(pos, len(keys) - 1)] == gk)
         np.add.at(g, pos[hit], gc[hit])
-    join = (conn >= p.min_crease_edges) & (g <= p.gap_ratio * conn)
+    join = cand & (g <= p.gap_ratio * conn)
     if join.any():
         # support is evidence of two objects: one resting on the other is never joined to it
         lab = np.full(len(v), -1, dtype=np.int32)
         lab[oid] = seg + 1
         snorm = np.zeros_like(v)
         snorm[oid] = ns
-        rest = _supports(v, lab, snorm, f, p)
+        rest = _supports(v, lab, snorm, near, p)
         if rest:
             a, b = keys // n_seg + 1, keys % n_seg + 1
             pairs = zip(a[join], b[join], strict=True)
@@ -290,15 +299,13 @@ def _join_continuous(v, f, oid, vo, ns, seg, ea, eb, elen, p: SegmentParams) -> 
     return group[seg]
 
 
-def _gap_evidence(v, f, oid, vo, patch, long_edge, ea, eb, n_patch, p: SegmentParams):
-    """Where the views saw a gap between two patches: the mesh's border vertices (on a boundary edge of
-    the whole scene mesh, or at an edge longer than ``max_edge``) with a vertex of another patch within
-    ``gap_radius``. Returns (pairs (k, 2) int64 sorted patch pairs lo < hi, counts (k,) of such border
-    vertices, each counted once per pair)."""
+def _gap_evidence(v, near, oid, vo, patch, long_edge, ea, eb, n_patch, p: SegmentParams, wanted):
+    """Where the views saw a gap between two patches: the border vertices of the ``wanted`` (n_patch,)
+    patches (on a boundary edge of the scene mesh, whose faces touching an object are ``near``, or at an
+    edge longer than ``max_edge``) with a vertex of another patch within ``gap_radius``. Returns (pairs
+    (k, 2) int64 sorted patch pairs lo < hi, counts (k,) of such border vertices, each counted once per
+    pair)."""
     n = len(v)
-    is_obj = np.zeros(n, dtype=bool)
-    is_obj[oid] = True
-    near = f[is_obj[f].any(axis=1)]  # the faces touching an object: every edge at an object vertex
     e = near[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     key = np.minimum(e[:, 0], e[:, 1]).astype(np.int64) * n + np.maximum(e[:, 0], e[:, 1])
     ks = np.sort(key)
@@ -311,7 +318,7 @@ def _gap_evidence(v, f, oid, vo, patch, long_edge, ea, eb, n_patch, p: SegmentPa
     bo = border[oid]  # object vertices on the scene's boundary
     bo[ea[long_edge]] = True
     bo[eb[long_edge]] = True
-    bi = np.flatnonzero(bo)
+    bi = np.flatnonzero(bo & wanted[patch])
     empty = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
     if len(bi) == 0:
         return empty
