@@ -25,6 +25,7 @@ from .mesh import cluster_vertices
 
 __all__ = [
     "CollisionParams",
+    "PART_COLLISION",
     "SceneCollider",
     "FreeSpaceParams",
     "FreeSpace",
@@ -52,6 +53,12 @@ class CollisionParams:
             raise ValueError(
                 f"collision.cell and collision.inflate must be >= 0, got {self.cell}, {self.inflate}"
             )
+
+
+#: The margins for a part given as its own mesh (``Planner.plan_mesh``): the mesh is the true surface, so
+#: nothing is simplified and the margins only cover numerical error (the united bodies of a multi-body
+#: file already stand 0.2 mm proud of the true surface).
+PART_COLLISION = CollisionParams(plane_margin=0.001, cell=0.0, inflate=0.0005)
 
 
 def gripper_radius(gripper: Gripper, sweep: float | None = None) -> float:

@@ -24,10 +24,17 @@ Primary values f_i (the deviation from the optimum; 0 is ideal), in the order of
     turns about the axis.
 ``concavity`` (1/metre)
     ``sqrt(c_1**2 + c_2**2)`` with ``c_k = max(mesh.concavity[p_k], 0)``: only concave curvature costs.
-``height`` (object heights, unitless)
-    ``max(0, height_ref - h_low)`` where ``h_low`` is the height of the lower contact above the base plane
-    over the object's height (top vertex minus ``mesh.base_z``): a finger at or above ``height_ref``
-    object heights is clear of the base plane; below it, the shortfall counts.
+``height`` (metres)
+    ``max(0, h_need - h_low)``: how far the lower contact (``h_low`` above the base plane ``mesh.base_z``)
+    lies below the height a finger needs there, ``h_need = max(height_ref * H, clear_tip * cos(phi) +
+    clear_side * sin(phi) + clear_margin)`` with H the object's height and phi the closing axis's tilt
+    from the horizontal: a finger closing from above reaches ``clear_tip`` below its contact, and on a
+    tilted axis the lower finger's own thickness ``clear_side`` hangs below it too. The planner takes the
+    ``clear_*`` values from its hand (tip beyond the pad, finger thickness, the collision margins), so the
+    search does not spend its optima on contacts from which every approach would meet the table.
+
+The contacts' normal cones (``mesh.normal_cone``: a flat pad on a vertex near a crease may rest on the
+faces around it) widen both angles: ``alpha_k`` is the angle to the ideal direction plus the cone of p_k.
 
 Normalised values ``exp(-f_i**2 / sigma_i**2)`` in [0, 1]; ``q = prod_i exp(-f_i**2 / sigma_i**2)``.
 """
@@ -42,31 +49,38 @@ import numpy as np
 from .mesh import Mesh
 from .result import FEATURE_NAMES
 
-__all__ = ["QualityParams", "quality", "prepare", "Prepared", "pair_energy", "pair_distance"]
+__all__ = ["QualityParams", "PAPER_QUALITY", "quality", "prepare", "Prepared", "pair_energy"]
 
 
 @dataclass(frozen=True)
 class QualityParams:
     """Parameters of the quality measure (spreads of the Gauss normalisation, gripper, friction).
 
-    The paper gives no values for these. The defaults were chosen on the four test objects so that
-    Table 1 holds (q_best within 0.005 of the exhaustive q_max): spreads wide enough that the
-    discretisation of a mesh (a few degrees of normal noise, half an edge of lever arm) costs well under
-    1 % of q, narrow enough that q >= 0.95 needs a grasp inside the friction cone (friction primary value
-    <= 0.45, i.e. alpha <= 13 deg at mu = 0.5), within the opening, no more than 1.1 cm of lever arm and
-    contacts no lower than 0.36 object heights.
+    The paper gives no values for these. They are calibrated against an independent judge on real parts
+    (``graspsearch bench calibrate``, README "Calibration"): over about 19 000 candidate pairs of 50
+    parts of the development set, the judge's verdict at each pair's true first-touch contacts (force
+    closure at friction 0.4 with the true face normals) against q. The friction feature at ``mu = 0.4``
+    with the contacts' normal cones separates the classes (99 % of pairs with a primary value below 1 hold,
+    under half of those above it); ``sigma_friction`` puts the cone's boundary just below ``q_min =
+    0.95``. The other five features keep their role in ranking the pairs inside the cone, with spreads
+    wide enough not to refuse pairs that hold: at q >= 0.95, 99.4 % of the pairs hold (precision) and
+    46 % of the pairs that hold reach it (recall); the spreads chosen on the paper's four objects
+    gave a recall of 0 on these parts. Table 1 still holds with these values (``bench table1``).
     """
 
-    sigma_opposite: float = 0.5  #: radians: 29 deg of combined normal misalignment gives exp(-1)
+    sigma_opposite: float = 4.0  #: radians of combined normal misalignment (a tie-breaker inside the cone)
     sigma_opening: float = 0.005  #: metres outside the opening range
-    sigma_friction: float = 2.0  #: needed over available friction: the cone boundary gives exp(-1/4)
-    sigma_torque: float = 0.05  #: metres of lever arm of gravity about the grasp axis
-    sigma_concavity: float = 60.0  #: 1/metre: a hollow of radius 1.7 cm under both fingers gives exp(-2)
-    sigma_height: float = 0.4  #: object heights below ``height_ref``
-    mu: float = 0.5  #: Coulomb friction coefficient of the finger pads on the object
+    sigma_friction: float = 5.0  #: needed over available friction: the cone boundary gives exp(-1/25)
+    sigma_torque: float = 0.3  #: metres of lever arm of gravity about the grasp axis
+    sigma_concavity: float = 120.0  #: 1/metre: a hollow of radius 8 mm under one finger gives exp(-1)
+    sigma_height: float = 0.003  #: metres of finger clearance missing above the base plane
+    mu: float = 0.4  #: Coulomb friction coefficient of the finger pads on the object
     min_opening: float = 0.0  #: metres, the smallest distance the fingers can hold
     max_opening: float = 0.08  #: metres, the widest the gripper opens
-    height_ref: float = 0.5  #: object heights above the base plane from which a contact is clear of it
+    height_ref: float = 0.0  #: object heights above the base plane from which a contact is clear of it
+    clear_tip: float = 0.0  #: metres a finger reaches beyond its contact along the approach
+    clear_side: float = 0.0  #: metres a finger reaches beyond its contact along the closing axis
+    clear_margin: float = 0.0  #: metres every part of the hand keeps above the base plane
     friction_cap: float = 10.0  #: largest friction primary value (see the module doc)
 
     def __post_init__(self) -> None:
@@ -76,6 +90,8 @@ class QualityParams:
                 raise ValueError(f"quality.{f.name} must be a finite number, got {v!r}")
             if f.name.startswith("sigma_") and v <= 0:
                 raise ValueError(f"quality.{f.name} must be > 0, got {v!r}")
+            if (f.name.startswith("clear_") or f.name == "height_ref") and v < 0:
+                raise ValueError(f"quality.{f.name} must be >= 0, got {v!r}")
         if self.mu <= 0:
             raise ValueError(f"quality.mu must be > 0, got {self.mu!r}")
         if not 0 <= self.min_opening < self.max_opening:
@@ -85,6 +101,21 @@ class QualityParams:
             )
         if self.friction_cap <= 0:
             raise ValueError(f"quality.friction_cap must be > 0, got {self.friction_cap!r}")
+
+
+#: The spreads chosen on the paper's four test objects (friction 0.5, narrow spreads): with them the search
+#: reproduces Table 1 (``bench table1``), but on real parts almost no pair reaches ``q_min`` (see
+#: :class:`QualityParams` for the calibrated defaults).
+PAPER_QUALITY = QualityParams(
+    sigma_opposite=0.5,
+    sigma_opening=0.005,
+    sigma_friction=2.0,
+    sigma_torque=0.05,
+    sigma_concavity=60.0,
+    sigma_height=0.025,
+    mu=0.5,
+    height_ref=0.5,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,15 +129,16 @@ class Prepared:
     r : (n, 3) float64, ``cog - v``, metres
     r2 : (n,) float64, ``|cog - v|**2``
     e_conc : (n,) float64, ``max(concavity, 0)**2 / sigma_concavity**2`` (the concavity energy per vertex)
-    h_short : (n,) float64, ``max(0, height_ref - h)``, object heights (h: height above the base)
-    table_i, table_j : (15, n) float64, what a pair needs of its first and of its second contact, one
+    h : (n,) float64, metres above the base plane
+    h_ref : float, metres: ``height_ref`` times the object's height
+    table_i, table_j : (17, n) float64, what a pair needs of its first and of its second contact, one
         quantity per row (component-major, so that the pairs lie along the fast axes), so that one gather
         per contact and one sum ``table_i[:, i] + table_j[:, j]`` fetch it all: ``table_i`` holds the
-        rows ``-v, r, -nrm, 0, 0, 0, r2, e_conc, e_h`` and ``table_j`` the rows
-        ``v, 0, 0, 0, 0, 0, 0, nrm, 0, e_conc, e_h`` (``e_h = h_short**2 / sigma_height**2``, the height
-        energy; that of a pair is the larger of its contacts'). The sum's first 12 rows are the vectors
+        rows ``-v, r, -nrm, 0, 0, 0, r2, e_conc, h, cone, 0`` and ``table_j`` the rows
+        ``v, 0, 0, 0, 0, 0, 0, nrm, 0, e_conc, h, 0, cone``. The sum's first 12 rows are the vectors
         ``d = v_j - v_i, r_i, -n_i, n_j`` of a (4, 3) block, exactly (IEEE ``x + (-y)`` is ``x - y``, and
-        adding 0 changes at most the sign of a zero); row 12 is ``r2_i`` and row 13 ``e_conc_i + e_conc_j``
+        adding 0 changes at most the sign of a zero); row 12 is ``r2_i``, row 13 ``e_conc_i + e_conc_j``,
+        rows 15 and 16 the two contacts' cones (row 14 is read from the tables: the lower contact's height)
     """
 
     params: QualityParams
@@ -115,7 +147,8 @@ class Prepared:
     r: np.ndarray
     r2: np.ndarray
     e_conc: np.ndarray
-    h_short: np.ndarray
+    h: np.ndarray
+    h_ref: float
     table_i: np.ndarray
     table_j: np.ndarray
 
@@ -128,17 +161,16 @@ def prepare(mesh: Mesh, params: QualityParams = QualityParams()) -> Prepared:
         return hit
     v = mesh.vertices
     r = mesh.cog[None, :] - v
-    height = max(float(v[:, 2].max()) - mesh.base_z, 1e-12)
-    h = (v[:, 2] - mesh.base_z) / height
+    h = v[:, 2] - mesh.base_z
+    h_ref = params.height_ref * max(float(h.max()), 0.0)
     conc = np.maximum(mesh.concavity, 0.0)
     r2 = np.einsum("ij,ij->i", r, r)
     e_conc = conc**2 / params.sigma_concavity**2
-    h_short = np.maximum(params.height_ref - h, 0.0)
     nrm = mesh.normals
-    e_h = h_short**2 / params.sigma_height**2
+    cone = np.asarray(mesh.normal_cone, dtype=np.float64)
     zero3, zero = np.zeros_like(v), np.zeros_like(r2)
-    table_i = np.ascontiguousarray(np.column_stack([-v, r, -nrm, zero3, r2, e_conc, e_h]).T)
-    table_j = np.ascontiguousarray(np.column_stack([v, zero3, zero3, nrm, zero, e_conc, e_h]).T)
+    table_i = np.ascontiguousarray(np.column_stack([-v, r, -nrm, zero3, r2, e_conc, h, cone, zero]).T)
+    table_j = np.ascontiguousarray(np.column_stack([v, zero3, zero3, nrm, zero, e_conc, h, zero, cone]).T)
     out = Prepared(
         params=params,
         v=v,
@@ -146,7 +178,8 @@ def prepare(mesh: Mesh, params: QualityParams = QualityParams()) -> Prepared:
         r=r,
         r2=r2,
         e_conc=e_conc,
-        h_short=h_short,
+        h=h,
+        h_ref=h_ref,
         table_i=table_i,
         table_j=table_j,
     )
@@ -195,11 +228,15 @@ def pair_energy(p: Prepared, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     terms = s[9:15]  # (6,) + pairs: rows 9-11 (n_j) are free now; row 12 (r2_i) is read before written
     l2 = np.maximum(dots[0], 1e-24)
     inv = 1.0 / np.sqrt(l2)
-    # cos alpha of both contacts stacked on a leading axis, so each following call serves both
+    # cos alpha of both contacts stacked on a leading axis, so each following call serves both; alpha
+    # widened by each contact's normal cone (rows 15 and 16: the worst face a flat pad may rest on)
     c = dots[2:4] * inv
     np.minimum(c, 1.0, out=c)
     np.maximum(c, -1.0, out=c)
     a = np.arccos(c)
+    a += s[15:17]
+    np.minimum(a, math.pi, out=a)
+    am = np.maximum(a[0], a[1])
     a *= a
     np.multiply(a[0] + a[1], 1.0 / q.sigma_opposite**2, out=terms[0, ...])
     length = l2 * inv
@@ -207,19 +244,20 @@ def pair_energy(p: Prepared, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     if q.min_opening > 0:
         w = np.maximum(w, q.min_opening - length)
     np.multiply(w * w, 1.0 / q.sigma_opening**2, out=terms[1, ...])
-    # friction of the worse contact, as _friction_sq (c is already <= 1)
-    cm = np.maximum(np.minimum(c[0], c[1]), 1.0 / math.sqrt(1.0 + (q.friction_cap * q.mu) ** 2))
+    # friction of the worse contact, as _friction_sq
+    cm = np.maximum(
+        np.cos(np.minimum(am, 0.5 * math.pi)), 1.0 / math.sqrt(1.0 + (q.friction_cap * q.mu) ** 2)
+    )
     cm *= cm
     np.multiply(1.0 / cm - 1.0, 1.0 / (q.mu * q.sigma_friction) ** 2, out=terms[2, ...])
     rd = dots[1]
     np.multiply(np.maximum(s[12] - rd * rd / l2, 0.0), 1.0 / q.sigma_torque**2, out=terms[3, ...])
-    np.maximum(ti[14], tj[14], out=terms[5, ...])  # terms[4] is e_conc_i + e_conc_j from the sum
+    # height: the lower contact against what a finger needs there (d_z / L is sin of the axis's tilt)
+    sz = np.abs(s[2]) * inv
+    need = q.clear_tip * np.sqrt(np.maximum(1.0 - sz * sz, 0.0)) + q.clear_side * sz + q.clear_margin
+    short = np.maximum(np.maximum(need, p.h_ref) - np.minimum(ti[14], tj[14]), 0.0)
+    np.multiply(short * short, 1.0 / q.sigma_height**2, out=terms[5, ...])  # terms[4]: e_conc_i + e_conc_j
     return np.add.reduce(terms, axis=0)
-
-
-def pair_distance(mesh: Mesh, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Distance between the contacts of pairs ``(i, j)``, metres, same shape as ``i``."""
-    return np.linalg.norm(mesh.vertices[j] - mesh.vertices[i], axis=-1)
 
 
 def _check_pairs(mesh: Mesh, i, j) -> tuple[np.ndarray, np.ndarray]:
@@ -246,9 +284,12 @@ def primary_features(mesh: Mesh, i: np.ndarray, j: np.ndarray, params: QualityPa
     """
     p = prepare(mesh, params)
     u, length, c1, c2 = _cosines(p, i, j)
-    a1 = np.arccos(np.clip(c1, -1.0, 1.0))
-    a2 = np.arccos(np.clip(c2, -1.0, 1.0))
-    fr = np.sqrt(_friction_sq(np.minimum(c1, c2), params.mu, params.friction_cap))
+    cone = mesh.normal_cone
+    a1 = np.minimum(np.arccos(np.clip(c1, -1.0, 1.0)) + cone[i], math.pi)
+    a2 = np.minimum(np.arccos(np.clip(c2, -1.0, 1.0)) + cone[j], math.pi)
+    fr = np.sqrt(
+        _friction_sq(np.cos(np.minimum(np.maximum(a1, a2), 0.5 * math.pi)), params.mu, params.friction_cap)
+    )
     rd = np.einsum("ij,ij->i", p.r[i], u)
     conc = np.maximum(mesh.concavity, 0.0)
     return {
@@ -257,8 +298,18 @@ def primary_features(mesh: Mesh, i: np.ndarray, j: np.ndarray, params: QualityPa
         "friction": fr,
         "torque": np.sqrt(np.maximum(p.r2[i] - rd**2, 0.0)),
         "concavity": np.hypot(conc[i], conc[j]),
-        "height": np.maximum(p.h_short[i], p.h_short[j]),
+        "height": height_shortfall(p, np.minimum(p.h[i], p.h[j]), np.abs(u[:, 2])),
     }
+
+
+def height_shortfall(p: Prepared, h_low: np.ndarray, sin_tilt: np.ndarray) -> np.ndarray:
+    """The height primary value (metres, see the module doc) of pairs whose lower contact lies ``h_low``
+    metres above the base plane and whose closing axis has ``sin_tilt`` = sin(tilt from the horizontal)."""
+    q = p.params
+    need = (
+        q.clear_tip * np.sqrt(np.maximum(1.0 - sin_tilt**2, 0.0)) + q.clear_side * sin_tilt + q.clear_margin
+    )
+    return np.maximum(np.maximum(need, p.h_ref) - h_low, 0.0)
 
 
 def quality(mesh: Mesh, i, j, params: QualityParams = QualityParams(), *, explain: bool = False):

@@ -19,6 +19,7 @@ __all__ = [
     "vertex_adjacency",
     "vertex_normals",
     "vertex_concavity",
+    "normal_cones",
     "estimate_cog",
     "edge_counts",
     "cluster_vertices",
@@ -138,6 +139,30 @@ def vertex_concavity(
     return s / np.maximum(counts, 1)
 
 
+def normal_cones(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Half-angle of each vertex's normal cone: the largest angle between its normal and the normals of
+    the faces around it.
+
+    A flat finger pad pressed on a vertex may rest on any face around it, so the contact normal is only
+    known to lie within this cone of the vertex normal: 0 inside a flat region, half the dihedral angle
+    on a crease (45 deg on the edge of a box), more at a corner. Faces of zero area are ignored.
+
+    Returns ``(n,) float64``, radians in [0, pi].
+    """
+    cross, area = face_normals(vertices, faces)
+    ok = area > 0
+    fn = cross[ok] / (2.0 * area[ok, None])
+    f = faces[ok]
+    c = np.einsum("kij,kj->ki", normals[f], fn)  # (m, 3): cos between each corner's normal and its face's
+    corner = f.ravel()
+    cos = np.clip(c.ravel(), -1.0, 1.0)
+    worst = np.ones(len(vertices))
+    order = np.lexsort((cos, corner))  # by vertex, smallest cosine first
+    first = np.r_[True, corner[order][1:] != corner[order][:-1]]
+    worst[corner[order][first]] = cos[order][first]
+    return np.arccos(worst)
+
+
 def estimate_cog(vertices: np.ndarray, faces: np.ndarray, base_z: float) -> np.ndarray:
     """Centre of gravity of the solid the surface bounds, assuming uniform density.
 
@@ -190,6 +215,8 @@ class Mesh:
     cog : (3,) float64, estimated centre of gravity, metres, world frame
     base_z : float, height of the base plane the object rests on, metres
     mean_edge : float, mean edge length, metres
+    normal_cone : (n,) float64, radians: half-angle of each vertex's normal cone (see :func:`normal_cones`);
+        zeros where the normals come from data rather than from the faces
 
     Build it with :meth:`from_arrays` or :meth:`from_trimesh`; the constructor trusts its inputs.
     """
@@ -203,10 +230,23 @@ class Mesh:
     cog: np.ndarray
     base_z: float
     mean_edge: float
+    normal_cone: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("vertices", "faces", "normals", "adj_indptr", "adj_indices", "concavity", "cog"):
+        if self.normal_cone is None:
+            object.__setattr__(self, "normal_cone", np.zeros(len(self.vertices)))
+        names = (
+            "vertices",
+            "faces",
+            "normals",
+            "adj_indptr",
+            "adj_indices",
+            "concavity",
+            "cog",
+            "normal_cone",
+        )
+        for name in names:
             getattr(self, name).flags.writeable = False
 
     # -- construction -------------------------------------------------------------------------------
@@ -219,6 +259,7 @@ class Mesh:
         *,
         base_z: float | None = None,
         cog: np.ndarray | None = None,
+        normal_cone: np.ndarray | bool | None = None,
     ) -> Mesh:
         """Validate arrays and build the mesh.
 
@@ -229,6 +270,9 @@ class Mesh:
         normals : (n, 3) float, optional outward vertex normals; computed from the faces when omitted
         base_z : height of the base plane; the lowest vertex when omitted
         cog : (3,) centre of gravity; estimated from the surface (:func:`estimate_cog`) when omitted
+        normal_cone : (n,) radians, or True to compute it from the faces (:func:`normal_cones`), False for
+            zeros; when omitted, computed from the faces when ``normals`` are, else zeros (normals given
+            from data, e.g. fitted to range points, where the faces are no better than the fit)
 
         Raises
         ------
@@ -265,6 +309,18 @@ class Mesh:
                 raise ValueError(f"cog must be 3 finite numbers, got {cog!r}")
         rows = np.repeat(np.arange(len(v)), np.diff(indptr))
         edge = np.linalg.norm(v[indices] - v[rows], axis=1)
+        if normal_cone is None:
+            normal_cone = normals is None
+        if normal_cone is True:
+            cone = normal_cones(v, f, nrm)
+        elif normal_cone is False:
+            cone = np.zeros(len(v))
+        else:
+            cone = np.asarray(normal_cone, dtype=np.float64)
+            if cone.shape != (len(v),) or not np.isfinite(cone).all() or (cone < 0).any():
+                raise ValueError(
+                    f"normal_cone must be ({len(v)},) finite angles >= 0, got shape {cone.shape}"
+                )
         return cls(
             vertices=v,
             faces=f,
@@ -275,6 +331,7 @@ class Mesh:
             cog=c,
             base_z=bz,
             mean_edge=float(edge.mean()) if edge.size else 0.0,
+            normal_cone=cone,
         )
 
     @classmethod
@@ -321,7 +378,14 @@ class Mesh:
         keep = np.flatnonzero(used)
         remap = np.full(self.n_vertices, -1, dtype=np.int64)
         remap[keep] = np.arange(len(keep))
-        sub = Mesh.from_arrays(self.vertices[keep], remap[f], self.normals[keep], base_z=self.base_z, cog=cog)
+        sub = Mesh.from_arrays(
+            self.vertices[keep],
+            remap[f],
+            self.normals[keep],
+            base_z=self.base_z,
+            cog=cog,
+            normal_cone=self.normal_cone[keep],
+        )
         sub._cache["source_vertices"] = keep
         return sub
 

@@ -58,9 +58,19 @@ _PER_METRE: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0, "in": 1.0 /
 class MeshFileParams:
     """Limits and the density the search wants (the paper's objects have 437-744 vertices)."""
 
-    target_vertices: int = 800  #: vertices after resampling, about
+    target_vertices: int = 800  #: vertices after resampling, about (the spacing of the edges aimed at)
     min_vertices: int = 250  #: fewer is too coarse: resample
     max_vertices: int = 4000  #: more is too dense: resample
+    #: resampling only splits edges (every vertex stays exactly on the file's surface, every face in the
+    #: plane of a face of the file) when that gives at most this many vertices; beyond, short edges are
+    #: collapsed too (which may round creases a little)
+    max_exact_vertices: int = 2500
+    #: metres: the bodies of a part stored as several overlapping closed bodies are each grown by this
+    #: before their union (so bodies that merely touch, a few micrometres apart, become one solid)
+    unite_grow: float = 0.0002
+    #: metres: a contact's normal cone covers the surface within this distance (a flat pad pressed near
+    #: a crease may rest on the other side of it; see :func:`contact_cones`)
+    contact_radius: float = 0.001
     max_edge_factor: float = 4.0  #: an edge longer than this times the target spacing: resample
     max_faces: int = 5_000_000  #: more triangles than this is refused as enormous
     max_file_mb: float = 512.0  #: larger files are refused before parsing
@@ -69,7 +79,7 @@ class MeshFileParams:
     max_size: float = 2.0  #: metres: a larger part gets a "wrong unit?" warning
 
     def __post_init__(self) -> None:
-        for name in ("target_vertices", "min_vertices", "max_vertices", "max_faces"):
+        for name in ("target_vertices", "min_vertices", "max_vertices", "max_faces", "max_exact_vertices"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 4:
                 raise ValueError(f"meshfile.{name} must be an integer >= 4, got {v!r}")
@@ -78,6 +88,12 @@ class MeshFileParams:
                 "meshfile.target_vertices must lie in [min_vertices, max_vertices], got "
                 f"{self.target_vertices} not in [{self.min_vertices}, {self.max_vertices}]"
             )
+        if not 0 <= self.contact_radius < 0.01 or not math.isfinite(self.contact_radius):
+            raise ValueError(
+                f"meshfile.contact_radius must be in [0, 0.01) metres, got {self.contact_radius!r}"
+            )
+        if not 0 <= self.unite_grow < 0.01 or not math.isfinite(self.unite_grow):
+            raise ValueError(f"meshfile.unite_grow must be in [0, 0.01) metres, got {self.unite_grow!r}")
         for name in ("max_edge_factor", "max_file_mb", "snap", "min_size", "max_size"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
@@ -368,6 +384,16 @@ def resample(
     if n > params.max_vertices:
         # keep the shape with about half the target's vertices, then even it out by splitting
         v, f = _decimate(v, f, params.target_vertices)
+    else:
+        # exact when it is enough: split the long edges only, so every vertex lies on the file's surface
+        # and every face in the plane of one of the file's faces (a contact's normal is the true one)
+        vs, fs = split_long_edges(v, f, 4.0 / 3.0 * spacing)
+        if len(vs) <= params.max_exact_vertices:
+            msg = (
+                f"resampled from {n} to {len(vs)} vertices (edges split to at most "
+                f"{4.0 / 3.0 * spacing * 1e3:.1f} mm, every vertex on the file's surface): the file was {why}"
+            )
+            return vs, fs, msg
     # even out, as isotropic remeshing does: split edges longer than 4/3 l, collapse those shorter than
     # 4/5 l; then correct l by the square root of the count's ratio to the target (keep the closest try)
     ell, best = spacing, None
@@ -383,11 +409,149 @@ def resample(
             break
         ell *= math.sqrt(ratio)
     vs, fs, ell = best
-    msg = (
-        f"resampled from {n} to {len(vs)} vertices (edges of about {ell * 1e3:.1f} mm): "
-        f"the file was {why}"
-    )
+    msg = f"resampled from {n} to {len(vs)} vertices (edges of about {ell * 1e3:.1f} mm): the file was {why}"
     return vs, fs, msg
+
+
+# -- contact normals -----------------------------------------------------------------------------------
+
+
+def contact_cones(
+    vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, radius: float, *, per_mm2: float = 6.0
+) -> np.ndarray:
+    """Half-angle of the normal cone a flat finger pad may meet at each vertex: the largest angle between
+    the vertex normal and the surface normals within ``radius`` of the vertex (the faces around it and any
+    crease or corner a little farther off), ignoring surface that faces away (more than 120 deg: the other
+    side of the part).
+
+    The surface is sampled evenly (about ``per_mm2`` points per square millimetre, each with its face's
+    normal) and every vertex takes the samples within ``radius`` (a k-d tree ball query); the vertex's
+    own faces count too (:func:`graspsearch.mesh.normal_cones`), so a coarse sampling never makes the
+    cone narrower than the faces around the vertex say.
+
+    Returns ``(n,) float64``, radians.
+    """
+    from scipy.spatial import cKDTree
+
+    from .mesh import face_normals, normal_cones
+
+    own = normal_cones(vertices, faces, normals)
+    if radius <= 0:
+        return own
+    cross, area = face_normals(vertices, faces)
+    ok = area > 0
+    f, fn, ar = faces[ok], cross[ok] / (2.0 * area[ok, None]), area[ok]
+    n_samples = int(min(max(ar.sum() * 1e6 * per_mm2, 1000), 200_000))
+    rng = np.random.default_rng(0)
+    fi = np.searchsorted(np.cumsum(ar) / ar.sum(), rng.random(n_samples))
+    fi = np.minimum(fi, len(f) - 1)
+    r1, r2 = rng.random(n_samples), rng.random(n_samples)
+    sq = np.sqrt(r1)
+    tri = vertices[f[fi]]
+    pts = (
+        (1 - sq)[:, None] * tri[:, 0] + (sq * (1 - r2))[:, None] * tri[:, 1] + (sq * r2)[:, None] * tri[:, 2]
+    )
+    k = int(min(max(4 * math.pi * (radius * 1e3) ** 2 * per_mm2, 8), 64, n_samples))
+    dist, idx = cKDTree(pts).query(vertices, k=k, distance_upper_bound=radius)
+    near = np.isfinite(dist)
+    sn = fn[fi[np.where(near, idx, 0)]]  # (n, k, 3)
+    cos = np.einsum("nkj,nj->nk", sn, normals)
+    cos = np.where(near & (cos > -0.5), cos, 1.0)
+    return np.maximum(own, np.arccos(np.clip(cos.min(axis=1), -1.0, 1.0)))
+
+
+# -- several bodies ------------------------------------------------------------------------------------
+
+
+def _body_labels(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
+    """The bodies of a triangle mesh: faces joined across edges that exactly two faces share.
+
+    Two closed bodies stored in one file may share a vertex or an edge (an edge of four faces); they are
+    still two bodies. Returns their count and each face's body, ``(m,) int64``.
+    """
+    m = len(faces)
+    e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    key = e[:, 0] * np.int64(n_vertices) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    face = order // 3
+    start = np.r_[True, ks[1:] != ks[:-1]]
+    group = np.cumsum(start) - 1
+    size = np.bincount(group)
+    pair = size[group] == 2
+    first = start & pair  # the first of the two faces of a manifold edge; the next entry is the second
+    a, b = face[first], face[np.flatnonzero(first) + 1]
+    graph = sp.coo_array((np.ones(len(a)), (a, b)), shape=(m, m))
+    k, label = connected_components(graph, directed=False)
+    return int(k), label.astype(np.int64)
+
+
+def unite_bodies(
+    vertices: np.ndarray, faces: np.ndarray, grow: float = 0.0002
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The outer surface of a part stored as several overlapping closed bodies (as CAD exports and
+    convex decompositions store them): their exact boolean union (manifold3d), so no face of one body
+    inside another is left for a finger to touch.
+
+    Each closed body is first grown by ``grow`` metres along its vertex normals, so bodies that only
+    touch (their faces a few micrometres apart) fuse into one solid instead of leaving two faces facing
+    each other inside the part. Open bodies (not closed, or not a valid solid) are kept as they are.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64, metres
+    faces : (m, 3) int64, each closed body wound outwards or inwards consistently (inward ones are flipped)
+    grow : metres, >= 0
+
+    Returns
+    -------
+    vertices : (n', 3) float64; faces : (m', 3) int64, wound outwards; and the number of closed bodies
+    united (0 when there was nothing to unite and the arrays are returned unchanged).
+    """
+    import manifold3d
+
+    n_bodies, flab = _body_labels(faces, len(vertices))
+    if n_bodies < 2:
+        return vertices, faces, 0
+    order = np.argsort(flab, kind="stable")
+    bounds = np.searchsorted(flab[order], np.arange(n_bodies + 1))
+    solids, open_faces = [], []
+    for b in range(n_bodies):  # a loop over bodies (a few to a hundred), each vectorised
+        bf = faces[order[bounds[b] : bounds[b + 1]]]
+        used = np.unique(bf)
+        local = np.searchsorted(used, bf)
+        vb = vertices[used]
+        closed = bool(np.all(edge_counts(local, len(vb)) == 2))
+        if closed:
+            tri = vb[local]
+            if np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() < 0:
+                local = local[:, [0, 2, 1]]
+            if grow > 0:
+                from .mesh import vertex_normals
+
+                vb = vb + grow * vertex_normals(vb, local)
+            solid = manifold3d.Manifold(
+                manifold3d.Mesh64(vert_properties=vb, tri_verts=local.astype(np.uint64))
+            )
+            if solid.status() == manifold3d.Error.NoError and not solid.is_empty():
+                solids.append(solid)
+                continue
+        open_faces.append(bf)
+    if len(solids) < 2:
+        return vertices, faces, 0
+    out = manifold3d.Manifold.batch_boolean(solids, manifold3d.OpType.Add).to_mesh64()
+    v = np.asarray(out.vert_properties, dtype=np.float64)[:, :3]
+    f = np.asarray(out.tri_verts, dtype=np.int64)
+    # the union's slivers of no area have no normal: drop them (the surface does not change)
+    tri = v[f]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    f = f[area2 > 1e-14]
+    if open_faces:
+        of = np.concatenate(open_faces)
+        used = np.unique(of)
+        f = np.concatenate([f, len(v) + np.searchsorted(used, of)])
+        v = np.concatenate([v, vertices[used]])
+    return v, f, len(solids)
 
 
 # -- loading -------------------------------------------------------------------------------------------
@@ -444,9 +608,7 @@ def _orient_outward(v: np.ndarray, f: np.ndarray, notes: list[str]) -> np.ndarra
     return f
 
 
-def load_part(
-    path: str | Path, *, units: str = "m", params: MeshFileParams = MeshFileParams()
-) -> LoadedMesh:
+def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = MeshFileParams()) -> LoadedMesh:
     """Load a mesh file as a part for the grasp search (see the module doc for every step).
 
     Parameters
@@ -516,6 +678,20 @@ def load_part(
         notes.append(
             f"warning: the part is {extent:.1f} m across in {units}; is the file in millimetres (--units mm)?"
         )
+    n_bodies, _ = _body_labels(f, len(v))
+    if n_bodies > 1:
+        # before anything looks at winding or manifoldness: bodies that overlap or share an edge are one
+        # solid, and their union is a closed manifold surface even where the file's pieces are not
+        v, f, n_united = unite_bodies(v, f, params.unite_grow)
+        left, _ = _body_labels(f, len(v))
+        if n_united:
+            notes.append(
+                f"the file holds {n_bodies} bodies; {n_united} closed ones were united into their outer "
+                f"surface (faces inside the part removed), {left} separate bod{'y' if left == 1 else 'ies'} "
+                "left, treated as one part"
+            )
+        else:
+            notes.append(f"warning: the file holds {n_bodies} separate bodies; they are treated as one part")
     f = _orient_outward(v, f, notes)
     counts = edge_counts(f, len(v))
     if (counts > 2).any():
@@ -526,20 +702,31 @@ def load_part(
             f"warning: the surface is open ({int((counts == 1).sum())} boundary edges); its centre of "
             "gravity is estimated from the surface and the base plane"
         )
-    e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    graph = sp.coo_array((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(v), len(v)))
-    n_bodies, _ = connected_components(graph, directed=False)
-    if n_bodies > 1:
-        notes.append(f"warning: the file holds {n_bodies} separate bodies; they are treated as one part")
     v2, f2, msg = resample(v, f, params)
     if msg:
         notes.append(msg)
     offset_z = -float(v2[:, 2].min())
     v2 = v2 + np.array([0.0, 0.0, offset_z])
     try:
-        mesh = Mesh.from_arrays(v2, f2, base_z=0.0)
+        from .mesh import vertex_normals
+
+        nrm = vertex_normals(v2, f2)
+        bad = np.linalg.norm(nrm, axis=1) < 0.5
+        if bad.any():
+            # vertices whose faces cancel (a fold of the processed surface, not of the file): without them
+            f2 = f2[~bad[f2].any(axis=1)]
+            used = np.zeros(len(v2), bool)
+            used[f2.ravel()] = True
+            remap = np.cumsum(used) - 1
+            v2, f2, nrm = v2[used], remap[f2], vertex_normals(v2[used], remap[f2])
+            notes.append(f"dropped {int(bad.sum())} vertices of the processed surface whose faces cancel")
+        cone = contact_cones(v2, f2, nrm, params.contact_radius)
+        mesh = Mesh.from_arrays(v2, f2, nrm, base_z=0.0, normal_cone=cone)
     except ValueError as err:
-        raise ValueError(f"{p}: {err}") from None
+        raise ValueError(
+            f"{p}: graspsearch could not prepare the part's surface for the search ({err}); this is a "
+            "failure of graspsearch's own processing, not necessarily of the file"
+        ) from None
     return LoadedMesh(
         mesh=mesh,
         path=str(p),

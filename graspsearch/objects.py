@@ -66,7 +66,7 @@ def star_mesh(points: np.ndarray, centre: np.ndarray | None = None) -> Mesh:
     outward = np.einsum("ij,ij->i", np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), tri.mean(axis=1))
     f = np.where((outward < 0)[:, None], f[:, [0, 2, 1]], f)
     p = p - np.array([0.0, 0.0, p[:, 2].min()])
-    return Mesh.from_arrays(p, f, base_z=0.0)
+    return Mesh.from_arrays(p, f, base_z=0.0, normal_cone=False)
 
 
 def _rings(n_around: np.ndarray, z: np.ndarray, radius: np.ndarray, phase: np.ndarray) -> np.ndarray:

@@ -24,7 +24,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .collision import CollisionParams, FreeSpace, FreeSpaceParams, SceneCollider, gripper_radius
+from .collision import (
+    PART_COLLISION,
+    CollisionParams,
+    FreeSpace,
+    FreeSpaceParams,
+    SceneCollider,
+    gripper_radius,
+)
 from .constraints import ConstraintParams, Constraints
 from .features import QualityParams, quality
 from .gripper import Gripper, load_gripper
@@ -191,9 +198,14 @@ class Planner:
         True for the default :class:`FreeSpaceParams`, False to skip
     fallback : with ``target=None``, when the selected object is not graspable, try up to this many of the
         next objects that nothing rests on (in rank order) and grasp the first graspable one
+    part_collision : the collision margins of :meth:`plan_mesh` (a part's own mesh: exact, smaller
+        margins; :data:`graspsearch.collision.PART_COLLISION`)
     quality, tabu, constraints, collision, ik, resample, merge, segment : each stage's parameters; the
         quality's opening range is always taken from the gripper (``[min_opening, max_opening -
-        clearance]``)
+        clearance]``), and so is the finger clearance its height feature asks for above the base plane
+        (``clear_tip``: the finger tip beyond the pad; ``clear_side``: the finger's thickness and half the
+        clearance; ``clear_margin``: the collision check's plane margin and inflation, those of
+        ``part_collision`` in :meth:`plan_mesh`)
 
     Raises
     ------
@@ -213,6 +225,7 @@ class Planner:
         tabu: TabuParams | None = None,
         constraints: ConstraintParams | None = None,
         collision: CollisionParams | None = None,
+        part_collision: CollisionParams | None = None,
         ik: IKParams | None = None,
         resample: ResampleParams | None = None,
         fallback: int = 2,
@@ -223,10 +236,19 @@ class Planner:
         self.gripper = load_gripper(gripper)
         g = self.gripper
         q = quality if quality is not None else QualityParams()
-        self.quality = replace(q, min_opening=g.min_opening, max_opening=g.max_contact_distance)
         self.tabu = tabu if tabu is not None else TabuParams()
         self.constraint_params = constraints if constraints is not None else ConstraintParams()
         self.collision_params = collision if collision is not None else CollisionParams()
+        self.part_collision_params = part_collision if part_collision is not None else PART_COLLISION
+        c = self.collision_params
+        self.quality = replace(
+            q,
+            min_opening=g.min_opening,
+            max_opening=g.max_contact_distance,
+            clear_tip=g.pad_from_tip,
+            clear_side=g.finger_thickness + 0.5 * g.clearance,
+            clear_margin=c.plane_margin + c.inflate,
+        )
         self.resample = resample if resample is not None else ResampleParams()
         if isinstance(fallback, bool) or not isinstance(fallback, int) or fallback < 0:
             raise ValueError(f"fallback must be an integer >= 0, got {fallback!r}")
@@ -264,9 +286,19 @@ class Planner:
 
     # -- the stages ---------------------------------------------------------------------------------
     def _search(
-        self, mesh: Mesh, collider, object_id: int, k: int, away, rng: np.random.Generator, free=None
+        self,
+        mesh: Mesh,
+        collider,
+        object_id: int,
+        k: int,
+        away,
+        rng: np.random.Generator,
+        free=None,
+        resample: bool = True,
+        quality_params: QualityParams | None = None,
     ):
-        """Tabu search on ``mesh`` (resampled) with the constraints as step (E).
+        """Tabu search on ``mesh`` (resampled, unless ``resample`` is false: a part's surface already
+        prepared for the search) with the constraints as step (E).
 
         Returns (grasps, rejected, stats, search reason, {"search": ms, "constraints": ms}).
         """
@@ -275,20 +307,22 @@ class Planner:
             self.gripper, collider, self.arm, self.constraint_params, away=away, rng=rng, free_space=free
         )
         p = self.resample
-        smesh = search_mesh(mesh, p)
-        res = tabu_search(smesh, self.quality, replace(self.tabu, k=int(k)), check=check, rng=rng)
+        qp = self.quality if quality_params is None else quality_params
+        smesh = search_mesh(mesh, p) if resample else mesh
+        res = tabu_search(smesh, qp, replace(self.tabu, k=int(k)), check=check, rng=rng)
         rejected = {r: int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         fine = replace(p, vertices=p.retry_vertices)
-        if not res.accepted and p.retry_vertices > p.vertices > 0 and mesh.n_vertices > 1.25 * p.vertices:
+        retry = resample and p.retry_vertices > p.vertices > 0 and mesh.n_vertices > 1.25 * p.vertices
+        if not res.accepted and retry:
             # pairs reaching q_min are rare on the objects that fail (0-22 of ~350 000 on simulated heaps,
             # most of them colliding): a finer grid of contacts has pairs the coarse one lacks
             smesh = search_mesh(mesh, fine)
-            res = tabu_search(smesh, self.quality, replace(self.tabu, k=int(k)), check=check, rng=rng)
+            res = tabu_search(smesh, qp, replace(self.tabu, k=int(k)), check=check, rng=rng)
             rejected = {r: rejected[r] + int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         grasps = []
         for i, j, qv, detail in res.accepted:
             ij = np.array([int(i), int(j)])
-            _, primary, normalised = quality(smesh, ij[:1], ij[1:], self.quality, explain=True)
+            _, primary, normalised = quality(smesh, ij[:1], ij[1:], qp, explain=True)
             contacts = smesh.vertices[ij]
             # the data points of the object nearest to the searched contacts
             near = np.argmin(np.linalg.norm(mesh.vertices[None] - contacts[:, None], axis=2), axis=1)
@@ -325,9 +359,23 @@ class Planner:
         return f"all {n} prominent optima refused ({parts}); mostly {worst}, after {stats.n_iter} iterations"
 
     def _plan_object(
-        self, mesh, collider, obj_id, objects, k, away, rng, timings, t_start, free=None
+        self,
+        mesh,
+        collider,
+        obj_id,
+        objects,
+        k,
+        away,
+        rng,
+        timings,
+        t_start,
+        free=None,
+        resample=True,
+        quality_params=None,
     ) -> Plan:
-        grasps, rejected, stats, sreason, ms = self._search(mesh, collider, obj_id, k, away, rng, free)
+        grasps, rejected, stats, sreason, ms = self._search(
+            mesh, collider, obj_id, k, away, rng, free, resample, quality_params
+        )
         timings.update(ms)
         timings["total"] = _ms(t_start)
         ok = len(grasps) > 0
@@ -465,11 +513,15 @@ class Planner:
         k: int = 3,
         obstacles: Sequence | None = None,
         rng: np.random.Generator | None = None,
+        resample: bool = False,
     ) -> Plan:
         """Grasps for one object given as a mesh resting on its base plane ``mesh.base_z`` (world frame).
 
-        Collision is checked against the object itself, the base plane and ``obstacles`` (meshes with
-        ``vertices`` and ``faces``, world frame).
+        The search runs on ``mesh`` itself: its vertices are the candidate contacts, its normals and
+        normal cones their normals (a part from :func:`graspsearch.meshfile.load_part` is prepared for
+        that); ``resample=True`` thins and refits it first as range data is (:func:`search_mesh`).
+        Collision is checked against the object itself (exactly, not simplified), the base plane and
+        ``obstacles`` (meshes with ``vertices`` and ``faces``, world frame).
         """
         if not isinstance(mesh, Mesh):
             raise ValueError(f"mesh must be a graspsearch.mesh.Mesh, got {type(mesh).__name__}")
@@ -479,12 +531,27 @@ class Planner:
         timings = dict.fromkeys(STAGES, 0.0)
         obs = list(obstacles or ())
         crop = self._crop(mesh)
+        # a part's mesh is its true surface (not range data to thin out): collide with it as it is
+        exact = self.part_collision_params
+        qp = replace(self.quality, clear_margin=exact.plane_margin + exact.inflate)
 
         def collider() -> SceneCollider:
-            return SceneCollider.from_meshes([mesh, *obs], mesh.base_z, self.collision_params, crop=crop)
+            return SceneCollider.from_meshes([mesh, *obs], mesh.base_z, exact, crop=crop)
 
         away = _away(mesh, obs)
-        return self._plan_object(mesh, collider, 0, (object_info(mesh),), k, away, rng, timings, t_start)
+        return self._plan_object(
+            mesh,
+            collider,
+            0,
+            (object_info(mesh),),
+            k,
+            away,
+            rng,
+            timings,
+            t_start,
+            resample=resample,
+            quality_params=qp,
+        )
 
     @staticmethod
     def _select(objects, target):

@@ -79,6 +79,13 @@ class TabuParams:
     #: jump points join the neighbourhood only while q of the current state is below q_min: they serve to
     #: move fast towards a maximum and lose their use near one (False: always, as the paper's text reads)
     jumps_until_q_min: bool = True
+    #: the neighbourhood also holds the antipode of each contact (the vertex the line from it along its
+    #: inward normal leaves the surface at, see :class:`Antipodes`), so the search can move straight to
+    #: an opposed pair across the part, onto another piece or component included (like the jump points,
+    #: only while q is below q_min when ``jumps_until_q_min``)
+    antipodal: bool = True
+    #: the antipodes join only after this many iterations without a new optimum (a stalled search)
+    antipodal_after: int = 2
 
     def __post_init__(self) -> None:
         for name in ("q_min", "r_state", "r_vertex", "distinct"):
@@ -275,6 +282,68 @@ def jump_points(mesh: Mesh, *, hops: int = 3, min_count: int = 4, rng: np.random
     return out
 
 
+class Antipodes:
+    """The antipode of each vertex: along the line from vertex ``a`` into the part (``-normal``), the
+    vertex farthest from ``a`` within ``max_opening`` that lies within ``spacing`` of the line and whose
+    normal faces along it (the outermost surface point the other finger meets first), or -1 when there is
+    none.
+
+    The line is sampled every ``spacing`` metres (the mesh's mean edge) and each sample takes its nearest
+    vertex from a k-d tree. Meshes of up to ``batch_below`` vertices get every antipode in one batched
+    query when built; larger ones one query per vertex asked for, remembered. Vertices of other pieces and
+    components are found like any other.
+    """
+
+    def __init__(
+        self, mesh: Mesh, max_opening: float, *, min_cos: float = 0.7, batch_below: int = 6000
+    ) -> None:
+        from scipy.spatial import cKDTree
+
+        self.v = mesh.vertices
+        self.nrm = mesh.normals
+        self.spacing = max(float(mesh.mean_edge), 1e-6)
+        self.max_opening = float(max_opening)
+        self.min_cos = float(min_cos)
+        self._tree = cKDTree(self.v)
+        self._steps = np.arange(1, int(math.ceil(self.max_opening / self.spacing)) + 1) * self.spacing
+        self._all: np.ndarray | None = None
+        self._memo: dict[int, int] = {}
+        if mesh.n_vertices <= batch_below:
+            self._all = self._find(np.arange(mesh.n_vertices))
+
+    def _find(self, a: np.ndarray) -> np.ndarray:
+        """Antipodes of the vertices ``a`` (k,), as (k,) int64 (-1: none)."""
+        d = -self.nrm[a]  # (k, 3)
+        pts = self.v[a][:, None, :] + self._steps[None, :, None] * d[:, None, :]  # (k, s, 3)
+        dist, idx = self._tree.query(pts.reshape(-1, 3), k=1, distance_upper_bound=self.spacing)
+        dist, idx = dist.reshape(pts.shape[:2]), idx.reshape(pts.shape[:2])
+        ok = np.isfinite(dist)
+        b = np.where(ok, idx, 0)
+        rel = self.v[b] - self.v[a][:, None, :]
+        t = np.einsum("ksj,kj->ks", rel, d)
+        lateral2 = np.einsum("ksj,ksj->ks", rel, rel) - t * t
+        good = (
+            ok
+            & (t > 0)
+            & (np.einsum("ksj,ksj->ks", rel, rel) <= self.max_opening**2)
+            & (lateral2 <= self.spacing**2)
+            & (np.einsum("ksj,kj->ks", self.nrm[b], d) >= self.min_cos)
+            & (b != a[:, None])
+        )
+        t = np.where(good, t, -np.inf)
+        best = np.argmax(t, axis=1)
+        out = np.take_along_axis(b, best[:, None], axis=1)[:, 0]
+        return np.where(good.any(axis=1), out, -1).astype(np.int64)
+
+    def __getitem__(self, a: int) -> int:
+        if self._all is not None:
+            return int(self._all[a])
+        hit = self._memo.get(a)
+        if hit is None:
+            hit = self._memo[a] = int(self._find(np.array([a]))[0])
+        return hit
+
+
 # -- move attributes -----------------------------------------------------------------------------------
 
 
@@ -339,6 +408,26 @@ def initial_state(mesh: Mesh, how: str = "cog", rng: np.random.Generator | None 
     raise ValueError(f"init must be 'cog' or 'random', got {how!r}")
 
 
+def _fresh_start(mesh: Mesh, regions: list, anti: Antipodes | None, rng: np.random.Generator):
+    """A new state away from the accepted grasps: a random vertex outside their surroundings and its
+    antipode (or a neighbour when it has none); None when no vertex is left."""
+    free = np.ones(mesh.n_vertices, dtype=bool)
+    for ra, rb in regions:
+        free &= ~(ra | rb)
+    idx = np.flatnonzero(free)
+    if idx.size < 2:
+        return None
+    a = int(idx[rng.integers(idx.size)])
+    b = anti[a] if anti is not None else -1
+    if b < 0 or not free[b]:
+        nb = mesh.neighbours(a)
+        nb = nb[free[nb]]
+        if nb.size == 0:
+            return None
+        b = int(nb[rng.integers(nb.size)])
+    return a, b
+
+
 def _reason_text(params: TabuParams, rejected: dict[str, int], n_found: int) -> str:
     parts = [f"{c} {r.replace('_', ' ')}" for r, c in rejected.items() if c]
     detail = f" ({', '.join(parts)})" if parts else " (no prominent optimum at all)"
@@ -384,6 +473,7 @@ def tabu_search(
     if len(jp.is_jump) != n:
         raise ValueError(f"jump points are for a mesh of {len(jp.is_jump)} vertices, this one has {n}")
     prep = prepare(mesh, quality_params)
+    anti = Antipodes(mesh, quality_params.max_opening) if params.antipodal else None
     v = mesh.vertices
     vl = mesh._cache.get("vertex_list")
     if vl is None:
@@ -395,6 +485,7 @@ def tabu_search(
     lo_open, hi_open = quality_params.min_opening, quality_params.max_opening
     r_state, r_vertex = params.r_state, params.r_vertex
 
+    restart_rng = rng if rng is not None else np.random.default_rng(0)
     vertex_visits = np.zeros(n, dtype=np.float64)
     state_visits: dict[int, int] = {}
     forbidden: list[int] = []  # keys of refused (and accepted) optima
@@ -429,6 +520,14 @@ def tabu_search(
         else:
             na = ring_idx[ring_ptr[a] : ring_ptr[a + 1]]
             nb = ring_idx[ring_ptr[b] : ring_ptr[b + 1]]
+        if anti is not None and q_cur < q_jump and since >= params.antipodal_after:
+            # the antipodes, like jump points while q is below q_min: (anti(b), b) and (a, anti(a)) join
+            # the grid as one more row and column
+            xa, xb = anti[b], anti[a]
+            if xa >= 0 and xa not in na:
+                na = np.append(na, xa)
+            if xb >= 0 and xb not in nb:
+                nb = np.append(nb, xb)
         kb = len(nb)
         ii, jj = na[:, None], nb[None, :]  # the pairs N(a) x N(b) as a broadcast (ka, kb) grid
         q = np.exp(-pair_energy(prep, ii, jj)).ravel()
@@ -475,7 +574,18 @@ def tabu_search(
                 best_val, m, move = val, c, mk
             if m < 0:
                 if m_tabu < 0:
-                    break  # no move left at all (a mesh of a handful of vertices)
+                    # no move left: every neighbour lies around an accepted grasp (the 1-ring of an
+                    # accepted optimum) or the mesh has a handful of vertices; start afresh elsewhere
+                    fresh = _fresh_start(mesh, regions, anti, restart_rng)
+                    if fresh is None:
+                        break
+                    a, b = fresh
+                    q_cur = float(np.exp(-pair_energy(prep, np.array([a]), np.array([b])))[0])
+                    visit(a, b)
+                    states.append((a, b))
+                    qs.append(q_cur)
+                    since += 1
+                    continue
                 m, move = m_tabu, mk_tabu  # aspiration: every move is tabu
             na_, nb_ = na_l[m // kb], nb_l[m % kb]
             since += 1

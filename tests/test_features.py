@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from graspsearch.features import QualityParams, primary_features, quality
+from graspsearch.features import PAPER_QUALITY, QualityParams, primary_features, quality
+from graspsearch.mesh import Mesh
 from graspsearch.objects import box, sphere
 from graspsearch.result import FEATURE_NAMES
 
@@ -34,11 +35,13 @@ def test_opposite_box_face_centres_score_one():
 
 def test_a_pair_on_one_face_scores_near_zero():
     i, j = _at(BOX, (0, -0.025, 0.035)), _at(BOX, (0.012, -0.025, 0.035))
-    q, primary, _ = quality(BOX, [i], [j], explain=True)
+    q, primary, _ = quality(BOX, [i], [j], PAPER_QUALITY, explain=True)
     assert q[0] < 1e-6
     # the normals are parallel, both at 90 deg to the contact line
     assert primary["opposite"][0] == pytest.approx(math.hypot(math.pi / 2, math.pi / 2), abs=1e-9)
     assert primary["friction"][0] == QualityParams().friction_cap
+    # the calibrated spreads are wider, but such a pair stays far below q_min
+    assert quality(BOX, [i], [j])[0] < 0.05
 
 
 def test_a_pair_wider_than_the_opening_scores_near_zero():
@@ -91,17 +94,42 @@ def test_friction_counts_the_worse_contact_and_mu():
     assert p2["friction"][0] == pytest.approx(p1["friction"][0] / 2)
 
 
-def test_height_penalises_only_contacts_below_the_reference():
-    # box height 7 cm: pairs across y at z = 3.5 (half height, no penalty), 1.4 cm (0.2) and 0 cm
+def test_height_is_the_finger_clearance_missing_above_the_base_plane():
+    # pairs across y (a level closing axis) at z = 3.5, 1.4 and 0 cm, for a hand whose fingers reach
+    # 12 mm beyond the pads and keep 3 mm above the plane: 15 mm are needed below the contacts
+    hand = QualityParams(clear_tip=0.012, clear_side=0.017, clear_margin=0.003)
     zs = [0.035, 0.014, 0.0]
     i = [_at(BOX, (0, -0.025, z)) for z in zs]
     j = [_at(BOX, (0, 0.025, z)) for z in zs]
-    _, primary, _ = quality(BOX, i, j, explain=True)
-    assert np.allclose(primary["height"], [0.0, 0.3, 0.5], atol=1e-9)
-    # a top-to-bottom grasp: the lower contact decides
-    top, bottom = _at(BOX, (0, 0, 0.07)), _at(BOX, (0, 0, 0.0))
-    _, primary, _ = quality(BOX, [top], [bottom], explain=True)
-    assert primary["height"][0] == pytest.approx(0.5)
+    _, primary, norm = quality(BOX, i, j, hand, explain=True)
+    assert np.allclose(primary["height"], [0.0, 0.001, 0.015], atol=1e-9)
+    assert norm["height"][1] == pytest.approx(math.exp(-((0.001 / hand.sigma_height) ** 2)))
+    # a closing axis tilted by 45 deg: the lower finger's thickness hangs below its contact too
+    lo, hi = _at(BOX, (0, -0.025, 0.014)), _at(BOX, (0, 0.025, 0.063))
+    _, tilted, _ = quality(BOX, [lo], [hi], hand, explain=True)
+    sin_t = 0.049 / math.hypot(0.05, 0.049)
+    need = 0.012 * math.sqrt(1 - sin_t**2) + 0.017 * sin_t + 0.003
+    assert tilted["height"][0] == pytest.approx(need - 0.014)
+    # the paper's measure in object heights: half the 7 cm box, the lower contact decides
+    _, paper, _ = quality(BOX, i, j, PAPER_QUALITY, explain=True)
+    assert np.allclose(paper["height"], [0.0, 0.021, 0.035], atol=1e-9)
+
+
+def test_a_contact_at_a_crease_counts_its_normal_cone():
+    # the box's vertical edges: averaged normals point diagonally, so a squeeze across two opposite
+    # edges looks opposed; the cone (at least 45 deg, half the dihedral) says a flat pad there turns it
+    faceted = Mesh.from_arrays(BOX.vertices, BOX.faces, base_z=0.0)  # cones from the faces
+    a, b = _at(faceted, (-0.03, -0.025, 0.035)), _at(faceted, (0.03, 0.025, 0.035))
+    assert (faceted.normal_cone[[a, b]] >= math.pi / 4 - 1e-9).all()
+    q_smooth, p_smooth, _ = quality(BOX, [a], [b], explain=True)
+    q_cone, p_cone, _ = quality(faceted, [a], [b], explain=True)
+    assert p_smooth["friction"][0] < 1.0 and q_smooth[0] > 0.95  # inside the cone: looks like a grasp
+    assert p_cone["friction"][0] >= math.tan(math.pi / 4) / QualityParams().mu
+    assert q_cone[0] < 0.95
+    # face centres are flat: no cone, the same quality as without
+    i, j = _at(faceted, (0, -0.025, 0.035)), _at(faceted, (0, 0.025, 0.035))
+    assert faceted.normal_cone[[i, j]] == pytest.approx([0.0, 0.0], abs=1e-9)
+    assert quality(faceted, [i], [j])[0] == pytest.approx(quality(BOX, [i], [j])[0])
 
 
 def test_concavity_feature_follows_the_mesh_concavity():
@@ -164,6 +192,7 @@ def test_invalid_pairs_raise_value_errors_naming_the_field(i, j, words):
         ({"mu": 0.0}, "mu"),
         ({"min_opening": 0.09}, "min_opening"),
         ({"friction_cap": -1.0}, "friction_cap"),
+        ({"clear_tip": -0.01}, "clear_tip"),
     ],
 )
 def test_invalid_parameters_raise_value_errors_naming_the_field(kwargs, field):

@@ -55,7 +55,9 @@ def test_coarse_cad_box_is_resampled_evenly_on_the_same_surface(tmp_path):
     part = load_part(tmp_path / "b.ply", params=prm)
     m = part.mesh
     assert part.resampled and any("coarser than the search needs" in n for n in part.notes)
-    assert 0.8 * prm.target_vertices <= m.n_vertices <= 1.25 * prm.target_vertices
+    # edges split only (exact): more vertices than the target spacing alone would give, within the bound
+    assert 0.8 * prm.target_vertices <= m.n_vertices <= prm.max_exact_vertices
+    assert any("every vertex on the file's surface" in n for n in part.notes)
     # every new vertex lies on the box's surface: on one of its faces, inside the others' bounds
     c = m.vertices - (m.vertices.min(axis=0) + m.vertices.max(axis=0)) / 2
     d = np.abs(np.abs(c) - np.array([0.03, 0.025, 0.035]))
@@ -168,3 +170,37 @@ def test_cad_cylinder_fans_are_evened_out(tmp_path):
     # the side has rings of vertices all the way up, not only at the two rims
     side = np.abs(np.hypot(m.vertices[:, 0], m.vertices[:, 1]) - 0.025) < 1e-3
     assert np.histogram(m.vertices[side, 2], bins=8, range=(0, 0.08))[0].min() >= 20
+
+
+def test_overlapping_bodies_are_united_into_their_outer_surface(tmp_path):
+    # an L of two closed boxes that overlap (as CAD exports and convex decompositions store parts): the
+    # faces of each box inside the other are not the part's surface and no vertex may stay there
+    a = trimesh.creation.box((0.06, 0.02, 0.02))
+    b = trimesh.creation.box((0.02, 0.02, 0.05))
+    b.apply_translation([0.02, 0.0, 0.015])
+    trimesh.util.concatenate([a, b]).export(tmp_path / "l.obj")
+    part = load_part(tmp_path / "l.obj")
+    assert any("2 closed ones were united" in n and "1 separate body left" in n for n in part.notes)
+    m = part.mesh
+    union = trimesh.boolean.union([a, b], engine="manifold")
+    union.apply_translation(part.offset)
+    # every vertex on the union's surface (within the 0.2 mm the bodies grow before their union)
+    _, dist, _ = trimesh.proximity.closest_point(union, m.vertices)
+    assert dist.max() <= MeshFileParams().unite_grow + 1e-6
+    assert (edge_counts(m.faces, m.n_vertices) == 2).all()  # one closed surface
+    assert m.to_trimesh().volume == pytest.approx(union.volume, rel=0.03)
+    # and the inner corner of the L is a crease: its contacts carry a normal cone there
+    inner = np.linalg.norm(m.vertices - (np.array([0.01, 0.0, 0.01]) + part.offset), axis=1) < 0.002
+    assert inner.any() and (m.normal_cone[inner] > np.radians(40)).all()
+
+
+def test_contact_cones_cover_creases_within_the_contact_radius(tmp_path):
+    _box((0.04, 0.04, 0.04)).export(tmp_path / "cube.stl")
+    part = load_part(tmp_path / "cube.stl")
+    m = part.mesh
+    c = m.vertices - (m.vertices.min(axis=0) + m.vertices.max(axis=0)) / 2
+    # distance of each vertex from the nearest edge of the face it lies on
+    dist_edge = np.sort(0.02 - np.abs(c), axis=1)[:, 1]
+    r = MeshFileParams().contact_radius
+    assert (m.normal_cone[dist_edge > r + 1e-6] < 1e-6).all()  # flat around: no cone
+    assert (m.normal_cone[dist_edge < 0.5 * r] > np.radians(40)).all()  # a crease within reach

@@ -277,8 +277,8 @@ def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp():
     from graspsearch.pipeline import ResampleParams
     from graspsearch.sensors import simulate_views
 
-    # heap 22 of the grasp benchmark: no pair of the 800-vertex grid reaches q_min free of collision
-    rng = np.random.default_rng([0, 22])
+    # heap 36 of the grasp benchmark: no pair of the 800-vertex grid reaches q_min free of collision
+    rng = np.random.default_rng([0, 36])
     heap = make_heap(int(rng.integers(4, 9)), rng)
     views = [v for v, _ in simulate_views(heap, rng)]
     state = rng.bit_generator.state

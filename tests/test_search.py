@@ -8,9 +8,10 @@ import scipy.sparse.csgraph as csgraph
 from hypothesis import given
 from hypothesis import strategies as st
 
-from graspsearch.features import QualityParams, quality
+from graspsearch.features import PAPER_QUALITY, QualityParams, quality
 from graspsearch.objects import TEST_OBJECTS, box, cylinder
 from graspsearch.search import (
+    Antipodes,
     TabuParams,
     Verdict,
     axis_bin,
@@ -21,8 +22,12 @@ from graspsearch.search import (
 )
 
 MESHES = {name: f() for name, f in TEST_OBJECTS.items()}
-Q_MAX = {name: exhaustive_search(m)[0] for name, m in MESHES.items()}
+#: the paper's search on the paper's objects: the spreads chosen on them (Table 1)
+PQ = PAPER_QUALITY
+Q_MAX = {name: exhaustive_search(m, PQ)[0] for name, m in MESHES.items()}
 RANDOM = TabuParams(init="random")
+#: the neighbourhood of the paper alone (N(p1) x N(p2) with jump points), without the antipodes
+PLAIN = TabuParams(init="random", antipodal=False)
 
 
 @pytest.mark.parametrize("name", sorted(MESHES))
@@ -30,13 +35,13 @@ def test_twenty_random_starts_reach_q_min_near_the_global_maximum(name):
     mesh = MESHES[name]
     rng = np.random.default_rng(20)
     for _ in range(20):
-        res = tabu_search(mesh, params=RANDOM, rng=rng)
+        res = tabu_search(mesh, PQ, params=RANDOM, rng=rng)
         assert res.status == "ok" and len(res.accepted) == 1
         g = res.accepted[0]
         assert g.q >= 0.95
         assert g.q >= Q_MAX[name] - 0.005
         # the reported q is the quality of the reported pair, and the pair fits the gripper
-        assert quality(mesh, [g.i], [g.j])[0] == pytest.approx(g.q, rel=1e-12)
+        assert quality(mesh, [g.i], [g.j], PQ)[0] == pytest.approx(g.q, rel=1e-12)
         assert np.linalg.norm(mesh.vertices[g.i] - mesh.vertices[g.j]) <= 0.08
         assert res.q_best == g.q and res.stats.n_optima >= 1
 
@@ -47,15 +52,15 @@ def test_cog_start_is_the_adjacent_pair_closest_to_the_cog_and_is_fast_on_the_as
     d = np.linalg.norm(mesh.vertices - mesh.cog, axis=1)
     assert a == int(np.argmin(d)) and b in mesh.neighbours(a)
     assert d[b] == d[mesh.neighbours(a)].min()
-    res = tabu_search(mesh)
+    res = tabu_search(mesh, PQ)
     assert res.states[0].tolist() == [a, b]
     assert res.status == "ok" and res.n_iter <= 44
 
 
 def test_same_seed_same_search_and_statistics_are_consistent():
     mesh = MESHES["aso"]
-    r1 = tabu_search(mesh, params=RANDOM, rng=np.random.default_rng(7))
-    r2 = tabu_search(mesh, params=RANDOM, rng=np.random.default_rng(7))
+    r1 = tabu_search(mesh, PQ, params=PLAIN, rng=np.random.default_rng(7))
+    r2 = tabu_search(mesh, PQ, params=PLAIN, rng=np.random.default_rng(7))
     assert np.array_equal(r1.states, r2.states) and np.array_equal(r1.q, r2.q)
     assert r1.accepted == r2.accepted
     n = mesh.n_vertices
@@ -73,17 +78,17 @@ def test_same_seed_same_search_and_statistics_are_consistent():
         nb = jp.nb_indices[jp.nb_indptr[b] : jp.nb_indptr[b + 1]]
         assert c in na and d in nb
     # q of the trajectory is q of its states
-    assert np.allclose(quality(mesh, r1.states[:, 0], r1.states[:, 1]), r1.q, rtol=1e-12)
+    assert np.allclose(quality(mesh, r1.states[:, 0], r1.states[:, 1], PQ), r1.q, rtol=1e-12)
 
 
 def test_n_pairs_counts_the_distinct_unordered_pairs_the_search_scored():
     mesh = MESHES["aso"]
     jp = jump_points(mesh)
-    res = tabu_search(mesh, params=RANDOM, rng=np.random.default_rng(3))
+    res = tabu_search(mesh, PQ, params=PLAIN, rng=np.random.default_rng(3))
     # independently: every state but the last scored N(p1) x N(p2), with jumps while q < q_min
     pairs = set()
     for (a, b), q in zip(res.states[:-1], res.q[:-1], strict=True):
-        ptr, idx = (jp.nb_indptr, jp.nb_indices) if q < RANDOM.q_min else (jp.ring_indptr, jp.ring_indices)
+        ptr, idx = (jp.nb_indptr, jp.nb_indices) if q < PLAIN.q_min else (jp.ring_indptr, jp.ring_indices)
         for x in idx[ptr[a] : ptr[a + 1]].tolist():
             pairs.update((min(x, y), max(x, y)) for y in idx[ptr[b] : ptr[b + 1]].tolist() if x != y)
     assert res.n_pairs == len(pairs)
@@ -225,3 +230,56 @@ def test_bench_table1_writes_rows_with_exactly_the_issue_keys(tmp_path, capsys):
         assert r["q_best_mean"] <= r["q_max"] + 1e-12
     printed = capsys.readouterr().out
     assert "paper" in printed and rc == (1 if "FAIL" in printed else 0)
+
+
+def test_antipodes_are_the_opposite_surface_along_the_inward_normal():
+    mesh = MESHES["box"]  # 5 x 6 x 8 cm
+    anti = Antipodes(mesh, 0.08)
+    v, n = mesh.vertices, mesh.normals
+    centre = (v.min(axis=0) + v.max(axis=0)) / 2
+    # a vertex in the middle of each side face: its antipode is on the opposite face, straight across
+    for axis in (0, 1):
+        p = centre.copy()
+        p[axis] = v[:, axis].min()
+        a = int(np.argmin(np.linalg.norm(v - p, axis=1)))
+        b = anti[a]
+        assert b >= 0 and anti[a] == b  # remembered
+        assert v[b, axis] == pytest.approx(v[:, axis].max())
+        assert np.linalg.norm((v[b] - v[a]) - ((v[b] - v[a]) @ n[a]) * n[a]) <= mesh.mean_edge
+        assert n[b] @ n[a] < -0.9
+    # across the 8 cm height from the bottom: not within the opening
+    bottom = int(np.argmin(np.linalg.norm(v - [centre[0], centre[1], 0.0], axis=1)))
+    assert Antipodes(mesh, 0.07)[bottom] == -1
+
+
+def test_with_antipodes_every_move_stays_in_the_neighbourhood_or_goes_to_an_antipode():
+    mesh = MESHES["aso"]
+    jp = jump_points(mesh)
+    anti = Antipodes(mesh, PQ.max_opening)
+    res = tabu_search(mesh, PQ, params=RANDOM, rng=np.random.default_rng(11))
+    for (a, b), (c, d) in zip(res.states[:-1], res.states[1:], strict=True):
+        na = set(jp.nb_indices[jp.nb_indptr[a] : jp.nb_indptr[a + 1]].tolist()) | {anti[b]}
+        nb = set(jp.nb_indices[jp.nb_indptr[b] : jp.nb_indptr[b + 1]].tolist()) | {anti[a]}
+        assert c in na and d in nb
+
+
+def test_antipodes_reach_across_separate_components():
+    # two 3 cm cubes 1 cm apart along y, joined by no edge: the 1-ring and the jump points never leave
+    # a cube; the antipode of a vertex on a cube's outer face is the other cube's outer face 7 cm away
+    from graspsearch.mesh import Mesh
+
+    a = box(size=(0.03, 0.03, 0.03))
+    v = np.vstack([a.vertices, a.vertices + [0.0, 0.04, 0.0]])
+    f = np.vstack([a.faces, a.faces + a.n_vertices])
+    two = Mesh.from_arrays(v, f, base_z=0.0, normal_cone=False)
+    which = np.arange(two.n_vertices) >= a.n_vertices
+
+    def crossings(params):
+        n = 0
+        for seed in range(10):
+            res = tabu_search(two, PQ, params, rng=np.random.default_rng(seed))
+            n += int(np.sum(which[res.states[:, 0]] != which[res.states[:, 1]]))
+        return n
+
+    assert crossings(replace(RANDOM, antipodal=False)) == 0
+    assert crossings(replace(RANDOM, antipodal_after=0)) > 0

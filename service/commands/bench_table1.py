@@ -13,6 +13,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--json", metavar="FILE", help="also write the rows to FILE as a JSON list")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    parser.add_argument(
+        "--spreads",
+        choices=["paper", "calibrated"],
+        default="paper",
+        help="the quality's spreads: chosen on these four objects (default) or calibrated on real parts",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -20,6 +26,7 @@ def run(args: argparse.Namespace) -> int:
 
     from graspsearch.bench.table1 import KEYS, PAPER, PAPER_N_ITER, checks
     from graspsearch.bench.table1 import run as table1
+    from graspsearch.features import PAPER_QUALITY, QualityParams
 
     if args.samples is not None and args.samples < 1:
         print("graspsearch bench table1: --samples must be >= 1")
@@ -27,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
     per_object = [int(p["samples"]) if args.samples is None else args.samples for p in PAPER.values()]
     total = sum(per_object) + len(PAPER)
     with tqdm(total=total, desc="searches", unit="search") as bar:
-        rows = table1(args.samples, seed=args.seed, progress=bar.update)
+        quality = PAPER_QUALITY if args.spreads == "paper" else QualityParams()
+        rows = table1(args.samples, seed=args.seed, quality=quality, progress=bar.update)
     head = (
         f"{'object':9s}{'init':7s}{'vert':>6s}{'q_max':>8s}{'q_best':>8s}{'sigma':>9s}"
         f"{'n_iter':>8s}{'sigma':>7s}{'n_down':>7s}{'pairs%':>7s}{'n_s':>5s}{'ms':>7s}"
