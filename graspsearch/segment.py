@@ -61,6 +61,8 @@ class SegmentParams:
 
     base_tol: float = 0.003  #: a vertex this close to the base plane with an upward normal is base
     base_tol_any: float = 0.0015  #: a vertex this close to the base plane is base whatever its normal
+    thin_grow: int = 4  #: edges deep a thin object's level top is grown back out of the base band
+    thin_dh: float = 0.0008  #: ... through edges whose ends differ in height by less than this
     base_normal_cos: float = 0.8  #: "upward" normal: cosine to the plane normal at least this
     ransac_iters: int = 200  #: RANSAC hypotheses (when the base plane is not given)
     ransac_tol: float = 0.002  #: RANSAC inlier distance
@@ -234,6 +236,36 @@ def _absorb(small: np.ndarray, pairs: np.ndarray, cnt: np.ndarray) -> np.ndarray
     return target
 
 
+def _reclaim_thin(h: np.ndarray, up: np.ndarray, f: np.ndarray, on_base: np.ndarray, p: SegmentParams):
+    """The top of a thin object lying flat (a plate a few millimetres thick) is level and faces up like
+    the base plane, and its noisy vertices dip into the base plane's band. A vertex that is base only by
+    that band (higher than ``base_tol_any``) but is joined by a mesh edge to an upward-facing object
+    vertex, and is less than ``thin_dh`` higher or lower than the object vertex the growth started from,
+    is object: the plate's top, continued level across the band (not down the ramp of its edge). The
+    plane itself is not reached: between it and a plate's top lies the plate's edge, a step of its whole
+    thickness, and a seed needs two object neighbours (a lone noisy vertex of the plane that rose above
+    the band is no plate). Grown ``thin_grow`` edges deep. Returns the new (n,) on-base mask."""
+    banded = on_base & (np.abs(h) >= p.base_tol_any) & (up > p.base_normal_cos)
+    if not banded.any():
+        return on_base
+    near = f[banded[f].any(axis=1)]
+    a = near[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    a = np.concatenate([a, a[:, ::-1]])  # both directions
+    obj_nb = np.bincount(a[:, 0], weights=(~on_base[a[:, 1]]).astype(np.float64), minlength=len(h))
+    grown = ~on_base & (obj_nb >= 2)
+    a = a[banded[a[:, 0]] & (up[a[:, 1]] > p.base_normal_cos)]
+    level = h.copy()  # the height of the seed each grown vertex continues: level, not down a ramp
+    out = on_base.copy()
+    for _ in range(p.thin_grow):  # a few steps over all the band's edges at once
+        step = a[grown[a[:, 1]] & out[a[:, 0]] & (np.abs(h[a[:, 0]] - level[a[:, 1]]) < p.thin_dh)]
+        if len(step) == 0:
+            break
+        out[step[:, 0]] = False
+        grown[step[:, 0]] = True
+        level[step[:, 0]] = level[step[:, 1]]
+    return out
+
+
 def _unique(a: np.ndarray) -> np.ndarray:
     """Sorted distinct values of a 1-d array (sorting and comparing neighbours: ``np.unique`` is many
     times slower on this numpy)."""
@@ -365,6 +397,8 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
     h = v @ plane[:3] + plane[3]  # signed height above the plane
     up = nrm @ plane[:3]
     on_base = (np.abs(h) < p.base_tol_any) | ((np.abs(h) < p.base_tol) & (up > p.base_normal_cos))
+    if p.thin_grow > 0:
+        on_base = _reclaim_thin(h, up, f, on_base, p)
     obj = (h > 0) & ~on_base
     labels = np.full(n, -1, dtype=np.int32)
     labels[on_base] = 0

@@ -217,3 +217,25 @@ def test_a_settled_heap_of_a_cross_a_t_an_l_and_a_4mm_plate_gives_one_segment_ea
         best = np.bincount(mine[mine > 0]).argmax()
         assert (mine == best).mean() > 0.85, o.kind
         assert (truth[seg.labels == best] == o.id).mean() > 0.95, o.kind
+
+
+@pytest.mark.parametrize("thick", [0.003, 0.004])
+def test_a_thin_plate_lying_flat_is_one_object_not_base_plane(thick):
+    """The plate's noisy top dips into the base plane's band; it is grown back out of it, level."""
+    plate = _box((0.06, 0.05, thick), (0.02, -0.03, thick / 2), 1)
+    block = _box((0.04, 0.05, 0.03), (-0.05, 0.04, 0.015), 2)
+    heap = Heap(objects=(plate, block))
+    rng = np.random.default_rng(3)
+    rendered = simulate_views(heap, rng)
+    views = [v for v, _ in rendered]
+    seg, merged = scene_objects(views)
+    truth = truth_labels(merged, [lab for _, lab in rendered])
+    mine = seg.labels[truth == 1]
+    assert len(mine) > 300 and len(seg.objects) == 2
+    best = np.bincount(mine[mine > 0]).argmax()
+    assert (mine == best).mean() > 0.85 and (mine == 0).mean() < 0.1
+    assert (truth[seg.labels == best] == 1).mean() > 0.95
+    # without growing the plate's level top back out of the band, the band swallows more of it (all of a
+    # 3 mm plate's segment)
+    seg0, _ = scene_objects(views, segment_params=SegmentParams(thin_grow=0))
+    assert (seg0.labels[truth == 1] == 0).mean() > (mine == 0).mean() + 0.02
