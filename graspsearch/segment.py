@@ -338,7 +338,9 @@ def _gap_evidence(v, near, oid, vo, patch, long_edge, ea, eb, n_patch, p: Segmen
     (k, 2) int64 sorted patch pairs lo < hi, counts (k,) of such border vertices, each counted once per
     pair)."""
     n = len(v)
-    e = near[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    mine = np.zeros(n, dtype=bool)
+    mine[oid] = wanted[patch]
+    e = near[mine[near].any(axis=1)][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # every edge at a wanted vertex
     key = np.minimum(e[:, 0], e[:, 1]).astype(np.int64) * n + np.maximum(e[:, 0], e[:, 1])
     ks = np.sort(key)
     first = np.r_[True, ks[1:] != ks[:-1]]
