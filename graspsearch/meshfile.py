@@ -61,16 +61,17 @@ class MeshFileParams:
     target_vertices: int = 800  #: vertices after resampling, about (the spacing of the edges aimed at)
     min_vertices: int = 250  #: fewer is too coarse: resample
     max_vertices: int = 4000  #: more is too dense: resample
-    #: resampling only splits edges (every vertex stays exactly on the file's surface, every face in the
-    #: plane of a face of the file) when that gives at most this many vertices; beyond, short edges are
-    #: collapsed too (which may round creases a little)
-    max_exact_vertices: int = 2500
+    #: resampling of a file of at most ``max_vertices`` vertices only splits edges (every vertex stays
+    #: exactly on the file's surface, every face in the plane of a face of the file), with edges of 4/3
+    #: of the target spacing, or longer until the count is at most this; denser files are decimated and
+    #: evened out by collapsing short edges too (which may round creases a little)
+    max_exact_vertices: int = 5000
     #: metres: the bodies of a part stored as several overlapping closed bodies are each grown by this
     #: before their union (so bodies that merely touch, a few micrometres apart, become one solid)
     unite_grow: float = 0.0002
     #: metres: a contact's normal cone covers the surface within this distance (a flat pad pressed near
     #: a crease may rest on the other side of it; see :func:`contact_cones`)
-    contact_radius: float = 0.001
+    contact_radius: float = 0.0003
     max_edge_factor: float = 4.0  #: an edge longer than this times the target spacing: resample
     max_faces: int = 5_000_000  #: more triangles than this is refused as enormous
     max_file_mb: float = 512.0  #: larger files are refused before parsing
@@ -387,13 +388,17 @@ def resample(
     else:
         # exact when it is enough: split the long edges only, so every vertex lies on the file's surface
         # and every face in the plane of one of the file's faces (a contact's normal is the true one)
-        vs, fs = split_long_edges(v, f, 4.0 / 3.0 * spacing)
-        if len(vs) <= params.max_exact_vertices:
-            msg = (
-                f"resampled from {n} to {len(vs)} vertices (edges split to at most "
-                f"{4.0 / 3.0 * spacing * 1e3:.1f} mm, every vertex on the file's surface): the file was {why}"
-            )
-            return vs, fs, msg
+        # (a surface of many small faces, such as the union of many bodies, may take edges up to twice
+        # the spacing to stay within max_exact_vertices)
+        for factor in (4.0 / 3.0, 2.0):
+            vs, fs = split_long_edges(v, f, factor * spacing)
+            if len(vs) <= params.max_exact_vertices:
+                msg = (
+                    f"resampled from {n} to {len(vs)} vertices (edges split to at most "
+                    f"{factor * spacing * 1e3:.1f} mm, every vertex on the file's surface): "
+                    f"the file was {why}"
+                )
+                return vs, fs, msg
     # even out, as isotropic remeshing does: split edges longer than 4/3 l, collapse those shorter than
     # 4/5 l; then correct l by the square root of the count's ratio to the target (keep the closest try)
     ell, best = spacing, None
@@ -416,48 +421,60 @@ def resample(
 # -- contact normals -----------------------------------------------------------------------------------
 
 
-def contact_cones(
-    vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, radius: float, *, per_mm2: float = 6.0
-) -> np.ndarray:
-    """Half-angle of the normal cone a flat finger pad may meet at each vertex: the largest angle between
-    the vertex normal and the surface normals within ``radius`` of the vertex (the faces around it and any
-    crease or corner a little farther off), ignoring surface that faces away (more than 120 deg: the other
-    side of the part).
+def _point_triangle_distance(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Distances (k,) from points ``p`` (k, 3) to triangles ``tri`` (k, 3, 3): to the plane when the
+    point projects inside the triangle, else to the nearest of its three edges."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    n = np.cross(b - a, c - a)
+    nn = np.maximum(np.einsum("ij,ij->i", n, n), 1e-300)
+    w = p - a
+    # barycentric coordinates of the projection
+    u = np.einsum("ij,ij->i", np.cross(b - a, w), n) / nn  # weight of c
+    v = np.einsum("ij,ij->i", np.cross(w, c - a), n) / nn  # weight of b
+    inside = (u >= 0) & (v >= 0) & (u + v <= 1)
+    plane = np.abs(np.einsum("ij,ij->i", w, n)) / np.sqrt(nn)
+    best = np.full(len(p), np.inf)
+    for s0, s1 in ((a, b), (b, c), (c, a)):
+        e = s1 - s0
+        t = np.clip(np.einsum("ij,ij->i", p - s0, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-300), 0, 1)
+        best = np.minimum(best, np.linalg.norm(p - (s0 + t[:, None] * e), axis=1))
+    return np.where(inside, plane, best)
 
-    The surface is sampled evenly (about ``per_mm2`` points per square millimetre, each with its face's
-    normal) and every vertex takes the samples within ``radius`` (a k-d tree ball query); the vertex's
-    own faces count too (:func:`graspsearch.mesh.normal_cones`), so a coarse sampling never makes the
-    cone narrower than the faces around the vertex say.
+
+def contact_cones(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, radius: float) -> np.ndarray:
+    """Half-angle of the normal cone a flat finger pad may meet at each vertex: the largest angle between
+    the vertex normal and the normals of the faces within ``radius`` of the vertex (its own faces, and a
+    crease or corner a little farther off), ignoring faces that face away (more than 120 deg: the other
+    side of a thin part).
+
+    The faces looked at are those of the vertex's 2-ring (edges are longer than ``radius`` wherever it
+    matters: a vertex farther than two edges from a face is farther than the radius), each at its exact
+    point-to-triangle distance.
 
     Returns ``(n,) float64``, radians.
     """
-    from scipy.spatial import cKDTree
-
     from .mesh import face_normals, normal_cones
 
     own = normal_cones(vertices, faces, normals)
     if radius <= 0:
         return own
+    n, m = len(vertices), len(faces)
     cross, area = face_normals(vertices, faces)
-    ok = area > 0
-    f, fn, ar = faces[ok], cross[ok] / (2.0 * area[ok, None]), area[ok]
-    n_samples = int(min(max(ar.sum() * 1e6 * per_mm2, 1000), 200_000))
-    rng = np.random.default_rng(0)
-    fi = np.searchsorted(np.cumsum(ar) / ar.sum(), rng.random(n_samples))
-    fi = np.minimum(fi, len(f) - 1)
-    r1, r2 = rng.random(n_samples), rng.random(n_samples)
-    sq = np.sqrt(r1)
-    tri = vertices[f[fi]]
-    pts = (
-        (1 - sq)[:, None] * tri[:, 0] + (sq * (1 - r2))[:, None] * tri[:, 1] + (sq * r2)[:, None] * tri[:, 2]
-    )
-    k = int(min(max(4 * math.pi * (radius * 1e3) ** 2 * per_mm2, 8), 64, n_samples))
-    dist, idx = cKDTree(pts).query(vertices, k=k, distance_upper_bound=radius)
-    near = np.isfinite(dist)
-    sn = fn[fi[np.where(near, idx, 0)]]  # (n, k, 3)
-    cos = np.einsum("nkj,nj->nk", sn, normals)
-    cos = np.where(near & (cos > -0.5), cos, 1.0)
-    return np.maximum(own, np.arccos(np.clip(cos.min(axis=1), -1.0, 1.0)))
+    fn = cross / np.maximum(2.0 * area, 1e-300)[:, None]
+    vf = sp.csr_array((np.ones(3 * m), (faces.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
+    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    a1 = sp.csr_array((np.ones(len(e) * 2), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
+    a1 = (a1 + sp.eye_array(n, format="csr")).tocsr()
+    cand = ((a1 @ vf).astype(bool)).tocoo()  # faces of the 1-ring's vertices: the 2-ring's faces
+    rows, cols = cand.row.astype(np.int64), cand.col.astype(np.int64)
+    cos = np.einsum("ij,ij->i", normals[rows], fn[cols])
+    # only faces that would widen the cone beyond the vertex's own faces need their distance
+    look = (area[cols] > 0) & (cos > -0.5) & (cos < np.cos(own[rows]) - 1e-9)
+    rows, cols, cos = rows[look], cols[look], cos[look]
+    near = _point_triangle_distance(vertices[rows], vertices[faces[cols]]) <= radius
+    worst = np.ones(n)
+    np.minimum.at(worst, rows[near], np.clip(cos[near], -1.0, 1.0))
+    return np.maximum(own, np.arccos(worst))
 
 
 # -- several bodies ------------------------------------------------------------------------------------
@@ -487,7 +504,7 @@ def _body_labels(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
 
 
 def unite_bodies(
-    vertices: np.ndarray, faces: np.ndarray, grow: float = 0.0002
+    vertices: np.ndarray, faces: np.ndarray, grow: float = 0.0002, *, bodies: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """The outer surface of a part stored as several overlapping closed bodies (as CAD exports and
     convex decompositions store them): their exact boolean union (manifold3d), so no face of one body
@@ -502,6 +519,8 @@ def unite_bodies(
     vertices : (n, 3) float64, metres
     faces : (m, 3) int64, each closed body wound outwards or inwards consistently (inward ones are flipped)
     grow : metres, >= 0
+    bodies : (m,) int, each face's body (as the file stores them); by default faces joined across edges
+        that exactly two faces share
 
     Returns
     -------
@@ -510,7 +529,11 @@ def unite_bodies(
     """
     import manifold3d
 
-    n_bodies, flab = _body_labels(faces, len(vertices))
+    if bodies is None:
+        n_bodies, flab = _body_labels(faces, len(vertices))
+    else:
+        flab = np.asarray(bodies, dtype=np.int64)
+        n_bodies = int(flab.max()) + 1 if len(flab) else 0
     if n_bodies < 2:
         return vertices, faces, 0
     order = np.argsort(flab, kind="stable")
@@ -561,7 +584,8 @@ def _read_trimesh(p: Path):
     import trimesh
 
     try:
-        loaded = trimesh.load(str(p), force="mesh", process=True)
+        # unprocessed: the bodies of the file keep their own vertices (see _file_bodies)
+        loaded = trimesh.load(str(p), force="mesh", process=False)
     except Exception as e:  # noqa: BLE001 - any parser failure on user data becomes one clear error
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ValueError(f"{p}: cannot read the mesh file ({type(e).__name__}: {reason[:200]})") from None
@@ -571,6 +595,30 @@ def _read_trimesh(p: Path):
         kind = type(loaded).__name__
         raise ValueError(f"{p}: the file holds no triangle mesh (got {kind}: a point cloud or empty scene?)")
     return loaded
+
+
+def _merge_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices at identical coordinates (sort-based; ``v`` already snapped to a grid):
+    the distinct vertices (n', 3) and the faces re-indexed (m, 3)."""
+    order = np.lexsort((v[:, 2], v[:, 1], v[:, 0]))
+    vs = v[order]
+    first = np.r_[True, (vs[1:] != vs[:-1]).any(axis=1)]
+    group = np.cumsum(first) - 1
+    inverse = np.empty(len(v), np.int64)
+    inverse[order] = group
+    return vs[first], inverse[f]
+
+
+def _file_bodies(f_raw: np.ndarray, n_raw: int) -> np.ndarray | None:
+    """The bodies as the file stores them: faces joined by shared vertex ids before any merging, (m,)
+    int64, when that gives several bodies of more than a few faces each (an OBJ or PLY of separate
+    bodies); None for a triangle soup (STL: every face its own vertices) or a single body."""
+    e = f_raw[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    graph = sp.coo_array((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_raw, n_raw))
+    k, label = connected_components(graph, directed=False)
+    if k < 2 or k > len(f_raw) / 4:
+        return None
+    return label[f_raw[:, 0]].astype(np.int64)
 
 
 def _orient_outward(v: np.ndarray, f: np.ndarray, notes: list[str]) -> np.ndarray:
@@ -651,9 +699,11 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
     if not np.isfinite(v).all():
         bad = int((~np.isfinite(v).all(axis=1)).sum())
         raise ValueError(f"{p}: {bad} vertices have non-finite coordinates (NaN or inf)")
-    n_v_file, n_f_file = len(v), len(f)
     scale = UNITS[units]
     v = np.round(v / _PER_METRE[units] / params.snap) * params.snap  # division: exact for decimal files
+    bodies = _file_bodies(f, len(v))
+    v, f = _merge_vertices(v, f)
+    n_v_file, n_f_file = len(v), len(f)
     # drop faces that became degenerate and vertices no face uses
     tri = v[f]
     area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
@@ -662,6 +712,7 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
     if not good.all():
         notes.append(f"dropped {int((~good).sum())} degenerate (zero-area) triangles")
         f = f[good]
+        bodies = None if bodies is None else bodies[good]
     if len(f) == 0:
         raise ValueError(f"{p}: the mesh is empty (every triangle has zero area)")
     used = np.zeros(len(v), bool)
@@ -678,11 +729,14 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
         notes.append(
             f"warning: the part is {extent:.1f} m across in {units}; is the file in millimetres (--units mm)?"
         )
-    n_bodies, _ = _body_labels(f, len(v))
+    if bodies is None:
+        n_bodies, bodies = _body_labels(f, len(v))
+    else:
+        n_bodies = int(bodies.max()) + 1
     if n_bodies > 1:
         # before anything looks at winding or manifoldness: bodies that overlap or share an edge are one
         # solid, and their union is a closed manifold surface even where the file's pieces are not
-        v, f, n_united = unite_bodies(v, f, params.unite_grow)
+        v, f, n_united = unite_bodies(v, f, params.unite_grow, bodies=bodies)
         left, _ = _body_labels(f, len(v))
         if n_united:
             notes.append(
@@ -711,15 +765,21 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
         from .mesh import vertex_normals
 
         nrm = vertex_normals(v2, f2)
-        bad = np.linalg.norm(nrm, axis=1) < 0.5
-        if bad.any():
+        dropped = 0
+        for _ in range(8):
             # vertices whose faces cancel (a fold of the processed surface, not of the file): without them
+            bad = np.linalg.norm(nrm, axis=1) < 0.5
+            if not bad.any():
+                break
+            dropped += int(bad.sum())
             f2 = f2[~bad[f2].any(axis=1)]
             used = np.zeros(len(v2), bool)
             used[f2.ravel()] = True
             remap = np.cumsum(used) - 1
-            v2, f2, nrm = v2[used], remap[f2], vertex_normals(v2[used], remap[f2])
-            notes.append(f"dropped {int(bad.sum())} vertices of the processed surface whose faces cancel")
+            v2, f2 = v2[used], remap[f2]
+            nrm = vertex_normals(v2, f2)
+        if dropped:
+            notes.append(f"dropped {dropped} vertices of the processed surface whose faces cancel")
         cone = contact_cones(v2, f2, nrm, params.contact_radius)
         mesh = Mesh.from_arrays(v2, f2, nrm, base_z=0.0, normal_cone=cone)
     except ValueError as err:

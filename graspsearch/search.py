@@ -86,6 +86,12 @@ class TabuParams:
     antipodal: bool = True
     #: the antipodes join only after this many iterations without a new optimum (a stalled search)
     antipodal_after: int = 2
+    #: after a prominent optimum refused for collision or reach, go on from a fresh opposed pair (a
+    #: random vertex and its antipode) instead of from the refused optimum's basin
+    restart: bool = True
+    #: metres: pairs with both contacts this close to those of an optimum refused for collision or reach
+    #: are tabu for the rest of the search (0: only the optimum itself, as the paper)
+    refused_radius: float = 0.004
 
     def __post_init__(self) -> None:
         for name in ("q_min", "r_state", "r_vertex", "distinct"):
@@ -628,9 +634,25 @@ def tabu_search(
             if verdict.reason not in rejected:
                 raise ValueError(f"check returned reason {verdict.reason!r}, not one of {REJECT_REASONS}")
             rejected[verdict.reason] += 1
+            if params.refused_radius > 0 and verdict.reason in ("collision", "unreachable"):
+                # the pairs around an optimum the hand cannot take collide alike: tabu too
+                ra = np.linalg.norm(v - v[i_b], axis=1) < params.refused_radius
+                rb = np.linalg.norm(v - v[j_b], axis=1) < params.refused_radius
+                ra[i_b] = rb[j_b] = True
+                regions.append((ra, rb))
         forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
         forbidden_arr = np.array(forbidden, dtype=np.int64)
         q_best = 0.0
+        if params.restart and verdict.reason in ("collision", "unreachable"):
+            fresh = _fresh_start(mesh, regions, anti, restart_rng)
+            if fresh is not None:
+                # diversification: a refused optimum's basin has been searched; go on from an opposed pair
+                # elsewhere on the part
+                a, b = fresh
+                q_cur = float(np.exp(-pair_energy(prep, np.array([a]), np.array([b])))[0])
+                visit(a, b)
+                states[-1] = (a, b)
+                qs[-1] = q_cur
 
     ordered = np.concatenate(seen)
     lo, hi = np.divmod(ordered, n)

@@ -34,6 +34,7 @@ BENCHMARKS: dict[str, str] = {
     "cell": "service.commands.bench_cell",
     "parts": "service.commands.bench_parts",
     "heaps": "service.commands.bench_heaps",
+    "calibrate": "service.commands.bench_calibrate",
 }
 
 _HELP: dict[str, str] = {
@@ -55,6 +56,7 @@ _HELP: dict[str, str] = {
     "cell": "router, 1 and 2 instances, concurrent clients on loopback: plans/s, latency, kill -9, failover",
     "parts": "single parts through `grasp`, judged on the true meshes: valid grasps, oracle, timings",
     "heaps": "heaps of real parts settled by physics: segmentation, plans judged on the truth, oracle",
+    "calibrate": "the ROC of the grasp quality q against the independent judge on real parts",
 }
 
 

@@ -155,7 +155,8 @@ def test_enormous_files_are_refused(tmp_path):
 
 
 def test_cad_cylinder_fans_are_evened_out(tmp_path):
-    # a CAD-style cylinder: 80 mm slivers on the side, fans of thin triangles on the caps
+    # a CAD-style cylinder: 80 mm slivers on the side, fans of thin triangles on the caps; splitting alone
+    # would need more than max_exact_vertices, so short edges are collapsed too
     c = trimesh.creation.cylinder(radius=0.025, height=0.08, sections=64)
     c.export(tmp_path / "c.stl")
     part = load_part(tmp_path / "c.stl")

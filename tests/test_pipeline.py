@@ -271,26 +271,44 @@ def test_bench_grasps_reports_the_rank0_fraction_apart_from_the_fallback():
     assert with_fb["objects_tried"] == 3 and with_fb["independent_collision_free"] == 1.0
 
 
-def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp():
+def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp(monkeypatch):
+    import graspsearch.pipeline as pipeline
     from graspsearch.bench.grasps import independent_collision_free
     from graspsearch.heap import make_heap
     from graspsearch.pipeline import ResampleParams
+    from graspsearch.search import Verdict
     from graspsearch.sensors import simulate_views
 
-    # heap 36 of the grasp benchmark: no pair of the 800-vertex grid reaches q_min free of collision
-    rng = np.random.default_rng([0, 36])
-    heap = make_heap(int(rng.integers(4, 9)), rng)
+    rng = np.random.default_rng([0, 3])
+    heap = make_heap(5, rng)
     views = [v for v, _ in simulate_views(heap, rng)]
-    state = rng.bit_generator.state
-    once = Planner(fallback=0, resample=ResampleParams(retry_vertices=0)).plan(views, k=1, rng=rng)
-    rng.bit_generator.state = state
-    planner = Planner(fallback=0)
-    twice = planner.plan(views, k=1, rng=rng)
-    assert once.status == "not_graspable" and twice.status == "ok", twice.reason
-    assert twice.target == once.target == twice.objects[0].id
+    # the first search (on the coarse resampling) finds nothing the hand can take: every optimum it
+    # offers is refused; the second must run on the finer resampling and its grasp is real
+    sizes, real = [], pipeline.tabu_search
+
+    def first_refuses(mesh, quality, params, *, check, rng):
+        sizes.append(mesh.n_vertices)
+        if len(sizes) == 1:
+            check = lambda m, i, j: Verdict(False, "collision")  # noqa: E731
+        return real(mesh, quality, params, check=check, rng=rng)
+
+    monkeypatch.setattr(pipeline, "tabu_search", first_refuses)
+    coarse = ResampleParams(vertices=300, retry_vertices=900)  # the objects here have about 1 000 vertices
+    planner = Planner(fallback=0, resample=coarse)
+    twice = planner.plan(views, k=1, rng=np.random.default_rng(1))
+    assert len(sizes) == 2 and abs(sizes[0] - 300) < 0.3 * 300
+    assert sizes[1] > 2 * sizes[0]
+    assert twice.status == "ok", twice.reason
+    assert twice.target == twice.objects[0].id
     # the refusals of the first search are counted with the second's
-    assert sum(twice.rejected.values()) > sum(once.rejected.values())
+    assert twice.rejected["collision"] >= 1
     g = twice.grasps[0]
     assert g.quality >= planner.tabu.q_min and independent_collision_free(heap, planner.gripper, g)
+    # without retry_vertices there is no second search
+    sizes.clear()
+    once = Planner(fallback=0, resample=ResampleParams(vertices=300, retry_vertices=0)).plan(
+        views, k=1, rng=np.random.default_rng(1)
+    )
+    assert len(sizes) == 1 and once.status == "not_graspable" and once.rejected["collision"] >= 1
     with pytest.raises(ValueError, match="retry_vertices"):
         ResampleParams(retry_vertices=-1)

@@ -283,3 +283,22 @@ def test_antipodes_reach_across_separate_components():
 
     assert crossings(replace(RANDOM, antipodal=False)) == 0
     assert crossings(replace(RANDOM, antipodal_after=0)) > 0
+
+
+def test_the_surroundings_of_an_optimum_the_hand_cannot_take_are_tabu():
+    mesh = MESHES["box"]
+    v = mesh.vertices
+    offered = []
+
+    def refuse(m, i, j):
+        offered.append((i, j))
+        return Verdict(False, "collision")
+
+    p = TabuParams(max_iter=400)
+    res = tabu_search(mesh, PQ, p, check=refuse, rng=np.random.default_rng(0))
+    assert res.status == "not_graspable" and len(offered) >= 5
+    for x, (i, j) in enumerate(offered):
+        for a, b in offered[:x]:
+            near = max(np.linalg.norm(v[i] - v[a]), np.linalg.norm(v[j] - v[b]))
+            swap = max(np.linalg.norm(v[i] - v[b]), np.linalg.norm(v[j] - v[a]))
+            assert min(near, swap) >= p.refused_radius
