@@ -52,9 +52,14 @@ __all__ = [
     "object_info",
     "search_mesh",
     "fitted_normals",
+    "UNTRIED",
 ]
 
 STAGES: tuple[str, ...] = ("triangulate", "merge", "segment", "search", "constraints", "total")
+
+#: The words a plan's reason carries when free objects were left untried for want of time (such a plan
+#: answers its own request; with more time another object might have been grasped).
+UNTRIED = "not tried within the time budget"
 
 
 @dataclass(frozen=True)
@@ -196,8 +201,9 @@ class Planner:
         frame must already be the gripper's), or None / False to skip reachability
     free_space : with range views, refuse grippers reaching into space no view saw free (occlusions);
         True for the default :class:`FreeSpaceParams`, False to skip
-    fallback : with ``target=None``, when the selected object is not graspable, try up to this many of the
-        next objects that nothing rests on (in rank order) and grasp the first graspable one
+    fallback : with ``target=None``, when the selected object is not graspable, how many of the next
+        objects that nothing rests on to try (in rank order), grasping the first graspable one; None (the
+        default) tries every free object, within the time budget of :meth:`plan_scene`
     part_collision : the collision margins of :meth:`plan_mesh` (a part's own mesh: exact, smaller
         margins; :data:`graspsearch.collision.PART_COLLISION`)
     quality, tabu, constraints, collision, ik, resample, merge, segment : each stage's parameters; the
@@ -228,7 +234,7 @@ class Planner:
         part_collision: CollisionParams | None = None,
         ik: IKParams | None = None,
         resample: ResampleParams | None = None,
-        fallback: int = 2,
+        fallback: int | None = None,
         free_space: FreeSpaceParams | bool = True,
         merge=None,
         segment=None,
@@ -250,8 +256,9 @@ class Planner:
             clear_margin=c.plane_margin + c.inflate,
         )
         self.resample = resample if resample is not None else ResampleParams()
-        if isinstance(fallback, bool) or not isinstance(fallback, int) or fallback < 0:
-            raise ValueError(f"fallback must be an integer >= 0, got {fallback!r}")
+        bad = isinstance(fallback, bool) or not isinstance(fallback, int) or fallback < 0
+        if fallback is not None and bad:
+            raise ValueError(f"fallback must be None or an integer >= 0, got {fallback!r}")
         self.fallback = fallback
         if free_space is True:
             free_space = FreeSpaceParams()
@@ -406,6 +413,7 @@ class Planner:
         k: int = 3,
         target: int | Sequence[float] | np.ndarray | None = None,
         rng: np.random.Generator | None = None,
+        budget_s: float | None = None,
     ) -> Plan:
         """Grasps for one object of the scene seen in ``views`` (up to three range views).
 
@@ -417,13 +425,17 @@ class Planner:
             nothing rests on, up to ``fallback`` of them: ``Plan.target`` says which one the grasps are
             for), an int selection rank, or a (3,) world point (the object nearest to it)
         rng : generator for the search's start and the IK restarts (default: seeded 0, deterministic)
+        budget_s : seconds from the call after which no further object is tried (the one being searched
+            finishes; the first is always tried): the reason then names the free objects left untried.
+            None: no limit
 
         Raises
         ------
         ValueError
-            bad views (as :func:`graspsearch.merge.merge_views` says), ``k < 1``, a bad ``target``.
+            bad views (as :func:`graspsearch.merge.merge_views` says), ``k < 1``, a bad ``target`` or
+            ``budget_s``.
         """
-        return self.plan_scene(views, k=k, target=target, rng=rng).plan
+        return self.plan_scene(views, k=k, target=target, rng=rng, budget_s=budget_s).plan
 
     def plan_scene(
         self,
@@ -432,6 +444,7 @@ class Planner:
         k: int = 3,
         target: int | Sequence[float] | np.ndarray | None = None,
         rng: np.random.Generator | None = None,
+        budget_s: float | None = None,
     ) -> ScenePlan:
         """As :meth:`plan`, and also the segmented merged scene the plan was made on (to draw or save it
         without merging and segmenting the views again). Same parameters and errors as :meth:`plan`."""
@@ -439,6 +452,10 @@ class Planner:
         from .segment import segment
 
         _check_k(k)
+        if budget_s is not None and not (
+            isinstance(budget_s, int | float) and not isinstance(budget_s, bool) and budget_s > 0
+        ):
+            raise ValueError(f"budget_s must be None or a number of seconds > 0, got {budget_s!r}")
         rng = rng if rng is not None else np.random.default_rng(0)
         t_start = time.perf_counter()
         timings = dict.fromkeys(STAGES, 0.0)
@@ -462,7 +479,7 @@ class Planner:
             # the selected object first, then the next objects nothing rests on (the paper marks a
             # non-graspable object and the robot picks another)
             free = [o for o in seg.objects[1:] if not o.info.supports]
-            candidates = [seg.objects[0], *free[: self.fallback]]
+            candidates = [seg.objects[0], *(free if self.fallback is None else free[: self.fallback])]
         else:
             candidates = [self._select(seg.objects, target)]
         # the base plane is checked exactly as a plane: its triangles stay out of the BVH
@@ -472,7 +489,11 @@ class Planner:
         if self.free_space_params is not None:
             free = FreeSpace([getattr(v, "view", v) for v in views], self.free_space_params)
         plans = []
-        for chosen in candidates:
+        untried = 0
+        for n_tried, chosen in enumerate(candidates):
+            if n_tried and budget_s is not None and time.perf_counter() - t_start > budget_s:
+                untried = len(candidates) - n_tried
+                break
             crop = self._crop(chosen.mesh)
 
             def collider(crop=crop) -> SceneCollider:
@@ -487,7 +508,13 @@ class Planner:
                 break
         for key in ("search", "constraints"):
             plans[-1].timings_ms[key] = sum(pl.timings_ms[key] for pl in plans)
-        return ScenePlan(self._combine(plans), seg)
+        plan = self._combine(plans)
+        if untried:
+            plan = replace(
+                plan,
+                reason=f"{plan.reason}; {untried} more free object(s) {UNTRIED} of {budget_s:g} s",
+            )
+        return ScenePlan(plan, seg)
 
     @staticmethod
     def _combine(plans: list[Plan]) -> Plan:

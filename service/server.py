@@ -576,6 +576,8 @@ class Service:
                 dict(req.gripper),
                 dict(req.constraints),
                 req.with_scene,
+                # the free objects are tried while most of the deadline is left (the reply needs the rest)
+                0.8 * req.deadline_s,
             )
             job = _Job(jkey, scene, st.revision, views, args)
             self._shm.hold(args[0])
@@ -625,10 +627,10 @@ class Service:
         if self._jobs.pop(job.key, None) is not None:
             self._shm.release(job.args[0])
         if res[0] == "ok":
-            _, body, ms, job_ms = res
+            _, body, ms, job_ms, complete = res
             body.update(revision=job.revision, views=[[s, q] for s, q in job.views])
             st = self._scenes.get(job.scene)
-            if st is not None and st.revision == job.revision:
+            if st is not None and st.revision == job.revision and complete:
                 st.cache[job.key[2]] = body
                 while len(st.cache) > self.cfg.cache_per_scene:
                     st.cache.popitem(last=False)

@@ -5,8 +5,10 @@ numeric libraries' threads BEFORE numpy or Open3D is imported, then builds the l
 plain configuration (a dict of :class:`service.config.ServiceConfig` fields: paths, names, numbers).
 :func:`plan_job` decodes the wire views, runs the pipeline and returns a plain tuple:
 
-- ``("ok", body, ms, job_ms)``: ``body`` the plan reply's field dict (:meth:`client.protocol.PlanReply.body`),
-  ``ms`` the library's wall time and ``job_ms`` the whole job's (decoding included), milliseconds;
+- ``("ok", body, ms, job_ms, complete)``: ``body`` the plan reply's field dict
+  (:meth:`client.protocol.PlanReply.body`), ``ms`` the library's wall time and ``job_ms`` the whole
+  job's (decoding included), milliseconds; ``complete`` false when the time budget left free objects
+  untried (the service does not cache such a plan);
 - ``("error", code, message, field)``: a stable error code of :data:`client.errors.ERROR_CODES`.
 
 This module imports only the standard library at import time: the heavy imports happen in the worker.
@@ -199,11 +201,13 @@ def plan_job(
     gripper_over: dict[str, float],
     constraint_over: dict[str, float],
     with_scene: bool = False,
+    budget_s: float | None = None,
 ) -> tuple:
     """Run the pipeline on ``views`` (references from :func:`view_ref`, or ``("bytes", wire message)``).
 
     ``target`` is None, an int rank or a list of 3 floats (world point, metres).  ``with_scene``: the
-    reply body also carries the segmented scene the plan was made on (``scene_mesh``).
+    reply body also carries the segmented scene the plan was made on (``scene_mesh``). ``budget_s``:
+    after this many seconds no further free object is tried (:meth:`Planner.plan_scene`).
     """
     import numpy as np
 
@@ -222,11 +226,17 @@ def plan_job(
     tgt = target if target is None or isinstance(target, int) else np.asarray(target, dtype=np.float64)
     t0 = time.perf_counter()
     try:
-        planned = planner.plan_scene(rviews, k=int(k), target=tgt, rng=np.random.default_rng(seed))
+        planned = planner.plan_scene(
+            rviews, k=int(k), target=tgt, rng=np.random.default_rng(seed), budget_s=budget_s
+        )
     except ValueError as e:  # the library names the bad input
         field = "plan_request.target" if "target" in str(e) else "view"
         return ("error", "invalid_field" if field.endswith("target") else "invalid_view", str(e), field)
     ms = (time.perf_counter() - t0) * 1e3
     seg = planned.segmentation if with_scene else None
     body = plan_to_reply(planned.plan, scene, segmentation=seg).body()
-    return ("ok", body, ms, (time.perf_counter() - t_job) * 1e3)
+    # a plan that left free objects untried for want of time is an answer for this request only
+    from graspsearch.pipeline import UNTRIED
+
+    complete = UNTRIED not in planned.plan.reason
+    return ("ok", body, ms, (time.perf_counter() - t_job) * 1e3, complete)

@@ -312,3 +312,23 @@ def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp(monkeyp
     assert len(sizes) == 1 and once.status == "not_graspable" and once.rejected["collision"] >= 1
     with pytest.raises(ValueError, match="retry_vertices"):
         ResampleParams(retry_vertices=-1)
+
+
+def test_every_free_object_is_tried_in_turn_and_a_time_budget_stops_the_turns(heap_and_views):
+    from graspsearch.pipeline import UNTRIED
+    from graspsearch.search import TabuParams
+
+    _, views = heap_and_views
+    hopeless = TabuParams(q_min=1.0, max_iter=60)  # nothing reaches q = 1: every object is refused
+    plan = Planner(arm=None, tabu=hopeless).plan(views, k=1)
+    free = [plan.objects[0].id, *(o.id for o in plan.objects[1:] if not o.supports)]
+    assert plan.status == "not_graspable" and len(free) >= 2
+    for oid in free:  # each free object's own reason, in order
+        assert f"object {oid}:" in plan.reason
+    assert UNTRIED not in plan.reason
+    # a budget that has run out once the first object is searched: the others are named as untried
+    short = Planner(arm=None, tabu=hopeless).plan(views, k=1, budget_s=1e-6)
+    assert short.status == "not_graspable" and short.target == free[0]
+    assert f"{len(free) - 1} more free object(s) {UNTRIED} of 1e-06 s" in short.reason
+    with pytest.raises(ValueError, match="budget_s"):
+        Planner(arm=None).plan(views, k=1, budget_s=0)
