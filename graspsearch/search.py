@@ -73,7 +73,9 @@ class TabuParams:
     l: int = 20  #: iterations without a new optimum after which S_best is a prominent optimum
     max_iter: int = 1000  #: iteration budget; after it the object is "not graspable"
     k: int = 1  #: grasps wanted
-    init: str = "cog"  #: "cog" (adjacent pair closest to the centre of gravity) or "random"
+    #: "cog" (adjacent pair closest to the centre of gravity), "random", or "antipodal" (the vertex
+    #: closest to the centre of gravity and its antipode)
+    init: str = "cog"
     bins: int = 3  #: cells per side of a cube-map face when quantising move directions
     distinct: float = 0.01  #: metres: with k > 1, later grasps keep each contact this far from earlier ones
     #: jump points join the neighbourhood only while q of the current state is below q_min: they serve to
@@ -86,9 +88,9 @@ class TabuParams:
     antipodal: bool = True
     #: the antipodes join only after this many iterations without a new optimum (a stalled search)
     antipodal_after: int = 2
-    #: after a prominent optimum refused for collision or reach, go on from a fresh opposed pair (a
-    #: random vertex and its antipode) instead of from the refused optimum's basin
-    restart: bool = True
+    #: after a prominent optimum refused for one of these reasons, go on from a fresh opposed pair (a
+    #: random vertex and its antipode) instead of from the refused optimum's basin (() for never)
+    restart_on: tuple[str, ...] = ("collision", "unreachable")
     #: metres: pairs with both contacts this close to those of an optimum refused for collision or reach
     #: are tabu for the rest of the search (0: only the optimum itself, as the paper)
     refused_radius: float = 0.004
@@ -104,8 +106,11 @@ class TabuParams:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= low):
                 raise ValueError(f"tabu.{name} must be an integer >= {low}, got {v!r}")
-        if self.init not in ("cog", "random"):
-            raise ValueError(f"tabu.init must be 'cog' or 'random', got {self.init!r}")
+        if self.init not in ("cog", "random", "antipodal"):
+            raise ValueError(f"tabu.init must be 'cog', 'random' or 'antipodal', got {self.init!r}")
+        bad = [r for r in self.restart_on if r not in REJECT_REASONS]
+        if bad:
+            raise ValueError(f"tabu.restart_on must hold reasons of {REJECT_REASONS}, got {bad}")
 
 
 @dataclass(frozen=True)
@@ -469,7 +474,13 @@ def tabu_search(
     """
     t0 = time.perf_counter()
     n = mesh.n_vertices
-    if init is None:
+    anti = Antipodes(mesh, quality_params.max_opening) if params.antipodal else None
+    if init is None and params.init == "antipodal":
+        # the vertex closest to the centre of gravity and its antipode (the cog start when it has none)
+        a, b = initial_state(mesh, "cog")
+        if anti is not None and anti[a] >= 0:
+            b = anti[a]
+    elif init is None:
         a, b = initial_state(mesh, params.init, rng)
     else:
         a, b = (int(x) for x in init)
@@ -479,7 +490,6 @@ def tabu_search(
     if len(jp.is_jump) != n:
         raise ValueError(f"jump points are for a mesh of {len(jp.is_jump)} vertices, this one has {n}")
     prep = prepare(mesh, quality_params)
-    anti = Antipodes(mesh, quality_params.max_opening) if params.antipodal else None
     v = mesh.vertices
     vl = mesh._cache.get("vertex_list")
     if vl is None:
@@ -643,7 +653,7 @@ def tabu_search(
         forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
         forbidden_arr = np.array(forbidden, dtype=np.int64)
         q_best = 0.0
-        if params.restart and verdict.reason in ("collision", "unreachable"):
+        if verdict.reason in params.restart_on:
             fresh = _fresh_start(mesh, regions, anti, restart_rng)
             if fresh is not None:
                 # diversification: a refused optimum's basin has been searched; go on from an opposed pair

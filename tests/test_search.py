@@ -302,3 +302,13 @@ def test_the_surroundings_of_an_optimum_the_hand_cannot_take_are_tabu():
             near = max(np.linalg.norm(v[i] - v[a]), np.linalg.norm(v[j] - v[b]))
             swap = max(np.linalg.norm(v[i] - v[b]), np.linalg.norm(v[j] - v[a]))
             assert min(near, swap) >= p.refused_radius
+
+
+def test_the_antipodal_start_is_the_vertex_nearest_the_cog_and_its_antipode():
+    mesh = MESHES["box"]
+    res = tabu_search(mesh, PQ, TabuParams(init="antipodal", max_iter=1))
+    a, b = res.states[0]
+    assert (a, b)[0] == initial_state(mesh, "cog")[0]
+    assert b == Antipodes(mesh, PQ.max_opening)[a]
+    with pytest.raises(ValueError, match="restart_on"):
+        TabuParams(restart_on=("because",))
