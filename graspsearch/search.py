@@ -21,6 +21,18 @@ Steps, as in the paper:
 (F) accepted: stop, or with ``k > 1`` keep searching (the accepted grasp's surroundings tabu) until ``k``
     distinct grasps are found or the budget of ``max_iter`` iterations is spent.
 
+Departures from the paper, for parts that are not the paper's smooth objects (each can be turned off in
+:class:`TabuParams`):
+
+- antipodal moves: once the search stalls below q_min, the neighbourhood also holds each contact's
+  antipode (:class:`Antipodes`: the surface point the line along its inward normal leaves the part at),
+  which reaches other pieces and components that no edge joins;
+- a refused optimum's surroundings: when the hand cannot take an optimum (collision, reach), the pairs
+  within ``refused_radius`` of its contacts are tabu too, since they collide alike;
+- fresh starts: after a refused optimum the search goes on from a random vertex and its antipode (the
+  reasons in ``restart_on``), and when no move is left (a search around accepted grasps) it starts afresh
+  elsewhere rather than stopping short of ``k``.
+
 Move attributes. A move from state S to S' has two attributes: the axis of the translation of the pair's
 centre ``C' - C`` and the axis of the contact line of S'. Each axis is quantised, sign-folded so a
 direction and its opposite share the bin, on a cube map: the dominant component picks one of 3 faces and
@@ -90,7 +102,7 @@ class TabuParams:
     antipodal_after: int = 2
     #: after a prominent optimum refused for one of these reasons, go on from a fresh opposed pair (a
     #: random vertex and its antipode) instead of from the refused optimum's basin (() for never)
-    restart_on: tuple[str, ...] = ("collision", "unreachable")
+    restart_on: tuple[str, ...] = ("below_q_min", "collision", "unreachable")
     #: metres: pairs with both contacts this close to those of an optimum refused for collision or reach
     #: are tabu for the rest of the search (0: only the optimum itself, as the paper)
     refused_radius: float = 0.004

@@ -26,8 +26,9 @@ MESHES = {name: f() for name, f in TEST_OBJECTS.items()}
 PQ = PAPER_QUALITY
 Q_MAX = {name: exhaustive_search(m, PQ)[0] for name, m in MESHES.items()}
 RANDOM = TabuParams(init="random")
-#: the neighbourhood of the paper alone (N(p1) x N(p2) with jump points), without the antipodes
-PLAIN = TabuParams(init="random", antipodal=False)
+#: the neighbourhood of the paper alone (N(p1) x N(p2) with jump points), without the antipodes and
+#: without the fresh starts after refused optima
+PLAIN = TabuParams(init="random", antipodal=False, restart_on=())
 
 
 @pytest.mark.parametrize("name", sorted(MESHES))
@@ -256,7 +257,7 @@ def test_with_antipodes_every_move_stays_in_the_neighbourhood_or_goes_to_an_anti
     mesh = MESHES["aso"]
     jp = jump_points(mesh)
     anti = Antipodes(mesh, PQ.max_opening)
-    res = tabu_search(mesh, PQ, params=RANDOM, rng=np.random.default_rng(11))
+    res = tabu_search(mesh, PQ, replace(RANDOM, restart_on=()), rng=np.random.default_rng(11))
     for (a, b), (c, d) in zip(res.states[:-1], res.states[1:], strict=True):
         na = set(jp.nb_indices[jp.nb_indptr[a] : jp.nb_indptr[a + 1]].tolist()) | {anti[b]}
         nb = set(jp.nb_indices[jp.nb_indptr[b] : jp.nb_indptr[b + 1]].tolist()) | {anti[a]}
