@@ -519,6 +519,7 @@ def tabu_search(
     forbidden: list[int] = []  # keys of refused (and accepted) optima
     forbidden_arr = np.zeros(0, dtype=np.int64)
     regions: list[tuple[np.ndarray, np.ndarray]] = []  # surroundings of accepted grasps (k > 1)
+    region_a = region_b = None  # the regions stacked (R, n), made again when one is added
     recent: deque[int] = deque(maxlen=max(params.t, 1))
     seen: list[np.ndarray] = []
     rejected = dict.fromkeys(REJECT_REASONS, 0)
@@ -568,8 +569,15 @@ def tabu_search(
         if forbidden:
             keys = (np.minimum(ii, jj) * n + np.maximum(ii, jj)).ravel()
             valid &= ~(keys[:, None] == forbidden_arr[None, :]).any(axis=1)
-        for ra, rb in regions:
-            valid &= ~((ra[ii] & rb[jj]) | (ra[jj] & rb[ii])).ravel()
+        if regions:
+            # every tabu surrounding at once: a pair is in one when its contacts are in that region's two
+            # halves, in either order; (ka, R) @ (R, kb) counts the regions holding each pair
+            if region_a is None:
+                region_a = np.array([r[0] for r in regions], dtype=np.float64)
+                region_b = np.array([r[1] for r in regions], dtype=np.float64)
+            ra_a, rb_b = region_a[:, na], region_b[:, nb]
+            rb_a, ra_b = region_b[:, na], region_a[:, nb]
+            valid &= ((ra_a.T @ rb_b) + (rb_a.T @ ra_b) == 0).ravel()
         qv = np.where(valid, q, -1.0)
         m = int(qv.argmax())
         if qv[m] > q_best:
@@ -652,6 +660,7 @@ def tabu_search(
                 rb = np.linalg.norm(v - v[j_b], axis=1) < params.distinct
                 ra[i_b] = rb[j_b] = True
                 regions.append((ra, rb))
+                region_a = region_b = None
         else:
             if verdict.reason not in rejected:
                 raise ValueError(f"check returned reason {verdict.reason!r}, not one of {REJECT_REASONS}")
@@ -662,6 +671,7 @@ def tabu_search(
                 rb = np.linalg.norm(v - v[j_b], axis=1) < params.refused_radius
                 ra[i_b] = rb[j_b] = True
                 regions.append((ra, rb))
+                region_a = region_b = None
         forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
         forbidden_arr = np.array(forbidden, dtype=np.int64)
         q_best = 0.0
