@@ -52,6 +52,7 @@ __all__ = [
     "object_info",
     "search_mesh",
     "fitted_normals",
+    "ring_cones",
     "UNTRIED",
 ]
 
@@ -99,6 +100,10 @@ class ResampleParams:
     #: when the search finds no grasp, search once more on a finer resampling of about this many vertices
     #: (the full mesh when it has fewer); 0 for no second search
     retry_vertices: int = 2400
+    #: give each vertex of the searched surface the normal cone of its 1-ring (:func:`ring_cones`); off
+    #: by default: on 30 settled heaps of real parts it turned 4 invalid grasps away but lost more valid
+    #: ones (heaps with a valid grasp 0.50 without, 0.37 with it, 0.20 with the full angle)
+    ring_cones: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.vertices, bool) or not isinstance(self.vertices, int) or self.vertices < 0:
@@ -126,6 +131,21 @@ def fitted_normals(points: np.ndarray, normals: np.ndarray, data: np.ndarray, k:
     return n * np.where(np.einsum("ij,ij->i", n, normals) < 0, -1.0, 1.0)[:, None]
 
 
+def ring_cones(normals: np.ndarray, indptr: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """Normal cones of a surface whose normals were fitted to data: at each vertex half the largest angle
+    between its normal and those of its 1-ring neighbours (CSR ``indptr``, ``indices``), radians, (n,).
+
+    Fitted normals are smooth, so a crease shows as neighbours a few millimetres apart whose normals
+    differ: a flat pad there may rest on either side (as :func:`graspsearch.meshfile.contact_cones` says
+    of a part's exact faces)."""
+    n = len(normals)
+    rows = np.repeat(np.arange(n), np.diff(indptr))
+    cos = np.einsum("ij,ij->i", normals[rows], normals[indices])
+    worst = np.ones(n)
+    np.minimum.at(worst, rows, np.clip(cos, -1.0, 1.0))
+    return 0.5 * np.arccos(worst)
+
+
 def search_mesh(mesh: Mesh, params: ResampleParams | None = None) -> Mesh:
     """The surface the search runs on: ``mesh`` clustered to about ``params.vertices`` vertices (on a grid
     of cell ``sqrt(area / vertices)``) unless it is already that small, with normals fitted to the data
@@ -146,7 +166,8 @@ def search_mesh(mesh: Mesh, params: ResampleParams | None = None) -> Mesh:
             out = small
     if p.normal_neighbours:
         nrm = fitted_normals(out.vertices, out.normals, v, p.normal_neighbours)
-        return Mesh.from_arrays(out.vertices, out.faces, nrm, base_z=out.base_z, cog=cog)
+        cone = ring_cones(nrm, out.adj_indptr, out.adj_indices) if p.ring_cones else False
+        return Mesh.from_arrays(out.vertices, out.faces, nrm, base_z=out.base_z, cog=cog, normal_cone=cone)
     if out is mesh and p.own_base:
         return Mesh.from_arrays(v, f, mesh.normals, base_z=mesh.base_z, cog=cog)
     return out

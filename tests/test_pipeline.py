@@ -332,3 +332,13 @@ def test_every_free_object_is_tried_in_turn_and_a_time_budget_stops_the_turns(he
     assert f"{len(free) - 1} more free object(s) {UNTRIED} of 1e-06 s" in short.reason
     with pytest.raises(ValueError, match="budget_s"):
         Planner(arm=None).plan(views, k=1, budget_s=0)
+
+
+def test_ring_cones_are_half_the_widest_angle_to_a_neighbour():
+    from graspsearch.pipeline import ring_cones
+
+    # a path 0 - 1 - 2 whose normals turn by 30 and 60 degrees
+    a = np.radians([0.0, 30.0, 90.0])
+    nrm = np.column_stack([np.sin(a), np.zeros(3), np.cos(a)])
+    indptr, indices = np.array([0, 1, 3, 4]), np.array([1, 0, 2, 1])
+    np.testing.assert_allclose(np.degrees(ring_cones(nrm, indptr, indices)), [15.0, 30.0, 30.0])
