@@ -736,7 +736,14 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
     if n_bodies > 1:
         # before anything looks at winding or manifoldness: bodies that overlap or share an edge are one
         # solid, and their union is a closed manifold surface even where the file's pieces are not
-        v, f, n_united = unite_bodies(v, f, params.unite_grow, bodies=bodies)
+        try:
+            v, f, n_united = unite_bodies(v, f, params.unite_grow, bodies=bodies)
+        except Exception as e:  # noqa: BLE001 - our own processing failed: say so, keep the file's bodies
+            n_united = 0
+            notes.append(
+                f"warning: graspsearch could not unite the file's {n_bodies} bodies (its boolean union "
+                f"failed: {type(e).__name__}: {str(e)[:120]}); their inner faces stay and may take contacts"
+            )
         left, _ = _body_labels(f, len(v))
         if n_united:
             notes.append(
@@ -744,7 +751,7 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
                 f"surface (faces inside the part removed), {left} separate bod{'y' if left == 1 else 'ies'} "
                 "left, treated as one part"
             )
-        else:
+        elif not any("could not unite" in n for n in notes):
             notes.append(f"warning: the file holds {n_bodies} separate bodies; they are treated as one part")
     f = _orient_outward(v, f, notes)
     counts = edge_counts(f, len(v))

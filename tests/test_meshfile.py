@@ -205,3 +205,20 @@ def test_contact_cones_cover_creases_within_the_contact_radius(tmp_path):
     r = MeshFileParams().contact_radius
     assert (m.normal_cone[dist_edge > r + 1e-6] < 1e-6).all()  # flat around: no cone
     assert (m.normal_cone[dist_edge < 0.5 * r] > np.radians(40)).all()  # a crease within reach
+
+
+def test_a_failing_union_is_our_failure_and_the_part_still_loads(tmp_path, monkeypatch):
+    import graspsearch.meshfile as meshfile
+
+    a = trimesh.creation.box((0.04, 0.02, 0.02))
+    b = a.copy().apply_translation([0.0, 0.015, 0.0])
+    trimesh.util.concatenate([a, b]).export(tmp_path / "two.obj")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no solid")
+
+    monkeypatch.setattr(meshfile, "unite_bodies", broken)
+    part = load_part(tmp_path / "two.obj")
+    note = next(n for n in part.notes if "could not unite" in n)
+    assert "graspsearch" in note and "RuntimeError: no solid" in note and "2 bodies" in note
+    assert part.mesh.n_vertices > 0
