@@ -47,6 +47,9 @@ bench: setup
 	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench search --json out/bench-search.json
 	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench scene --heaps 20 --json out/bench-scene.json
 	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench grasps --heaps 20 --json out/bench-grasps.json
+	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench parts --json out/bench-parts.json
+	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench heaps --heaps 30 --json out/bench-heaps.json
+	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench calibrate --json out/bench-calibrate.json
 	$(BIN)/graspsearch bench service --json out/bench-service.json
 	$(BIN)/graspsearch bench cell --json out/bench-cell.json
 

@@ -57,15 +57,16 @@ class QualityParams:
     """Parameters of the quality measure (spreads of the Gauss normalisation, gripper, friction).
 
     The paper gives no values for these. They are calibrated against an independent judge on real parts
-    (``graspsearch bench calibrate``, README "Calibration"): over about 19 000 candidate pairs of 50
-    parts of the development set, the judge's verdict at each pair's true first-touch contacts (force
-    closure at friction 0.4 with the true face normals) against q. The friction feature at ``mu = 0.4``
-    with the contacts' normal cones separates the classes (99 % of pairs with a primary value below 1 hold,
-    under half of those above it); ``sigma_friction`` puts the cone's boundary just below ``q_min =
-    0.95``. The other five features keep their role in ranking the pairs inside the cone, with spreads
-    wide enough not to refuse pairs that hold: at q >= 0.95, 99.4 % of the pairs hold (precision) and
-    46 % of the pairs that hold reach it (recall); the spreads chosen on the paper's four objects
-    gave a recall of 0 on these parts. Table 1 still holds with these values (``bench table1``).
+    (``graspsearch bench calibrate``, README "Measured"): about 19 600 candidate pairs of 50 parts of the
+    development set, each labelled by the judge's verdict at its true first-touch contacts (force closure
+    at friction 0.4 with the true face normals), scored by q. The friction feature at ``mu = 0.4`` with
+    the contacts' normal cones separates the classes, and ``sigma_friction`` puts the cone's boundary just
+    below ``q_min = 0.95``; the other spreads are wide enough not to refuse pairs that hold. Without the
+    height feature (it stands for the table, which the label leaves to step (E)), the area under the ROC
+    curve is 0.93 and at q >= 0.95 98 % of the pairs hold (precision) while 61 % of the pairs that hold
+    reach it (recall); the spreads chosen on the paper's four objects (:data:`PAPER_QUALITY`) let almost
+    no pair of these parts reach q_min. Table 1's predicates hold with the calibrated values as they did
+    with the first ones (``bench table1``, ``bench table1 --spreads paper``).
     """
 
     sigma_opposite: float = 4.0  #: radians of combined normal misalignment (a tie-breaker inside the cone)
@@ -103,9 +104,9 @@ class QualityParams:
             raise ValueError(f"quality.friction_cap must be > 0, got {self.friction_cap!r}")
 
 
-#: The spreads chosen on the paper's four test objects (friction 0.5, narrow spreads): with them the search
-#: reproduces Table 1 (``bench table1``), but on real parts almost no pair reaches ``q_min`` (see
-#: :class:`QualityParams` for the calibrated defaults).
+#: The spreads first chosen on the paper's four test objects (friction 0.5, narrow spreads, the height
+#: feature in object heights): Table 1 holds with them as with the defaults (``bench table1 --spreads
+#: paper``), but on real parts almost no pair reaches ``q_min`` (see :class:`QualityParams`).
 PAPER_QUALITY = QualityParams(
     sigma_opposite=0.5,
     sigma_opening=0.005,

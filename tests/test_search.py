@@ -215,7 +215,7 @@ def test_bench_table1_writes_rows_with_exactly_the_issue_keys(tmp_path, capsys):
     from service.cli import main
 
     out = tmp_path / "t1.json"
-    rc = main(["bench", "table1", "--samples", "3", "--json", str(out)])
+    rc = main(["bench", "table1", "--samples", "3", "--spreads", "paper", "--json", str(out)])
     rows = json.loads(out.read_text())
     keys = (
         "object, init, vertices, samples, q_max, q_best_mean, q_best_std, n_iter_mean, n_iter_std, "

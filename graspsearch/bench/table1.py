@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..features import PAPER_QUALITY, QualityParams
+from ..features import QualityParams
 from ..objects import TEST_OBJECTS
 from ..search import TabuParams, exhaustive_search, jump_points, tabu_search
 
@@ -83,12 +83,12 @@ def run(
     """Measure Table 1; returns rows (dicts with :data:`KEYS`), a ``random`` and a ``cog`` row per object.
 
     ``samples`` overrides the paper's sample count per object; ``progress(k)`` is called after every k
-    searches (for a progress bar). ``quality`` defaults to the spreads chosen on these four objects
-    (:data:`graspsearch.features.PAPER_QUALITY`; pass ``QualityParams()`` for the defaults calibrated on
-    real parts), ``tabu`` to the library's defaults (its ``init`` is overridden: ``random`` rows, then the
-    ``cog`` row).
+    searches (for a progress bar). ``quality`` defaults to the library's (calibrated on real parts; pass
+    :data:`graspsearch.features.PAPER_QUALITY` for the spreads first chosen on these four objects),
+    ``tabu`` to the library's defaults (its ``init`` is overridden: ``random`` rows, then the ``cog``
+    row).
     """
-    quality = PAPER_QUALITY if quality is None else quality
+    quality = QualityParams() if quality is None else quality
     tabu = TabuParams() if tabu is None else tabu
     tabu_random, tabu_cog = replace(tabu, init="random"), replace(tabu, init="cog")
     rng = np.random.default_rng(seed)

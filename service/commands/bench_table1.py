@@ -15,9 +15,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
     parser.add_argument(
         "--spreads",
-        choices=["paper", "calibrated"],
-        default="paper",
-        help="the quality's spreads: chosen on these four objects (default) or calibrated on real parts",
+        choices=["calibrated", "paper"],
+        default="calibrated",
+        help="the quality's spreads: the defaults (calibrated on real parts) or those first chosen here",
     )
 
 
