@@ -312,14 +312,13 @@ class Antipodes:
     none.
 
     The line is sampled every ``spacing`` metres (the mesh's mean edge) and each sample takes its nearest
-    vertex from a k-d tree. Meshes of up to ``batch_below`` vertices get every antipode in one batched
-    query when built; larger ones one query per vertex asked for, remembered. Vertices of other pieces and
-    components are found like any other.
+    vertex from a k-d tree. Antipodes are found on demand and remembered: the first vertex asked for in a
+    region brings those of its whole 2-ring in one batched query (a search asks for the vertices around
+    the ones it asked for before). Vertices of other pieces and components are found like any other.
+    :meth:`of` keeps one per mesh and opening.
     """
 
-    def __init__(
-        self, mesh: Mesh, max_opening: float, *, min_cos: float = 0.7, batch_below: int = 6000
-    ) -> None:
+    def __init__(self, mesh: Mesh, max_opening: float, *, min_cos: float = 0.7) -> None:
         from scipy.spatial import cKDTree
 
         self.v = mesh.vertices
@@ -329,10 +328,18 @@ class Antipodes:
         self.min_cos = float(min_cos)
         self._tree = cKDTree(self.v)
         self._steps = np.arange(1, int(math.ceil(self.max_opening / self.spacing)) + 1) * self.spacing
-        self._all: np.ndarray | None = None
-        self._memo: dict[int, int] = {}
-        if mesh.n_vertices <= batch_below:
-            self._all = self._find(np.arange(mesh.n_vertices))
+        self._known = np.full(mesh.n_vertices, -2, dtype=np.int64)  # -2: not looked for yet
+        a1 = mesh.adjacency()
+        self._ring2 = ((a1 @ a1) + a1).tocsr()
+
+    @classmethod
+    def of(cls, mesh: Mesh, max_opening: float) -> Antipodes:
+        """The antipodes of ``mesh`` for ``max_opening``, made once and kept with the mesh."""
+        key = ("antipodes", float(max_opening))
+        hit = mesh._cache.get(key)
+        if hit is None:
+            hit = mesh._cache[key] = cls(mesh, max_opening)
+        return hit
 
     def _find(self, a: np.ndarray) -> np.ndarray:
         """Antipodes of the vertices ``a`` (k,), as (k,) int64 (-1: none)."""
@@ -359,11 +366,13 @@ class Antipodes:
         return np.where(good.any(axis=1), out, -1).astype(np.int64)
 
     def __getitem__(self, a: int) -> int:
-        if self._all is not None:
-            return int(self._all[a])
-        hit = self._memo.get(a)
-        if hit is None:
-            hit = self._memo[a] = int(self._find(np.array([a]))[0])
+        hit = int(self._known[a])
+        if hit == -2:
+            r = self._ring2
+            block = r.indices[r.indptr[a] : r.indptr[a + 1]]
+            block = np.union1d(block[self._known[block] == -2], [a])
+            self._known[block] = self._find(block)
+            hit = int(self._known[a])
         return hit
 
 
@@ -486,7 +495,7 @@ def tabu_search(
     """
     t0 = time.perf_counter()
     n = mesh.n_vertices
-    anti = Antipodes(mesh, quality_params.max_opening) if params.antipodal else None
+    anti = Antipodes.of(mesh, quality_params.max_opening) if params.antipodal else None
     if init is None and params.init == "antipodal":
         # the vertex closest to the centre of gravity and its antipode (the cog start when it has none)
         a, b = initial_state(mesh, "cog")
