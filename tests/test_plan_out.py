@@ -54,7 +54,8 @@ def _shows_the_plan(img: np.ndarray, saved, prm: RenderParams) -> None:
     shade = img / np.maximum(img.max(axis=2, keepdims=True), 1)
     hues = {o.id: label_colours(np.array([o.id]))[0] for o in plan.objects}
     seen = {i: int((np.linalg.norm(shade - h / h.max(), axis=2) < 0.05).sum()) for i, h in hues.items()}
-    assert seen[plan.target] > 50, (plan.target, seen, plan.reason)  # in its colour where no outline covers it
+    # in its colour where no outline covers it
+    assert seen[plan.target] > 50, (plan.target, seen, plan.reason)
     # the selected object stands out: the others are muted, their own colour is (almost) nowhere
     assert all(n < 0.1 * seen[plan.target] for i, n in seen.items() if i != plan.target), seen
     legend = np.zeros(img.shape[:2], bool)
