@@ -7,14 +7,17 @@
    discontinuities (normals more than ``angle_deg`` apart, or more than the smaller ``concave_deg``
    across a concave crease: smoothing rounds the crease where two objects touch over several edges, so
    each edge turns by less than a sharp crease would). Connected components are the patches.
-3. Objects: over-segmentation (the paper's "phantom" objects) is undone by merging tiny patches into
-   their neighbour and merging adjacent patches whose common crease is convex (the edges of one object
-   bend outwards, the creases where two objects touch bend inwards). Fragments still too small to be an
-   object join the neighbour they share most edges with, or are dropped when isolated. A concave crease
-   alone is no evidence of two objects (a cross, an L, a bowl's inside bend inwards too): segments also
-   join when their common border is seen as continuous surface, not as a gap (where two objects touch,
-   one surface passes behind the other and the views see a depth jump along most of the border; the
-   mesh has holes or long edges there), see :func:`_join_continuous`.
+3. Objects: over-segmentation (the paper's "phantom" objects) is undone in three steps. Tiny patches
+   join the neighbour they share most edges with, and only it (their creases to others would chain
+   objects together); the other patches merge when their common crease is convex (the edges of one
+   object bend outwards, the creases where two objects touch bend inwards). Fragments still too small
+   to be an object join neighbours greedily, strongest border first (:func:`_grow_fragments`: the
+   pieces of one small object share long creases, two objects touch along short ones), counting only
+   short edges (an edge across a depth jump is no reason to join); a group still too small joins the
+   neighbour it shares most edges with, or is dropped when isolated. Object-sized segments join across
+   long convex borders (:func:`_join_segments`); a long concave border is no such evidence (a box
+   resting flat on another). A concave
+   crease alone is no evidence of two objects (a cross, an L, a bowl's inside bend inwards too).
 4. Centre of gravity: each object's is estimated from its visible surface (:func:`graspsearch.mesh.
    estimate_cog`) as the solid between that surface and the object's OWN lowest point, not the base
    plane: an object resting on others would otherwise get prisms down to the floor and a centre of
@@ -74,15 +77,14 @@ class SegmentParams:
     angle_deg: float = 25.0  #: orientation discontinuity: normals further apart than this
     concave_deg: float = 10.0  #: ... or, across a concave crease (where objects touch), than this
     max_edge: float = 0.004  #: surface discontinuity: an edge longer than this (about 2 grid steps at 0.6 m)
-    min_patch: int = 30  #: patches with fewer vertices are merged into their main neighbour
-    convex_frac: float = 0.6  #: adjacent patches merge when this fraction of their crease is convex
+    min_patch: int = 50  #: patches with fewer vertices are merged into their main neighbour
+    convex_frac: float = 0.5  #: adjacent patches merge when this fraction of their crease is convex
     min_crease_edges: int = 4  #: ... and the crease has at least this many edges
-    min_object_vertices: int = 150  #: smaller segments are merged into a neighbour or dropped
-    #: two segments join when their border vertices next to the other across a gap are at most this many
-    #: per vertex on the short edges joining them (continuous surface: one object; 0 turns it off)
-    gap_ratio: float = 0.8
-    gap_radius: float = 0.005  #: a border vertex within this distance of another patch is a gap there
-    gap_neighbours: int = 12  #: nearest vertices examined per border vertex
+    min_object_vertices: int = 150  #: smaller segments join neighbours or are dropped
+    #: a group of fragments still too small joins the neighbour it shares most edges with, counting edges
+    #: across depth jumps up to this long (metres; 0 drops it instead)
+    gap_join_edge: float = 0.006
+    join_convex_edges: int = 15  #: object-sized segments join across a convex border of this many edges
     support_radius: float = 0.006  #: contact distance for "rests on"
     support_band: float = 0.015  #: a contact counts if within this height of the object's lowest point
     support_min: int = 5  #: contact vertex pairs needed for "rests on"
@@ -94,6 +96,16 @@ class SegmentParams:
         for name in ("base_tol", "base_tol_any", "ransac_tol", "max_edge", "support_radius"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.min_patch < 1 or self.min_object_vertices < 1 or self.min_crease_edges < 1:
+            raise ValueError(
+                f"min_patch, min_object_vertices and min_crease_edges must be >= 1, got {self.min_patch}, "
+                f"{self.min_object_vertices}, {self.min_crease_edges}"
+            )
+        if not (0 <= self.convex_frac <= 1) or self.gap_join_edge < 0:
+            raise ValueError(
+                f"need 0 <= convex_frac <= 1 and gap_join_edge >= 0, "
+                f"got {self.convex_frac}, {self.gap_join_edge}"
+            )
         if self.ransac_iters < 1 or self.ransac_points < 3:
             raise ValueError("ransac_iters must be >= 1 and ransac_points >= 3")
 
@@ -266,115 +278,70 @@ def _reclaim_thin(h: np.ndarray, up: np.ndarray, f: np.ndarray, on_base: np.ndar
     return out
 
 
-def _unique(a: np.ndarray) -> np.ndarray:
-    """Sorted distinct values of a 1-d array (sorting and comparing neighbours: ``np.unique`` is many
-    times slower on this numpy)."""
-    s = np.sort(a)
-    return s[np.r_[True, s[1:] != s[:-1]]] if len(s) else s
+def _join_segments(seg, ea, eb, elen, convex_e, p: SegmentParams) -> np.ndarray:
+    """Join object-sized segments across a convex border.
 
-
-def _join_continuous(v, f, oid, vo, ns, seg, ea, eb, elen, p: SegmentParams) -> np.ndarray:
-    """Join segments whose common border the views saw as continuous surface.
-
-    Where two objects touch, the views see a depth jump along most of their common border (one surface
-    passes behind the other, leaving a hole or a long edge in the mesh next to the other segment), and
-    the surfaces are joined by mesh edges only near the contact. The creases between the convex pieces
-    of one object (a cross, an L, a T, a mug's handle) are surface all along. Two segments join when the
-    vertices on short edges between them are at least ``1 / gap_ratio`` times the border vertices next
-    to the other segment across a gap, and at least ``min_crease_edges`` of them, unless one rests on
-    the other (:func:`_supports`: support is evidence of two objects).
+    The border of two segments is the set of short mesh edges (at most ``max_edge``) between them. Two
+    segments of at least ``min_object_vertices`` join when their border has at least ``join_convex_edges``
+    edges of which at least ``convex_frac`` bend outwards: one object's edge (where two objects touch, the
+    crease bends inwards; stitching across a depth jump makes short borders only).
     Returns the new (m,) segment labels of the object vertices."""
     n_seg = int(seg.max()) + 1
-    cross = (seg[ea] != seg[eb]) & (elen <= p.max_edge)
-    if not cross.any():
+    size = np.bincount(seg, minlength=n_seg)
+    sel = (seg[ea] != seg[eb]) & (elen <= p.max_edge)
+    if not sel.any():
         return seg
-    u = np.concatenate([ea[cross], eb[cross]])
-    w = np.concatenate([eb[cross], ea[cross]])
-    lo, hi = np.minimum(seg[u], seg[w]), np.maximum(seg[u], seg[w])
-    k3 = _unique((lo.astype(np.int64) * n_seg + hi) * len(vo) + u)  # each border vertex once per pair
-    kp = k3 // len(vo)
-    start = np.flatnonzero(np.r_[True, kp[1:] != kp[:-1]])
-    conn = np.diff(np.r_[start, len(kp)]).astype(np.float64)
-    keys = kp[start]
-    cand = conn >= p.min_crease_edges
-    if not cand.any():
-        return seg
-    in_pair = np.zeros(n_seg, dtype=bool)  # only segments that may join need their gap evidence
-    in_pair[keys[cand] // n_seg] = True
-    in_pair[keys[cand] % n_seg] = True
-    is_obj = np.zeros(len(v), dtype=bool)
-    is_obj[oid] = True
-    near = f[is_obj[f].any(axis=1)]  # the faces touching an object: every edge at an object vertex
-    gp, gc = _gap_evidence(v, near, oid, vo, seg, elen > p.max_edge, ea, eb, n_seg, p, in_pair)
-    g = np.zeros(len(keys))
-    if len(gp):
-        gk = gp[:, 0] * n_seg + gp[:, 1]
-        pos = np.searchsorted(keys, gk)
-        hit = (pos < len(keys)) & (keys[np.minimum(pos, len(keys) - 1)] == gk)
-        np.add.at(g, pos[hit], gc[hit])
-    join = cand & (g <= p.gap_ratio * conn)
-    if join.any():
-        # support is evidence of two objects: one resting on the other is never joined to it
-        lab = np.full(len(v), -1, dtype=np.int32)
-        lab[oid] = seg + 1
-        snorm = np.zeros_like(v)
-        snorm[oid] = ns
-        rest = _supports(v, lab, snorm, near, p)
-        if rest:
-            a, b = keys // n_seg + 1, keys % n_seg + 1
-            pairs = zip(a[join], b[join], strict=True)
-            vetoed = np.array([(x, y) in rest or (y, x) in rest for x, y in pairs])  # one per joined pair
-            join[np.flatnonzero(join)[vetoed]] = False
+    pairs, cnt, ncv = _pair_table(seg[ea[sel]], seg[eb[sel]], convex_e[sel].astype(np.float64), n_seg)
+    big = size >= p.min_object_vertices
+    join = big[pairs[:, 0]] & big[pairs[:, 1]] & (cnt >= p.join_convex_edges) & (ncv >= p.convex_frac * cnt)
     if not join.any():
         return seg
-    group = _components(n_seg, keys[join] // n_seg, keys[join] % n_seg)
-    return group[seg]
+    return _components(n_seg, pairs[join, 0], pairs[join, 1])[seg]
 
 
-def _gap_evidence(v, near, oid, vo, patch, long_edge, ea, eb, n_patch, p: SegmentParams, wanted):
-    """Where the views saw a gap between two patches: the border vertices of the ``wanted`` (n_patch,)
-    patches (on a boundary edge of the scene mesh, whose faces touching an object are ``near``, or at an
-    edge longer than ``max_edge``) with a vertex of another patch within ``gap_radius``. Returns (pairs
-    (k, 2) int64 sorted patch pairs lo < hi, counts (k,) of such border vertices, each counted once per
-    pair)."""
-    n = len(v)
-    mine = np.zeros(n, dtype=bool)
-    mine[oid] = wanted[patch]
-    e = near[mine[near].any(axis=1)][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # every edge at a wanted vertex
-    key = np.minimum(e[:, 0], e[:, 1]).astype(np.int64) * n + np.maximum(e[:, 0], e[:, 1])
-    ks = np.sort(key)
-    first = np.r_[True, ks[1:] != ks[:-1]]
-    last = np.r_[ks[1:] != ks[:-1], True]
-    single = ks[first & last]
-    border = np.zeros(n, dtype=bool)
-    border[single // n] = True
-    border[single % n] = True
-    bo = border[oid]  # object vertices on the scene's boundary
-    bo[ea[long_edge]] = True
-    bo[eb[long_edge]] = True
-    bi = np.flatnonzero(bo & wanted[patch])
-    empty = np.zeros((0, 2), dtype=np.int64), np.zeros(0)
-    if len(bi) == 0:
-        return empty
-    kk = min(p.gap_neighbours, len(vo))
-    _, nb = cKDTree(vo).query(vo[bi], k=kk, distance_upper_bound=p.gap_radius)
-    nb = nb.reshape(len(bi), kk)
-    ok = nb < len(vo)
-    pu = np.broadcast_to(patch[bi][:, None], nb.shape)[ok]
-    pw = patch[np.where(ok, nb, 0)][ok]
-    u = np.broadcast_to(bi[:, None], nb.shape)[ok]
-    other = pu != pw
-    pu, pw, u = pu[other], pw[other], u[other]
-    if len(u) == 0:
-        return empty
-    lo, hi = np.minimum(pu, pw), np.maximum(pu, pw)
-    k3 = (lo.astype(np.int64) * n_patch + hi) * len(vo) + u  # one count per border vertex and pair
-    k3 = _unique(k3)
-    kp = k3 // len(vo)
-    start = np.flatnonzero(np.r_[True, kp[1:] != kp[:-1]])
-    cnt = np.diff(np.r_[start, len(kp)]).astype(np.float64)
-    up = kp[start]
-    return np.stack([up // n_patch, up % n_patch], axis=1), cnt
+def _grow_fragments(size: np.ndarray, pairs: np.ndarray, cnt: np.ndarray, p: SegmentParams) -> np.ndarray:
+    """Fragments (segments of fewer than ``min_object_vertices``) join neighbours greedily, strongest
+    border first: the pair whose common border (``cnt`` short edges) is longest for the size of the
+    smaller segment, ``cnt / sqrt(min size)``, is joined, its borders with the others are summed, and so
+    on while a pair holds a fragment. The pieces of one small object share long creases and join each
+    other before the short contact with a neighbouring object is reached; joined, they are big enough
+    to stay an object. Returns the (n_seg,) group of each segment (a segment id of its group)."""
+    n = len(size)
+    parent = np.arange(n)
+    sz = size.astype(np.float64).copy()
+    nb: list[dict[int, float]] = [{} for _ in range(n)]
+    for (a, b), c in zip(pairs.tolist(), cnt.tolist(), strict=True):  # one step per segment pair
+        nb[a][b] = nb[a].get(b, 0.0) + c
+        nb[b][a] = nb[b].get(a, 0.0) + c
+    small = p.min_object_vertices
+    while True:  # one merge per step; at most one step per segment
+        best, pair = 0.0, None
+        for a in range(n):
+            if parent[a] != a:
+                continue
+            for b, c in nb[a].items():
+                sc = c / math.sqrt(min(sz[a], sz[b]))
+                if sc > best and (sz[a] < small or sz[b] < small):
+                    best, pair = sc, (a, b)
+        if pair is None:
+            break
+        a, b = pair
+        keep, gone = (a, b) if sz[a] >= sz[b] else (b, a)
+        parent[gone] = keep
+        sz[keep] += sz[gone]
+        for x, c in nb[gone].items():
+            if x == keep:
+                continue
+            nb[keep][x] = nb[keep].get(x, 0.0) + c
+            nb[x][keep] = nb[x].get(keep, 0.0) + c
+            del nb[x][gone]
+        del nb[keep][gone]
+        nb[gone] = {}
+    while True:
+        nxt = parent[parent]
+        if np.array_equal(nxt, parent):
+            return parent
+        parent = nxt
 
 
 def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | None = None) -> Segmentation:
@@ -444,23 +411,32 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
     convex = np.einsum("ij,ij->i", ns[cb] - ns[ca], dv) > 0
     pairs, cnt, n_convex = _pair_table(patch[ca], patch[cb], convex.astype(np.float64), n_patch)
     size = np.bincount(patch, minlength=n_patch)
-    # tiny patches join their main neighbour first
-    tgt = _absorb(size < p.min_patch, pairs, cnt)
+    # tiny patches join their main neighbour first, and only it: their creases to others would chain
+    # objects together
+    tiny = size < p.min_patch
+    tgt = _absorb(tiny, pairs, cnt)
     merge = (n_convex >= p.convex_frac * cnt) & (cnt >= p.min_crease_edges)
+    merge &= ~tiny[pairs[:, 0]] & ~tiny[pairs[:, 1]]
     ga = np.concatenate([np.arange(n_patch), pairs[merge, 0]])
     gb = np.concatenate([tgt, pairs[merge, 1]])
     group = _components(n_patch, ga, gb)
     seg = group[patch]
     n_seg = int(seg.max()) + 1
-    # fragments too small to be objects join their neighbour or are dropped
+    # fragments too small to be objects join neighbours, strongest border first (a border across a depth
+    # jump is no reason to join), or are dropped
     size = np.bincount(seg, minlength=n_seg)
-    sp_, scnt, _ = _pair_table(seg[ea[~smooth]], seg[eb[~smooth]], np.zeros(int((~smooth).sum())), n_seg)
+    short = ~smooth & (elen <= p.max_edge)
+    sp_, scnt, _ = _pair_table(seg[ea[short]], seg[eb[short]], np.zeros(int(short.sum())), n_seg)
     inner = sp_[:, 0] != sp_[:, 1]
-    small = size < p.min_object_vertices
-    tgt = _absorb(small, sp_[inner], scnt[inner])
-    seg2 = tgt[seg]
-    if p.gap_ratio > 0:
-        seg2 = _join_continuous(v, f, oid, vo, ns, seg2, ea, eb, elen, p)
+    tgt = _grow_fragments(size, sp_[inner], scnt[inner], p)
+    if p.gap_join_edge > 0:
+        # a group still too small joins the group it shares most edges with, across depth jumps too
+        ge = ~smooth & (elen <= p.gap_join_edge)
+        lp, lcnt, _ = _pair_table(tgt[seg[ea[ge]]], tgt[seg[eb[ge]]], np.zeros(int(ge.sum())), n_seg)
+        inner = lp[:, 0] != lp[:, 1]
+        gsz = np.bincount(tgt, weights=size, minlength=n_seg)
+        tgt = _absorb(gsz < p.min_object_vertices, lp[inner], lcnt[inner])[tgt]
+    seg2 = _join_segments(tgt[seg], ea, eb, elen, ~concave_e, p)
     size2 = np.bincount(seg2, minlength=n_seg)
     alive = size2 >= p.min_object_vertices
     new_id = np.full(n_seg, -1, dtype=np.int32)
