@@ -314,11 +314,14 @@ class Antipodes:
     The line is sampled every ``spacing`` metres (the mesh's mean edge) and each sample takes its nearest
     vertex from a k-d tree. Antipodes are found on demand and remembered: the first vertex asked for in a
     region brings those of its whole 2-ring in one batched query (a search asks for the vertices around
-    the ones it asked for before). Vertices of other pieces and components are found like any other.
-    :meth:`of` keeps one per mesh and opening.
+    the ones it asked for before). Vertices of other pieces and components are found like any other; a
+    vertex whose normal cone is wider than ``max_cone`` (on a crease) has none. :meth:`of` keeps one per
+    mesh and opening.
     """
 
-    def __init__(self, mesh: Mesh, max_opening: float, *, min_cos: float = 0.7) -> None:
+    def __init__(
+        self, mesh: Mesh, max_opening: float, *, min_cos: float = 0.7, max_cone: float = math.radians(20.0)
+    ) -> None:
         from scipy.spatial import cKDTree
 
         self.v = mesh.vertices
@@ -329,6 +332,8 @@ class Antipodes:
         self._tree = cKDTree(self.v)
         self._steps = np.arange(1, int(math.ceil(self.max_opening / self.spacing)) + 1) * self.spacing
         self._known = np.full(mesh.n_vertices, -2, dtype=np.int64)  # -2: not looked for yet
+        # a vertex on a crease (its normal cone wider than max_cone) is no contact to start a squeeze from
+        self._known[mesh.normal_cone > max_cone] = -1
         a1 = mesh.adjacency()
         self._ring2 = ((a1 @ a1) + a1).tocsr()
 
