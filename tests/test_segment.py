@@ -239,3 +239,61 @@ def test_a_thin_plate_lying_flat_is_one_object_not_base_plane(thick):
     # 3 mm plate's segment)
     seg0, _ = scene_objects(views, segment_params=SegmentParams(thin_grow=0))
     assert (seg0.labels[truth == 1] == 0).mean() > (mine == 0).mean() + 0.02
+
+
+@pytest.fixture(scope="module")
+def settled_heaps():
+    """Eight heaps of 4-6 parts of the benchmark's object set (mostly irregular unions of convex pieces),
+    settled by physics and seen by the default rig; seeds (11, i) are not among the benchmark's (0, i)."""
+    from graspsearch.bench.heaps import object_set
+    from graspsearch.heap import make_heap_of
+    from graspsearch.merge import merge_views
+
+    parts = object_set()
+    out = []
+    for i in range(8):  # one heap per step
+        rng = np.random.default_rng([11, i])
+        heap, res = make_heap_of(parts, int(rng.integers(4, 7)), rng)
+        assert res.at_rest
+        rendered = simulate_views(heap, rng)
+        merged = merge_views([v for v, _ in rendered])
+        out.append((heap, merged, truth_labels(merged, [lab for _, lab in rendered])))
+    return out
+
+
+def test_settled_heaps_of_real_parts_are_segmented_pure_and_whole(settled_heaps):
+    """Against the renderer's labels: most objects are found whole and pure, few segments are phantoms.
+    Measured on these heaps: purity 0.940, coverage 0.869, 25 of 38 objects found, 2 phantoms (before the
+    fragments grew strongest border first: 0.920, 0.836, 19 of 38)."""
+    pur, cov, found, visible, phantoms = [], [], 0, 0, 0
+    for heap, merged, truth in settled_heaps:
+        seg = segment(merged.mesh)
+        sc = segmentation_scores(seg.labels, truth)
+        pur.append(sc["purity"])
+        cov.append(sc["coverage"])
+        phantoms += sc["phantoms"]
+        assert sc["phantoms"] <= 1 and len(seg.objects) >= sc["n_visible"] - 1
+        for o in heap.objects:  # found: one segment holds >= 80 % of it and is >= 90 % it
+            mine = seg.labels[truth == o.id]
+            if len(mine) < 50:
+                continue
+            visible += 1
+            if (mine > 0).any():
+                best = np.bincount(mine[mine > 0]).argmax()
+                found += (mine == best).mean() >= 0.8 and (truth[seg.labels == best] == o.id).mean() >= 0.9
+    assert visible >= 35
+    assert np.mean(pur) >= 0.93 and np.mean(cov) >= 0.85, (np.mean(pur), np.mean(cov))
+    assert found >= 0.6 * visible and phantoms <= 3, (found, visible, phantoms)
+
+
+def test_fragments_join_strongest_border_first():
+    """Two fragments of 80 vertices sharing 20 edges join each other (20 / sqrt(80) per vertex of the
+    smaller) before the 10-edge contact with a 400-vertex segment; joined (160 >= 150), they stay apart
+    from it. A lone fragment with only a weak border still joins its one neighbour."""
+    from graspsearch.segment import _grow_fragments
+
+    pairs, p = np.array([[0, 1], [1, 2]]), SegmentParams()
+    g = _grow_fragments(np.array([400, 80, 80]), pairs, np.array([10, 20]), p)
+    assert g[1] == g[2] and g[0] != g[1] and g[0] == 0
+    g = _grow_fragments(np.array([400, 60, 500]), pairs, np.array([2, 1]), p)
+    assert g.tolist() == [0, 0, 2]
