@@ -143,7 +143,7 @@ def _min_horizontal_width(mesh: trimesh.Trimesh) -> float:
 def test_the_hand_closes_across_most_parts_as_they_rest(rested):
     reach = load_gripper(None).max_contact_distance
     too_wide = {name for name, m in rested.items() if _min_horizontal_width(m) > reach}
-    # only the two large bowls are wider than the hand; they are held at their rim
+    # only the two large bowls are wider than the hand (as they rest, upside down, nothing else is held)
     assert too_wide == {"bowl-100", "bowl-120"}
 
 
