@@ -32,6 +32,7 @@ Frames and units: world frame z up, metres.
 
 from __future__ import annotations
 
+import heapq
 import math
 import time
 from collections.abc import Sequence
@@ -301,43 +302,57 @@ def _join_segments(seg, ea, eb, elen, convex_e, p: SegmentParams) -> np.ndarray:
 
 def _grow_fragments(size: np.ndarray, pairs: np.ndarray, cnt: np.ndarray, p: SegmentParams) -> np.ndarray:
     """Fragments (segments of fewer than ``min_object_vertices``) join neighbours greedily, strongest
-    border first: the pair whose common border (``cnt`` short edges) is longest for the size of the
-    smaller segment, ``cnt / sqrt(min size)``, is joined, its borders with the others are summed, and so
-    on while a pair holds a fragment. The pieces of one small object share long creases and join each
-    other before the short contact with a neighbouring object is reached; joined, they are big enough
-    to stay an object. Returns the (n_seg,) group of each segment (a segment id of its group)."""
+    border first.
+
+    The pair holding a fragment whose common border (``cnt`` short edges) is longest for the size of
+    the smaller segment, ``cnt / sqrt(min size)``, is joined, its borders with the others are summed,
+    and so on while a pair holds a fragment. The pieces of one small object share long creases and join
+    each other before the short contact with a neighbouring object is reached; joined, they are big
+    enough to stay an object (joining each fragment to the neighbour it shares most edges with instead
+    gives a small object's pieces away one by one).
+
+    Parameters
+    ----------
+    size : (n,) int, vertices per segment
+    pairs : (k, 2) int, segment pairs with a common border (each unordered pair once)
+    cnt : (k,) float, short mesh edges on each pair's border
+
+    Returns the (n,) int64 group of each segment (the id of one segment of its group).
+    """
     n = len(size)
     parent = np.arange(n)
-    sz = size.astype(np.float64).copy()
+    sz = size.astype(np.float64)
+    version = np.zeros(n, dtype=np.int64)  # a queued pair is stale once either side has grown
     nb: list[dict[int, float]] = [{} for _ in range(n)]
     for (a, b), c in zip(pairs.tolist(), cnt.tolist(), strict=True):  # one step per segment pair
         nb[a][b] = nb[a].get(b, 0.0) + c
         nb[b][a] = nb[b].get(a, 0.0) + c
     small = p.min_object_vertices
-    while True:  # one merge per step; at most one step per segment
-        best, pair = 0.0, None
-        for a in range(n):
-            if parent[a] != a:
-                continue
-            for b, c in nb[a].items():
-                sc = c / math.sqrt(min(sz[a], sz[b]))
-                if sc > best and (sz[a] < small or sz[b] < small):
-                    best, pair = sc, (a, b)
-        if pair is None:
-            break
-        a, b = pair
+
+    def entry(a: int, b: int) -> tuple:
+        return (-nb[a][b] / math.sqrt(min(sz[a], sz[b])), a, b, int(version[a]), int(version[b]))
+
+    queue = [entry(a, b) for a in range(n) for b in nb[a] if a < b and min(sz[a], sz[b]) < small]
+    heapq.heapify(queue)
+    while queue:  # one queued pair per step; at most one join per segment
+        _, a, b, va, vb = heapq.heappop(queue)
+        if parent[a] != a or parent[b] != b or version[a] != va or version[b] != vb:
+            continue
         keep, gone = (a, b) if sz[a] >= sz[b] else (b, a)
         parent[gone] = keep
         sz[keep] += sz[gone]
+        version[keep] += 1
         for x, c in nb[gone].items():
-            if x == keep:
-                continue
-            nb[keep][x] = nb[keep].get(x, 0.0) + c
-            nb[x][keep] = nb[x].get(keep, 0.0) + c
-            del nb[x][gone]
+            if x != keep:
+                nb[keep][x] = nb[keep].get(x, 0.0) + c
+                nb[x][keep] = nb[x].get(keep, 0.0) + c
+                del nb[x][gone]
         del nb[keep][gone]
         nb[gone] = {}
-    while True:
+        for x in nb[keep]:
+            if min(sz[keep], sz[x]) < small:
+                heapq.heappush(queue, entry(keep, x))
+    while True:  # path compression: every segment to the root of its group
         nxt = parent[parent]
         if np.array_equal(nxt, parent):
             return parent
