@@ -16,8 +16,8 @@
    short edges (an edge across a depth jump is no reason to join); a group still too small joins the
    neighbour it shares most edges with, or is dropped when isolated. Object-sized segments join across
    long convex borders (:func:`_join_segments`); a long concave border is no such evidence (a box
-   resting flat on another). A concave
-   crease alone is no evidence of two objects (a cross, an L, a bowl's inside bend inwards too).
+   resting flat on another), and a concave crease alone is no evidence of two objects either (a cross,
+   an L, a bowl's inside bend inwards too).
 4. Centre of gravity: each object's is estimated from its visible surface (:func:`graspsearch.mesh.
    estimate_cog`) as the solid between that surface and the object's OWN lowest point, not the base
    plane: an object resting on others would otherwise get prisms down to the floor and a centre of
