@@ -313,3 +313,20 @@ def test_the_antipodal_start_is_the_vertex_nearest_the_cog_and_its_antipode():
     assert b == Antipodes(mesh, PQ.max_opening)[a]
     with pytest.raises(ValueError, match="restart_on"):
         TabuParams(restart_on=("because",))
+
+
+def test_patience_ends_a_search_for_more_grasps_that_finds_none():
+    mesh = MESHES["box"]
+    calls = []
+
+    def only_first(m, i, j):
+        calls.append((i, j))
+        return Verdict(len(calls) == 1, "" if len(calls) == 1 else "collision")
+
+    p = TabuParams(k=3, max_iter=1000, patience=120)
+    res = tabu_search(mesh, PQ, p, check=only_first, rng=np.random.default_rng(0))
+    assert len(res.accepted) == 1 and res.status == "ok"
+    assert res.n_iter < 1000
+    calls.clear()  # the same: one grasp, then refusals; without patience the budget is spent
+    long = tabu_search(mesh, PQ, replace(p, patience=0), check=only_first, rng=np.random.default_rng(0))
+    assert len(long.accepted) == 1 and long.n_iter == 1000
