@@ -246,9 +246,12 @@ def settled_heaps():
     """Eight heaps of 4-6 parts of the benchmark's object set (mostly irregular unions of convex pieces),
     settled by physics and seen by the default rig; seeds (11, i) are not among the benchmark's (0, i)."""
     from graspsearch.bench.heaps import object_set
+    from graspsearch.bench.objectset import default_objects_dir
     from graspsearch.heap import make_heap_of
     from graspsearch.merge import merge_views
 
+    if default_objects_dir() is None:  # the rates below were measured on heaps of the shared parts
+        pytest.skip("the shared object set ../shared/objects is not beside the repo")
     parts = object_set()
     out = []
     for i in range(8):  # one heap per step
