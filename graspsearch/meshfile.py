@@ -9,17 +9,28 @@ What :func:`load_part` does, in order, and what it says about it in ``LoadedMesh
 2. scales by the unit (``m``, ``cm``, ``mm``, ``in``) and snaps coordinates to a ``snap`` grid (1 um), so
    the same part written in millimetres and in metres loads to identical vertices; warns when the part's
    size suggests the wrong unit;
-3. merges duplicate vertices, drops degenerate faces, makes the winding consistent and outward (warns
-   when it cannot), and warns about open boundaries, non-manifold edges and several separate bodies;
+3. reads the file's bodies as it stores them (faces joined by its own vertex ids; for a triangle soup,
+   faces joined across edges that exactly two faces share), merges duplicate vertices, drops degenerate
+   faces; unites several closed bodies into their outer surface (:func:`unite_bodies`: each grown by
+   ``unite_grow`` so touching bodies fuse, then their exact boolean union), so no face inside the part is
+   left for a finger; then makes the winding consistent and outward (warns when it cannot), and warns
+   about open boundaries and non-manifold edges;
 4. rests the part on the base plane: translated along z so its lowest vertex is at ``z = 0``, in its
    loaded orientation (x and y are kept);
 5. resamples when the surface is far denser (more than ``max_vertices``) or coarser (fewer than
    ``min_vertices``, or edges longer than ``max_edge_factor`` times the target spacing, e.g. the few big
-   triangles of a CAD export) than the search needs: dense meshes are first decimated (quadric error,
-   Open3D); then, as isotropic remeshing does, edges longer than 4/3 of a target length are bisected
-   (longest edge first; exact on the surface, conforming) and edges shorter than 4/5 of it collapsed
-   (safe collapses only, creases kept), the length tuned until about ``target_vertices`` vertices cover
-   the surface evenly.
+   triangles of a CAD export) than the search needs: a surface of at most ``max_vertices`` vertices has
+   its long edges split only (every vertex stays on the file's surface, every face in the plane of one
+   of the file's faces), at 4/3 or twice the target spacing, when that gives at most
+   ``max_exact_vertices``; otherwise dense meshes are first decimated (quadric error, Open3D) and, as
+   isotropic remeshing does, edges longer than 4/3 of a target length are bisected and edges shorter
+   than 4/5 of it collapsed (safe collapses only, creases kept), the length tuned until about
+   ``target_vertices`` vertices cover the surface evenly;
+6. gives each vertex the normal cone of the faces within ``contact_radius`` (:func:`contact_cones`): a
+   flat finger pad on or next to a crease may rest on any of them.
+
+A failure of this processing (a union that fails, vertices whose faces cancel) is said to be
+graspsearch's, not blamed on the file.
 
 Frames and units: world frame z up, metres; ``world = file * scale + offset``.
 """
