@@ -60,9 +60,20 @@ _HELP: dict[str, str] = {
 }
 
 
+def _version() -> str:
+    """The installed distribution's version ("unknown" when the package is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("graspsearch")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     """Build the parser; only the module of the subcommand named in ``argv`` is imported."""
     parser = argparse.ArgumentParser(prog="graspsearch", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"graspsearch {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = argv[0] if argv else None
     for name, module in COMMANDS.items():

@@ -154,3 +154,21 @@ def test_grasp_with_a_small_gripper_says_why_not(box_file, tmp_path, capsys):
     (tmp_path / "bad.json").write_text(json.dumps({"fingers": 3}))
     assert main(["grasp", str(box_file), "--gripper", str(tmp_path / "bad.json")]) == 2
     assert "unknown gripper field" in capsys.readouterr().err
+
+
+def test_version_license_and_type_markers_are_shipped():
+    import subprocess
+    import sys
+    from importlib.metadata import metadata, version
+    from pathlib import Path
+
+    out = subprocess.run(
+        [sys.executable, "-m", "service.cli", "--version"], capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0 and out.stdout.strip() == f"graspsearch {version('graspsearch')}"
+    md = metadata("graspsearch")
+    assert md["License-Expression"] == "MIT"
+    root = Path(__file__).resolve().parents[1]
+    assert (root / "LICENSE").read_text().startswith("MIT License")
+    for package in ("graspsearch", "client", "service"):
+        assert (root / package / "py.typed").is_file()
