@@ -53,6 +53,7 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from .features import QualityParams, pair_energy, prepare
 from .mesh import Mesh
@@ -288,7 +289,27 @@ def jump_points(mesh: Mesh, *, hops: int = 3, min_count: int = 4, rng: np.random
     start = np.searchsorted(rows, np.arange(n))
     rank = np.arange(len(rows)) - start[rows]
     sel = rank < min_count
-    jp = sp.csr_array((np.ones(int(sel.sum()), dtype=np.int32), (rows[sel], cols[sel])), shape=(n, n))
+    rows, cols = rows[sel], cols[sel]
+    # bridges: a surface of several components (the pieces of a part that no edge joins) gives each vertex
+    # the nearest jump point of another component within the same Euclidean reach as well
+    n_comp, comp = connected_components(a1, directed=False)
+    if n_comp > 1:
+        from scipy.spatial import cKDTree
+
+        jidx = np.flatnonzero(is_jump)
+        reach = hops * max(float(mesh.mean_edge), 1e-9)
+        dist_b, near = cKDTree(mesh.vertices[jidx]).query(mesh.vertices, k=8, distance_upper_bound=reach)
+        ok = np.isfinite(dist_b)
+        cand = jidx[np.where(ok, near, 0)]
+        other = ok & (comp[cand] != comp[:, None])
+        has = other.any(axis=1)
+        first = np.argmax(other, axis=1)
+        br_rows = np.flatnonzero(has)
+        rows = np.r_[rows, br_rows]
+        cols = np.r_[cols, cand[br_rows, first[br_rows]]]
+    jp = sp.csr_array((np.ones(len(rows), dtype=np.int32), (rows, cols)), shape=(n, n))
+    jp.sum_duplicates()
+    jp.data[:] = 1
     jp.sort_indices()
     nb = (a1 + jp).tocsr()
     nb.sum_duplicates()

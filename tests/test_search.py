@@ -265,8 +265,9 @@ def test_with_antipodes_every_move_stays_in_the_neighbourhood_or_goes_to_an_anti
 
 
 def test_antipodes_reach_across_separate_components():
-    # two 3 cm cubes 1 cm apart along y, joined by no edge: the 1-ring and the jump points never leave
-    # a cube; the antipode of a vertex on a cube's outer face is the other cube's outer face 7 cm away
+    # two 3 cm cubes 1 cm apart along y, joined by no edge: the 1-ring never leaves a cube, and the jump
+    # points bridge only the 1 cm gap (inner face to inner face, a pair no search moves to); the antipode of
+    # a vertex on a cube's outer face is the other cube's outer face 7 cm away
     from graspsearch.mesh import Mesh
 
     a = box(size=(0.03, 0.03, 0.03))
@@ -284,6 +285,13 @@ def test_antipodes_reach_across_separate_components():
 
     assert crossings(replace(RANDOM, antipodal=False)) == 0
     assert crossings(replace(RANDOM, antipodal_after=0)) > 0
+    # the bridges: vertices near the gap have a jump point on the other cube, those far from it none
+    jp = jump_points(two)
+    rows = np.repeat(np.arange(two.n_vertices), np.diff(jp.indptr))
+    across = which[rows] != which[jp.indices]
+    assert across.any()
+    gap_side = np.abs(two.vertices[:, 1] - 0.02) <= 0.006  # within 1 cm of the gap's middle plane
+    assert set(rows[across].tolist()) <= set(np.flatnonzero(gap_side).tolist())
 
 
 def test_the_surroundings_of_an_optimum_the_hand_cannot_take_are_tabu():
