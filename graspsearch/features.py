@@ -254,9 +254,7 @@ def pair_energy(p: Prepared, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     rd = dots[1]
     np.multiply(np.maximum(s[12] - rd * rd / l2, 0.0), 1.0 / q.sigma_torque**2, out=terms[3, ...])
     # height: the lower contact against what a finger needs there (d_z / L is sin of the axis's tilt)
-    sz = np.abs(s[2]) * inv
-    need = q.clear_tip * np.sqrt(np.maximum(1.0 - sz * sz, 0.0)) + q.clear_side * sz + q.clear_margin
-    short = np.maximum(np.maximum(need, p.h_ref) - np.minimum(ti[14], tj[14]), 0.0)
+    short = height_shortfall(p, np.minimum(ti[14], tj[14]), np.abs(s[2]) * inv)
     np.multiply(short * short, 1.0 / q.sigma_height**2, out=terms[5, ...])  # terms[4]: e_conc_i + e_conc_j
     return np.add.reduce(terms, axis=0)
 

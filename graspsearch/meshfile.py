@@ -45,7 +45,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .mesh import Mesh, edge_counts
+from .mesh import Mesh, edge_counts, face_normals, normal_cones, vertex_normals
 
 __all__ = [
     "MeshFileParams",
@@ -464,8 +464,6 @@ def contact_cones(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, 
 
     Returns ``(n,) float64``, radians.
     """
-    from .mesh import face_normals, normal_cones
-
     own = normal_cones(vertices, faces, normals)
     if radius <= 0:
         return own
@@ -561,8 +559,6 @@ def unite_bodies(
             if np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() < 0:
                 local = local[:, [0, 2, 1]]
             if grow > 0:
-                from .mesh import vertex_normals
-
                 vb = vb + grow * vertex_normals(vb, local)
             solid = manifold3d.Manifold(
                 manifold3d.Mesh64(vert_properties=vb, tri_verts=local.astype(np.uint64))
@@ -780,8 +776,6 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
     offset_z = -float(v2[:, 2].min())
     v2 = v2 + np.array([0.0, 0.0, offset_z])
     try:
-        from .mesh import vertex_normals
-
         nrm = vertex_normals(v2, f2)
         dropped = 0
         for _ in range(8):

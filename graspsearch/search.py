@@ -564,13 +564,16 @@ def tabu_search(
     rejected = dict.fromkeys(REJECT_REASONS, 0)
     accepted: list[Accepted] = []
 
+    def q_pair(x: int, y: int) -> float:
+        return float(np.exp(-pair_energy(prep, np.array([x]), np.array([y])))[0])
+
     def visit(x: int, y: int) -> None:
         key = x * n + y if x < y else y * n + x
         state_visits[key] = state_visits.get(key, 0) + 1
         vertex_visits[x] += 1.0
         vertex_visits[y] += 1.0
 
-    q_cur = float(np.exp(-pair_energy(prep, np.array([a]), np.array([b])))[0])
+    q_cur = q_pair(a, b)
     q_best, best = q_cur, (a, b)
     since = 0
     n_iter = n_down = n_optima = 0
@@ -658,7 +661,7 @@ def tabu_search(
                     if fresh is None:
                         break
                     a, b = fresh
-                    q_cur = float(np.exp(-pair_energy(prep, np.array([a]), np.array([b])))[0])
+                    q_cur = q_pair(a, b)
                     visit(a, b)
                     states.append((a, b))
                     qs.append(q_cur)
@@ -724,7 +727,7 @@ def tabu_search(
                 # diversification: a refused optimum's basin has been searched; go on from an opposed pair
                 # elsewhere on the part
                 a, b = fresh
-                q_cur = float(np.exp(-pair_energy(prep, np.array([a]), np.array([b])))[0])
+                q_cur = q_pair(a, b)
                 visit(a, b)
                 states[-1] = (a, b)
                 qs[-1] = q_cur

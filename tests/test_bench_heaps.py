@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 import pytest
-import trimesh
+from standin_parts import Part, piece
 
 from graspsearch.bench.heaps import KEYS, HeapsBenchParams, free_objects, run, target_object
 from graspsearch.heap import make_heap_of, support_pairs
@@ -14,33 +14,22 @@ from service.cli import main
 PREFIX = "test/cell"
 
 
-def _piece(extents, centre) -> trimesh.Trimesh:
-    m = trimesh.creation.box(extents=extents)
-    m.apply_translation(centre)
-    return m
-
-
-class _Part:
-    def __init__(self, name, kind, pieces):
-        self.name, self.kind, self.pieces = name, kind, tuple(pieces)
-
-
 def _parts():
     """Small parts of the kinds the object set holds: a cross, a T, an L, a 5 mm plate, a block."""
     return [
-        _Part(
-            "cross", "cross", [_piece((0.07, 0.022, 0.02), (0, 0, 0)), _piece((0.022, 0.07, 0.02), (0, 0, 0))]
+        Part(
+            "cross", "cross", [piece((0.07, 0.022, 0.02), (0, 0, 0)), piece((0.022, 0.07, 0.02), (0, 0, 0))]
         ),
-        _Part(
+        Part(
             "T",
             "T",
-            [_piece((0.065, 0.022, 0.025), (0, 0.02, 0)), _piece((0.022, 0.045, 0.025), (0, -0.01, 0))],
+            [piece((0.065, 0.022, 0.025), (0, 0.02, 0)), piece((0.022, 0.045, 0.025), (0, -0.01, 0))],
         ),
-        _Part(
-            "L", "L", [_piece((0.06, 0.02, 0.03), (0.02, 0, 0)), _piece((0.02, 0.05, 0.03), (0, 0.015, 0))]
+        Part(
+            "L", "L", [piece((0.06, 0.02, 0.03), (0.02, 0, 0)), piece((0.02, 0.05, 0.03), (0, 0.015, 0))]
         ),
-        _Part("plate", "plate", [_piece((0.06, 0.05, 0.005), (0, 0, 0))]),
-        _Part("block", "block", [_piece((0.05, 0.035, 0.03), (0, 0, 0))]),
+        Part("plate", "plate", [piece((0.06, 0.05, 0.005), (0, 0, 0))]),
+        Part("block", "block", [piece((0.05, 0.035, 0.03), (0, 0, 0))]),
     ]
 
 

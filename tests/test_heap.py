@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import trimesh
+from standin_parts import Part, piece
 
 from graspsearch.heap import (
     KINDS,
@@ -107,28 +108,15 @@ def test_bad_arguments_name_the_field():
 # -- heaps of any parts, settled by physics --------------------------------------------------------------
 
 
-def _piece(extents, centre) -> trimesh.Trimesh:
-    m = trimesh.creation.box(extents=extents)
-    m.apply_translation(centre)
-    return m
-
-
-class _Part:
-    """A stand-in for the object set's parts: name, kind and convex pieces."""
-
-    def __init__(self, name, kind, pieces):
-        self.name, self.kind, self.pieces = name, kind, tuple(pieces)
-
-
 def _parts():
     return [
-        _Part(
-            "cross", "cross", [_piece((0.07, 0.022, 0.02), (0, 0, 0)), _piece((0.022, 0.07, 0.02), (0, 0, 0))]
+        Part(
+            "cross", "cross", [piece((0.07, 0.022, 0.02), (0, 0, 0)), piece((0.022, 0.07, 0.02), (0, 0, 0))]
         ),
-        _Part(
-            "L", "L", [_piece((0.06, 0.02, 0.03), (0.02, 0, 0)), _piece((0.02, 0.05, 0.03), (0, 0.015, 0.0))]
+        Part(
+            "L", "L", [piece((0.06, 0.02, 0.03), (0.02, 0, 0)), piece((0.02, 0.05, 0.03), (0, 0.015, 0.0))]
         ),
-        _Part("plate", "plate", [_piece((0.06, 0.05, 0.004), (0, 0, 0))]),
+        Part("plate", "plate", [piece((0.06, 0.05, 0.004), (0, 0, 0))]),
         [trimesh.creation.cylinder(radius=0.02, height=0.05, sections=24)],  # a plain sequence of pieces
         trimesh.creation.icosphere(subdivisions=2, radius=0.02),  # a single convex mesh
     ]
@@ -175,9 +163,9 @@ def test_make_heap_of_is_deterministic_and_checks_its_input(settled_heap):
 
 
 def test_support_pairs_are_the_true_rests_on_relations():
-    base = HeapObject(1, _piece((0.08, 0.08, 0.02), (0, 0, 0.01)), "box")
-    top = HeapObject(2, _piece((0.04, 0.04, 0.02), (0.01, 0, 0.03)), "box")  # on 1
-    beside = HeapObject(3, _piece((0.03, 0.03, 0.03), (0.08, 0, 0.015)), "box")  # touches 1's side
-    far = HeapObject(4, _piece((0.03, 0.03, 0.03), (-0.2, 0, 0.015)), "box")
+    base = HeapObject(1, piece((0.08, 0.08, 0.02), (0, 0, 0.01)), "box")
+    top = HeapObject(2, piece((0.04, 0.04, 0.02), (0.01, 0, 0.03)), "box")  # on 1
+    beside = HeapObject(3, piece((0.03, 0.03, 0.03), (0.08, 0, 0.015)), "box")  # touches 1's side
+    far = HeapObject(4, piece((0.03, 0.03, 0.03), (-0.2, 0, 0.015)), "box")
     heap = Heap(objects=(base, top, beside, far))
     assert support_pairs(heap) == {(2, 1)}
