@@ -16,6 +16,7 @@ from __future__ import annotations
 import collections
 import itertools
 import json
+import os
 import random
 import threading
 import time
@@ -443,7 +444,10 @@ class ViewPublisher:
         self._lock = threading.Lock()
         self.errors: collections.deque[ErrorReply] = collections.deque(maxlen=100)
         self._err_sub = self.session.declare_subscriber(keys.errors_all(self.prefix), self._on_error)
-        self._seq = itertools.count(time.time_ns() // 1000)
+        #: random id of this publisher's session (16 hex characters): seq counts from 0 within it, and the
+        #: service orders views by seq within one session; a new session replaces the old
+        self.session_id = os.urandom(8).hex()
+        self._seq = itertools.count(0)
         if self.sensor is not None:
             self._publisher(self.sensor)
 
@@ -518,6 +522,7 @@ class ViewPublisher:
             stamp=time.time() if stamp is None else float(stamp),
             noise_sigma0=float(noise[0]),
             noise_k=float(noise[1]),
+            session=self.session_id,
         )
         self.publish_raw(encode(msg), sensor=name)
         return s

@@ -49,8 +49,9 @@ __all__ = [
     "as_json",
 ]
 
-#: (major, minor) written by this module.  1.1: ``PlanRequest.with_scene`` and ``PlanReply.scene_mesh``.
-PROTOCOL_VERSION: tuple[int, int] = (1, 1)
+#: (major, minor) written by this module.  1.1: ``PlanRequest.with_scene`` and ``PlanReply.scene_mesh``;
+#: 1.2: ``ViewMsg.session``.
+PROTOCOL_VERSION: tuple[int, int] = (1, 2)
 #: Default upper bound of an encoded message, bytes (a 4096 x 4096 float32 depth image plus headroom).
 MAX_MESSAGE_BYTES: int = 72 * 1024 * 1024
 #: Upper bound of a depth image's pixel count (the library's own limit).
@@ -259,6 +260,9 @@ class ViewMsg:
     noise_sigma0: float = 0.0005
     #: quadratic noise coefficient, 1/metre
     noise_k: float = 0.0012
+    #: publisher session id (1.2): seq is ordered within one session, a new session replaces the old;
+    #: "" for publishers older than 1.2
+    session: str = ""
 
     def body(self) -> dict:
         return {
@@ -273,6 +277,7 @@ class ViewMsg:
             "stamp": float(self.stamp),
             "noise_sigma0": float(self.noise_sigma0),
             "noise_k": float(self.noise_k),
+            "session": self.session,
         }
 
     @classmethod
@@ -300,6 +305,7 @@ class ViewMsg:
             stamp=r.float("stamp", 0.0),
             noise_sigma0=s0,
             noise_k=k,
+            session=r.str("session", "", max_len=128),
         )
 
 

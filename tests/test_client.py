@@ -23,11 +23,21 @@ from client import (
     PlanTimeoutError,
     ServiceError,
     UnknownSceneError,
+    ViewPublisher,
     keys,
 )
 from client.client import zenoh_config
 from client.errors import ERROR_CODES, error_from_reply
-from client.protocol import ErrorReply, PlanReply, PlanRequest, StatusReply, StatusRequest, decode, encode
+from client.protocol import (
+    ErrorReply,
+    PlanReply,
+    PlanRequest,
+    StatusReply,
+    StatusRequest,
+    ViewMsg,
+    decode,
+    encode,
+)
 
 PREFIX = "test/fake"
 
@@ -254,3 +264,29 @@ def test_plans_go_to_the_least_loaded_instance_and_ties_keep_round_robin(cell):
     idle.jobs = busy.jobs = 1
     c.balance = False  # plain round-robin over all three
     assert Counter(c.plan("s", deadline_s=5).instance for _ in range(6)) == {"a": 2, "b": 2, "c": 2}
+
+
+def test_each_publisher_draws_its_own_session_and_numbers_seq_from_zero():
+    """Views carry the publisher's random session id (16 hex characters) and seq 0, 1, ... within it."""
+    port = free_port()
+    host = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    got: list = []
+    key = keys.view_key(PREFIX, "s", "cam")
+    sub = host.declare_subscriber(key, lambda s: got.append(s.payload.to_bytes()))
+    try:
+        depth, pose = np.full((4, 4), 0.5, np.float32), np.eye(4)
+        sessions = []
+        for _ in range(2):
+            with ViewPublisher("s", "cam", endpoints=[f"tcp/127.0.0.1:{port}"], prefix=PREFIX) as pub:
+                time.sleep(0.1)
+                assert [pub.publish(depth, 50.0, 50.0, 1.5, 1.5, pose) for _ in range(3)] == [0, 1, 2]
+                sessions.append(pub.session_id)
+                end = time.monotonic() + 5
+                while len(got) < 3 * len(sessions) and time.monotonic() < end:
+                    time.sleep(0.01)
+        views = [decode(b, expect=ViewMsg) for b in got]
+        assert [(v.session, v.seq) for v in views] == [(s, i) for s in sessions for i in range(3)]
+        assert all(len(s) == 16 and int(s, 16) >= 0 for s in sessions) and sessions[0] != sessions[1]
+    finally:
+        sub.undeclare()
+        host.close()

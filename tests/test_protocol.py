@@ -179,6 +179,17 @@ def test_a_version_1_0_request_and_reply_without_the_scene_fields_still_decode()
     assert set(raw(plan_reply())) - set(rep) == {"scene_mesh"}
 
 
+def test_view_session_round_trips_and_a_1_1_view_without_it_reads_as_no_session():
+    v = replace(view(), session="0123456789abcdef")
+    assert decode(encode(v)).session == "0123456789abcdef"
+    d = raw(v)
+    del d["session"]
+    d["v"] = [1, 1]
+    assert decode(pack(d)).session == ""
+    d["session"] = 7
+    refused(pack(d), "invalid_field", "view.session")
+
+
 def test_unknown_major_version_is_refused():
     d = raw(view())
     d["v"] = [2, 0]
