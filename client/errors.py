@@ -44,6 +44,9 @@ ERROR_CODES: dict[str, str] = {
     "deadline_exceeded": "the request's deadline passed before the plan was ready",
     "worker_crashed": "the worker process died twice on this job",
     "shutting_down": "the service instance is stopping",
+    "too_many_sensors": "the scene already holds views of as many sensors as the service plans on",
+    "over_budget": "a limit on what the service holds (scenes, views, bytes, file descriptors) is reached",
+    "expired_view": "the view's capture stamp is older than the service keeps views",
     "internal": "an unexpected failure inside the service",
 }
 

@@ -8,9 +8,17 @@ Under one configurable ``prefix`` (a robot cell, default ``graspsearch/cell``):
 - ``{prefix}/svc/{instance}/status/{scene}``: queryable of one instance answering scene-status requests.
 - ``{prefix}/alive/{instance}``: liveliness token of each live service instance.
 - ``{prefix}/errors/{instance}``: each instance PUTs an error message here when it refuses a published view.
+- ``{prefix}/svc/{instance}/delete/{scene}`` (the whole scene) and
+  ``{prefix}/svc/{instance}/delete/{scene}/{sensor}`` (one sensor's view): queryable of each instance that
+  forgets held views (and their stored copies); ``{instance}`` may be ``*`` to reach every instance.  An ACL
+  restricts who may query ``{prefix}/svc/*/delete/**``.
 
-Scene, sensor and instance names match ``[A-Za-z0-9_.-]+``; the prefix is one or more such chunks joined
-by ``/``.
+Status queries may use wildcards (``svc/*/status/{scene}``, ``svc/**``): every instance answers for each
+scene it holds that the key matches.  Plan and delete queries name one scene (plan: one instance too).
+
+Scene, sensor and instance names match ``[A-Za-z0-9_.-]+`` and have at most :data:`MAX_NAME_LEN`
+characters (the wire protocol's limit), checked here for every key that is built or parsed; the prefix is
+one or more such chunks joined by ``/``.
 """
 
 from __future__ import annotations
@@ -19,7 +27,9 @@ import re
 
 __all__ = [
     "DEFAULT_PREFIX",
+    "MAX_NAME_LEN",
     "NAME_RE",
+    "is_name",
     "check_name",
     "check_prefix",
     "view_key",
@@ -32,20 +42,35 @@ __all__ = [
     "alive_all",
     "errors_key",
     "errors_all",
+    "delete_key",
+    "delete_all",
     "parse_view_key",
+    "parse_delete_key",
     "parse_alive_key",
     "parse_scene_key",
 ]
 
 DEFAULT_PREFIX = "graspsearch/cell"
+#: Longest scene, sensor or instance name, characters (the wire protocol's limit).
+MAX_NAME_LEN = 128
 NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")
 _PREFIX_RE = re.compile(r"[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*")
 
 
+def is_name(value: object) -> bool:
+    """True if ``value`` is a valid scene/sensor/instance name (the one rule, used by every key)."""
+    return isinstance(value, str) and len(value) <= MAX_NAME_LEN and NAME_RE.fullmatch(value) is not None
+
+
 def check_name(kind: str, value: object) -> str:
     """Return ``value`` if it is a valid scene/sensor/instance name, else raise ``ValueError``."""
-    if not isinstance(value, str) or not NAME_RE.fullmatch(value) or len(value) > 128:
-        raise ValueError(f"{kind} must match [A-Za-z0-9_.-]+ (at most 128 characters), got {value!r}")
+    if not is_name(value):
+        shown = value
+        if isinstance(value, str) and len(value) > 160:
+            shown = f"{value[:160]}... ({len(value)} characters)"
+        raise ValueError(
+            f"{kind} must match [A-Za-z0-9_.-]+ (at most {MAX_NAME_LEN} characters), got {shown!r}"
+        )
     return value
 
 
@@ -98,6 +123,17 @@ def errors_all(prefix: str) -> str:
     return f"{check_prefix(prefix)}/errors/*"
 
 
+def delete_key(prefix: str, instance: str, scene: str, sensor: str | None = None) -> str:
+    """The delete query of a scene (``sensor`` None) or of one sensor's view; ``instance`` may be ``*``."""
+    inst = instance if instance == "*" else check_name("instance", instance)
+    key = f"{check_prefix(prefix)}/svc/{inst}/delete/{check_name('scene', scene)}"
+    return key if sensor is None else f"{key}/{check_name('sensor', sensor)}"
+
+
+def delete_all(prefix: str, instance: str) -> str:
+    return f"{check_prefix(prefix)}/svc/{check_name('instance', instance)}/delete/**"
+
+
 def _tail(prefix: str, key: str) -> list[str] | None:
     head = check_prefix(prefix) + "/"
     if not key.startswith(head):
@@ -110,7 +146,7 @@ def parse_view_key(prefix: str, key: str) -> tuple[str, str] | None:
     parts = _tail(prefix, key)
     if parts is None or len(parts) != 4 or parts[0] != "scenes" or parts[2] != "views":
         return None
-    if not (NAME_RE.fullmatch(parts[1]) and NAME_RE.fullmatch(parts[3])):
+    if not (is_name(parts[1]) and is_name(parts[3])):
         return None
     return parts[1], parts[3]
 
@@ -118,7 +154,7 @@ def parse_view_key(prefix: str, key: str) -> tuple[str, str] | None:
 def parse_alive_key(prefix: str, key: str) -> str | None:
     """Instance name of a liveliness key, or None."""
     parts = _tail(prefix, key)
-    if parts is None or len(parts) != 2 or parts[0] != "alive" or not NAME_RE.fullmatch(parts[1]):
+    if parts is None or len(parts) != 2 or parts[0] != "alive" or not is_name(parts[1]):
         return None
     return parts[1]
 
@@ -128,6 +164,16 @@ def parse_scene_key(prefix: str, key: str) -> tuple[str, str, str] | None:
     parts = _tail(prefix, key)
     if parts is None or len(parts) != 4 or parts[0] != "svc" or parts[2] not in ("plan", "status"):
         return None
-    if not (NAME_RE.fullmatch(parts[1]) and NAME_RE.fullmatch(parts[3])):
+    if not (is_name(parts[1]) and is_name(parts[3])):
         return None
     return parts[1], parts[2], parts[3]
+
+
+def parse_delete_key(prefix: str, key: str) -> tuple[str, str, str | None] | None:
+    """``(instance, scene, sensor or None)`` of a delete key (the instance may be ``*``), or None."""
+    parts = _tail(prefix, key)
+    if parts is None or len(parts) not in (4, 5) or parts[0] != "svc" or parts[2] != "delete":
+        return None
+    if not ((parts[1] == "*" or is_name(parts[1])) and all(is_name(p) for p in parts[3:])):
+        return None
+    return parts[1], parts[3], parts[4] if len(parts) == 5 else None
