@@ -14,6 +14,7 @@ from client import keys
 from client.errors import ERROR_CODES, ProtocolError
 from client.protocol import (
     MAX_K,
+    PROTOCOL_VERSION,
     ErrorReply,
     GraspMsg,
     ObjectMsg,
@@ -207,7 +208,7 @@ def test_unknown_major_version_is_refused():
         (pack({"v": "1.0", "t": "view"}), "bad_message", "v"),
         (pack({"v": [1, 0], "t": "teapot"}), "bad_message", "t"),
         (pack({"v": [1, 0]}), "bad_message", "t"),
-        (pack({"v": [1, 0], "t": "view"}), "invalid_field", "view.depth"),
+        (pack({"v": [1, 0], "t": "view"}), "invalid_field", "view.sensor_id"),  # the first field
     ],
 )
 def test_bad_envelopes_are_refused(data, code, field):
@@ -435,3 +436,165 @@ def test_key_expressions_follow_the_contract():
             keys.view_key(p, bad, "s")
     with pytest.raises(ValueError, match="prefix"):
         keys.view_key("a//b", "s", "t")
+
+
+# -- 1.2: grasps in ROS terms, JSON, the declarations ----------------------------------------------------
+def test_quaternions_of_random_rotations_round_trip_to_the_matrix():
+    from client.rotations import matrix_from_quaternion, quaternion_xyzw
+
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(2000, 4))
+    rot = matrix_from_quaternion(q)
+    np.testing.assert_allclose(
+        rot @ np.swapaxes(rot, -1, -2), np.broadcast_to(np.eye(3), rot.shape), atol=1e-12
+    )
+    back = quaternion_xyzw(rot)
+    assert (back[:, 3] >= 0).all()
+    np.testing.assert_allclose(np.linalg.norm(back, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(matrix_from_quaternion(back), rot, rtol=0, atol=1e-12)
+    # the same rotation as the quaternion drawn, up to its sign
+    np.testing.assert_allclose(np.abs((back * q).sum(1)), np.linalg.norm(q, axis=1), rtol=1e-12)
+    # half-turns (w = 0) and the identity
+    for axis in np.eye(3):
+        half = 2 * np.outer(axis, axis) - np.eye(3)
+        np.testing.assert_allclose(quaternion_xyzw(half), [*axis, 0.0], atol=1e-15)
+    assert quaternion_xyzw(np.eye(3)).tolist() == [0.0, 0.0, 0.0, 1.0]
+
+
+def test_a_grasp_carries_its_pose_as_position_and_quaternion():
+    from client.rotations import matrix_from_quaternion
+
+    rng = np.random.default_rng(6)
+    pose = np.eye(4)
+    pose[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0] * [1, 1, -1]
+    pose[:3, :3] *= np.sign(np.linalg.det(pose[:3, :3]))
+    pose[:3, 3] = (0.1, -0.05, 0.2)
+    g = replace(grasp(), pose=pose, position=None, quaternion_xyzw=None)
+    back = decode(encode(replace(plan_reply(), grasps=(g,)))).grasps[0]
+    assert back.position.tolist() == [0.1, -0.05, 0.2] and back.quaternion_xyzw[3] >= 0
+    np.testing.assert_allclose(matrix_from_quaternion(back.quaternion_xyzw), pose[:3, :3], atol=1e-12)
+    # a peer's position or quaternion that says another pose is refused by name
+    for name, value in (("position", [0.1, -0.05, 0.3]), ("quaternion_xyzw", [0.0, 0.0, 0.0, 1.0])):
+        d = raw(replace(plan_reply(), grasps=(g,)))
+        d["grasps"][0][name] = arr(np.array(value))
+        refused(pack(d), "invalid_field", f"plan_reply.grasps[0].{name}")
+    d = raw(replace(plan_reply(), grasps=(g,)))
+    d["grasps"][0]["quaternion_xyzw"] = arr(2 * back.quaternion_xyzw)
+    refused(pack(d), "invalid_field", "plan_reply.grasps[0].quaternion_xyzw")
+
+
+def test_plan_reply_frame_stamp_gripper_and_meta_round_trip():
+    from client.protocol import GripperMsg
+
+    hand = GripperMsg("parallel-85", 0.0, 0.085, 0.01, 0.06, 0.022, 0.012, 0.012, (0.065, 0.135, 0.1), 0.06)
+    msg = replace(
+        plan_reply(),
+        frame_id="base_link",
+        stamp=1.7e9,
+        gripper=hand,
+        meta={"source": "grasp", "notes": ["a"]},
+    )
+    back = decode(encode(msg))
+    assert (back.frame_id, back.stamp, back.meta) == ("base_link", 1.7e9, {"source": "grasp", "notes": ["a"]})
+    assert as_json(back.gripper) == as_json(hand) and back.gripper.palm_size == (0.065, 0.135, 0.1)
+    for change, field in (
+        ({"frame_id": "a b"}, "plan_reply.frame_id"),
+        ({"stamp": -1.0}, "plan_reply.stamp"),
+        ({"meta": {"source": {"nested": 1}}}, "plan_reply.meta.source"),
+        ({"meta": {"x": [1, [2]]}}, "plan_reply.meta.x[1]"),
+    ):
+        d = raw(msg)
+        d.update(change)
+        refused(pack(d), "invalid_field", field)
+    d = raw(msg)
+    d["gripper"]["palm_size"] = [0.1, 0.1]
+    refused(pack(d), "invalid_field", "plan_reply.gripper.palm_size")
+
+
+@pytest.mark.parametrize(
+    "msg",
+    [
+        view(),
+        PlanRequest("s", target=np.array([0.1, 0.2, 0.3])),
+        PlanRequest("s", target=3),
+        replace(plan_reply(), scene_mesh=scene_mesh()),
+        StatusReply("s", 4, (SensorStatus("a", 3, 1.0, 0.5, (4, 6)),)),
+        ErrorReply("internal", "x"),
+    ],  # fmt: skip
+    ids=lambda m: type(m).__name__,
+)
+def test_the_json_form_reads_back_to_the_same_message(msg):
+    import json
+
+    from client.protocol import from_json
+
+    text = json.dumps(as_json(msg))
+    back = from_json(json.loads(text))
+    assert type(back) is type(msg) and same(back, msg)
+    assert json.loads(text)["v"] == list(PROTOCOL_VERSION) and json.loads(text)["t"] == msg.TYPE
+
+
+def test_the_json_reader_validates_as_the_wire_reader_does():
+    import json
+
+    from client.protocol import from_json
+
+    d = json.loads(json.dumps(as_json(replace(plan_reply(), scene_mesh=scene_mesh()))))
+    for change, code, field in (
+        (
+            lambda x: x["grasps"][0].update(pose=[[1, 0], [0, 1]]),
+            "invalid_field",
+            "plan_reply.grasps[0].pose",
+        ),
+        (lambda x: x["grasps"][0].pop("quality"), "invalid_field", "plan_reply.grasps[0].quality"),
+        (
+            lambda x: x["scene_mesh"].update(faces=[[0, 1, 99]]),
+            "invalid_field",
+            "plan_reply.scene_mesh.faces",
+        ),
+        (
+            lambda x: x["scene_mesh"].update(faces=[[0, 1.5, 2]]),
+            "invalid_field",
+            "plan_reply.scene_mesh.faces",
+        ),
+        (
+            lambda x: x["scene_mesh"].update(vertices=[[0, 1], [2]]),
+            "invalid_field",
+            "plan_reply.scene_mesh.vertices",
+        ),
+        (lambda x: x["grasps"][0].update(contacts="near"), "bad_message", "plan_reply.grasps[0].contacts"),
+        (lambda x: x.update(status="maybe"), "invalid_field", "plan_reply.status"),
+        (lambda x: x.update(v=[2, 0]), "unsupported_version", "v"),
+    ):
+        bad = json.loads(json.dumps(d))
+        change(bad)
+        with pytest.raises(ProtocolError) as ei:
+            from_json(bad)
+        assert (ei.value.code, ei.value.field) == (code, field), str(ei.value)
+    empty = json.loads(json.dumps(d))
+    empty["scene_mesh"].update(vertices=[], faces=[], labels=[])
+    assert from_json(empty).scene_mesh.faces.shape == (0, 3)
+
+
+def test_declarations_refuse_a_field_appended_without_a_default_or_out_of_order():
+    from client.protocol import Int, _Message, _message, wire
+
+    with pytest.raises(TypeError, match="needs a default"):
+
+        @_message()
+        class NoDefault(_Message):
+            a: int = wire(Int())
+            b: int = wire(Int(), since=(1, 2))
+
+    with pytest.raises(TypeError, match="appended order"):
+
+        @_message()
+        class OutOfOrder(_Message):
+            a: int = wire(Int(), 0, since=(1, 2))
+            b: int = wire(Int(), 0, since=(1, 1))
+
+    with pytest.raises(TypeError, match="no wire spec"):
+
+        @_message()
+        class Undeclared(_Message):
+            a: int = 0
