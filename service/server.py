@@ -90,14 +90,28 @@ def session_config(cfg: ServiceConfig) -> zenoh.Config:
     ``mode``: ``cfg.mode`` when given, else the zenoh file's, else "peer".  ``listen``: ``cfg.listen``
     unless a zenoh file is given and ``cfg.listen`` is empty (the file's then).  ``connect``: ``cfg.connect``
     when given or when there is no file.
+
+    ``transport/link/rx/max_message_size`` (the largest message zenoh reassembles from fragments, bytes):
+    the protocol's limit ``client.protocol.MAX_MESSAGE_BYTES``, or ``cfg.max_message_bytes`` when that is
+    larger, plus 64 KiB for zenoh's own framing (key expression, encoding); a smaller value in the zenoh
+    file is kept.  Zenoh drops a larger message once its fragments pass the limit, so it never reaches
+    the service's callback and the link stays up; a link holds at most about twice the limit while it
+    reassembles (zenoh's default limit is 1 GiB).  Views between ``cfg.max_message_bytes`` and that
+    limit still reach the service and are refused on the errors key with ``too_large``.
     """
     listen = None if (cfg.zenoh_config and not cfg.listen) else list(cfg.listen)
-    return zenoh_config(
+    zc = zenoh_config(
         cfg.zenoh_config,
         endpoints=list(cfg.connect) if cfg.connect or not cfg.zenoh_config else None,
         listen=listen,
         mode=cfg.mode or (None if cfg.zenoh_config else "peer"),
     )
+    from client.protocol import MAX_MESSAGE_BYTES
+
+    key = "transport/link/rx/max_message_size"
+    limit = max(cfg.max_message_bytes, MAX_MESSAGE_BYTES) + 64 * 1024
+    zc.insert_json5(key, json.dumps(min(limit, int(json.loads(zc.get_json(key))))))
+    return zc
 
 
 def _shutdown_pool(pool: cf.ProcessPoolExecutor, timeout_s: float) -> None:
@@ -318,12 +332,14 @@ class Service:
     def _open_store(self) -> None:
         from .store import ViewStore
 
+        c = self.cfg
         self._store = ViewStore(
-            self.cfg.store, max_age_s=self.cfg.store_max_age_s, max_per_scene=self.cfg.store_max_per_scene
+            c.store, max_age_s=c.store_max_age_s, max_per_scene=c.store_max_per_scene,
+            max_scenes=c.max_scenes, warn=self._warn,
         )
         n = 0
-        for scene, sensor, _seq, payload in self._store.load():
-            if self._accept_view(scene, sensor, payload, from_store=True):
+        for stored in self._store.load():  # one payload in memory at a time
+            if self._accept_view(stored.scene, stored.sensor, stored.payload, from_store=True):
                 n += 1
         self._info("store_loaded", directory=self.cfg.store, views=n, scenes=len(self._scenes))
 
@@ -455,6 +471,7 @@ class Service:
         except ProtocolError as e:
             if from_store:
                 self._warn("stored_view_skipped", scene=scene, sensor=sensor, error=str(e))
+                self._store.reject(scene, sensor, str(e))
             else:
                 self._refuse_view(scene, sensor, e)
             return False
@@ -485,7 +502,7 @@ class Service:
         self.counters["views"] += 1
         self._info("view", scene=scene, sensor=sensor, seq=msg.seq, revision=st.revision, bytes=len(payload))
         if self._store is not None and not from_store:
-            self._store_q.put((scene, sensor, msg.seq, payload))
+            self._store_q.put((scene, sensor, msg.seq, payload, msg.session, msg.stamp))
         return True
 
     def _store_loop(self) -> None:
@@ -494,7 +511,7 @@ class Service:
             if item is None:
                 return
             try:
-                self._store.put(*item)
+                self._store.put(*item[:4], session=item[4], stamp=item[5])
             except (OSError, ValueError, TypeError) as e:
                 self._warn("store_put_failed", scene=item[0], sensor=item[1], error=str(e))
 
