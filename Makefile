@@ -52,6 +52,7 @@ bench: setup
 	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench calibrate --json out/bench-calibrate.json
 	$(BIN)/graspsearch bench service --json out/bench-service.json
 	$(BIN)/graspsearch bench cell --json out/bench-cell.json
+	$(BIN)/graspsearch bench hostile --json out/bench-hostile.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -21,7 +21,10 @@ import numpy as np
 from graspsearch.heap import Heap
 from graspsearch.rangeview import NoiseModel, RangeView, check_pose, rotate, row_norm
 
-__all__ = ["SensorSpec", "look_at", "default_rig", "render_view", "simulate_views", "NO_RETURN", "BASE_LABEL"]
+__all__ = [
+    "SensorSpec", "look_at", "default_rig", "render_view", "simulate_views", "simulated_views", "NO_RETURN",
+    "BASE_LABEL",
+]
 
 NO_RETURN = -1  #: label of a pixel without a return
 BASE_LABEL = 0  #: label of a pixel on the base plane
@@ -218,3 +221,15 @@ def simulate_views(
     if rig is None:
         rig = default_rig((heap.center[0], heap.center[1], heap.base_z))
     return [render_view(heap, s, rng, seq=seq) for s in rig]
+
+
+def simulated_views(seed: int, n_objects: int = 5) -> tuple[Heap, list[RangeView]]:
+    """The simulated heap of ``seed`` (``n_objects`` random objects, :func:`graspsearch.heap.make_heap`)
+    and its views from the :func:`default_rig` (sensor noise drawn with seed ``seed + 1``).
+
+    The heap of the demo, ``graspsearch sensors --seed N``, the service benchmarks and the tests.
+    """
+    from graspsearch.heap import make_heap
+
+    heap = make_heap(n_objects, np.random.default_rng(seed))
+    return heap, [v for v, _ in simulate_views(heap, np.random.default_rng(seed + 1))]

@@ -9,24 +9,19 @@ from __future__ import annotations
 import io
 import logging
 import os
-import socket
 
 import pytest
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from graspsearch.bench.cell import free_port  # noqa: E402  (the one definition, for the tests too)
 
 
 @pytest.fixture(scope="session")
 def heap_views():
     """{seed: (heap, [RangeView x 3])} for the heaps of seeds 1 and 2 (5 objects each)."""
-    from service.commands.sensors import simulated_views
+    from graspsearch.sensors import simulated_views
 
     return {seed: simulated_views(seed) for seed in (1, 2)}
 

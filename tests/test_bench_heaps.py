@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from standin_parts import Part, piece
 
-from graspsearch.bench.heaps import KEYS, HeapsBenchParams, free_objects, run, target_object
+from graspsearch.bench.heaps import KEYS, HeapsBenchParams, free_objects, measure, target_object
+from graspsearch.cli import main
 from graspsearch.heap import make_heap_of, support_pairs
-from service.cli import main
 
 PREFIX = "test/cell"
 
@@ -35,7 +35,7 @@ def _parts():
 
 def test_bench_heaps_on_two_heaps_returns_every_key():
     bp = HeapsBenchParams(n_min=4, n_max=4, oracle_points=200, oracle_approach=8)
-    res = run(2, params=bp, parts=_parts())
+    res = measure(2, params=bp, parts=_parts())
     assert list(res)[: len(KEYS)] == list(KEYS)
     assert res["heaps"] == 2 and res["objects_per_heap"] == 4.0
     for k in KEYS[2:9]:

@@ -21,7 +21,7 @@ def planner():
 @pytest.fixture(scope="module")
 def three(planner):
     parts = [p for p in builtin_parts() if p.name in ("plate-15mm", "multibody-clamp", "L-60")]
-    return bench.run(parts, planner=planner, cli_every=10, cli_at_least=1)
+    return bench.measure(parts, planner=planner, cli_every=10, cli_at_least=1)
 
 
 def test_three_parts_every_key_and_consistent_counts(three):
@@ -71,7 +71,7 @@ def test_three_parts_every_key_and_consistent_counts(three):
 
 def test_a_cube_gets_a_grasp_the_judge_accepts(planner):
     cube = Part("cube-40", "multibody", (trimesh.creation.box(extents=[0.04, 0.04, 0.04]),))
-    res = bench.run([cube], planner=planner, cli_every=0)
+    res = bench.measure([cube], planner=planner, cli_every=0)
     rec = res["per_part"][0]
     assert rec["errors"] == []
     assert rec["status"] == "ok", rec["reason"]
@@ -95,7 +95,7 @@ def test_a_planner_exception_is_recorded_and_the_run_goes_on(planner):
 
     box = trimesh.creation.box(extents=[0.04, 0.03, 0.05])
     parts = [Part("a", "multibody", (box,)), Part("b", "multibody", (box.copy(),))]
-    res = bench.run(parts, planner=Flaky(), cli_every=0)
+    res = bench.measure(parts, planner=Flaky(), cli_every=0)
     assert res["errors"][0]["name"] == "a"
     assert res["errors"][0]["stage"] == "plan"
     assert res["errors"][0]["message"] == "boom in the search"
@@ -114,10 +114,10 @@ def test_a_planner_exception_is_recorded_and_the_run_goes_on(planner):
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="no parts"):
-        bench.run([])
+        bench.measure([])
     p = builtin_parts()[0]
     with pytest.raises(ValueError, match="unique"):
-        bench.run([p, p])
+        bench.measure([p, p])
     with pytest.raises(ValueError, match="cli_indices"):
         bench.cli_indices(0)
 
@@ -140,7 +140,7 @@ def test_default_parts(tmp_path):
 
 
 def test_command_refuses_bad_options(tmp_path, capsys):
-    from service.cli import main
+    from graspsearch.cli import main
 
     assert main(["bench", "parts", "--limit", "0"]) == 2
     assert "--limit" in capsys.readouterr().out
@@ -151,7 +151,7 @@ def test_command_refuses_bad_options(tmp_path, capsys):
 
 
 def test_command_runs_and_writes_the_json(tmp_path, capsys):
-    from service.cli import main
+    from graspsearch.cli import main
 
     objects = tmp_path / "objects"
     objects.mkdir()

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import re
 import subprocess
-import sys
 import threading
 import time
 from collections import Counter
@@ -20,8 +19,8 @@ import numpy as np
 import pytest
 
 from client.errors import NoServiceError
+from graspsearch.bench.cell import Cell, command_argv, wait_views
 from graspsearch.io import read_camera, read_depth
-from service.cellbench import Cell, wait_views
 
 PREFIX = "test/cellrun"
 SEED = 3  # the heap of the simulated sensors
@@ -50,12 +49,8 @@ def cell(tmp_path_factory):
         try:
             sensors = {}  # the same heap recorded exactly (npy) and millimetre-quantised (png)
             procs = {
-                fmt: subprocess.Popen(
-                    [sys.executable, "-m", "service.cli", "sensors", "--scene", f"cell-{fmt}",
-                     "--seed", str(SEED), "--connect", c.endpoint, "--prefix", PREFIX,
-                     "--record", str(d / fmt), "--record-format", fmt],
-                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=c.env,
-                )
+                fmt: c.command("sensors", "--scene", f"cell-{fmt}", "--seed", str(SEED),
+                               "--record", str(d / fmt), "--record-format", fmt)
                 for fmt in ("npy", "png")
             }
             outs = {fmt: finish(p) for fmt, p in procs.items()}  # every child ends before any assert
@@ -115,11 +110,7 @@ def test_recorded_views_published_again_give_the_same_plan(cell):
     assert len(pairs) == 3 and all(cam.exists() for _, cam in pairs)
     assert sorted(read_camera(cam).seq for _, cam in pairs) == sorted(seqs)
     procs = [
-        subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "publish", "--scene", "cell-rec", "--depth", str(depth),
-             "--camera", str(cam), "--connect", c.endpoint, "--prefix", PREFIX],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=c.env,
-        )
+        c.command("publish", "--scene", "cell-rec", "--depth", str(depth), "--camera", str(cam))
         for depth, cam in pairs
     ]
     outs = [finish(p) for p in procs]
@@ -202,8 +193,8 @@ def test_sensors_refuse_a_record_directory_they_cannot_write_before_publishing(t
     blocker = tmp_path / "a-file"
     blocker.write_text("not a directory")
     p = subprocess.run(
-        [sys.executable, "-m", "service.cli", "sensors", "--scene", "x", "--connect", "tcp/127.0.0.1:1",
-         "--record", str(blocker / "views")],
+        command_argv("sensors", "--scene", "x", "--connect", "tcp/127.0.0.1:1",
+                     "--record", str(blocker / "views")),
         capture_output=True, text=True, timeout=120,
     )
     assert p.returncode == 2

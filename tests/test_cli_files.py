@@ -9,8 +9,9 @@ import pytest
 import trimesh
 
 from graspsearch import io
+from graspsearch.bench.cell import free_port
+from graspsearch.cli import main
 from graspsearch.result import REJECT_REASONS
-from service.cli import main
 from service.planfile import load_plan
 
 HALF = np.array([0.03, 0.025, 0.035])
@@ -102,7 +103,6 @@ def test_plan_files_argument_errors(tmp_path, capsys):
 
 
 def test_publish_sends_the_file_view_over_zenoh(tmp_path, capsys):
-    import socket
     import time
 
     import zenoh
@@ -111,9 +111,7 @@ def test_publish_sends_the_file_view_over_zenoh(tmp_path, capsys):
     from client.protocol import ViewMsg, decode
     from graspsearch.rangeview import RangeView
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     depth = np.full((48, 64), 0.8, np.float32)
     depth[:4] = 0.0
     pose = np.eye(4)
@@ -163,7 +161,7 @@ def test_version_license_and_type_markers_are_shipped():
     from pathlib import Path
 
     out = subprocess.run(
-        [sys.executable, "-m", "service.cli", "--version"], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "graspsearch.cli", "--version"], capture_output=True, text=True, timeout=60
     )
     assert out.returncode == 0 and out.stdout.strip() == f"graspsearch {version('graspsearch')}"
     md = metadata("graspsearch")

@@ -19,7 +19,8 @@ import zenoh
 from test_security import DEPLOY, PREFIX, SCENE, Instance, free_port, get_ok, settle
 
 from client import keys
-from service import cli
+from graspsearch import cli
+from graspsearch.bench.cell import spawn_router
 from service.commands import router
 
 ZENOH = DEPLOY / "zenoh"
@@ -178,7 +179,7 @@ def test_make_dev_certs_refuses_bad_arguments(tmp_path, argv, message):
 def test_a_plain_cell_runs_on_loopback():
     """The plain router config routes views to the service, queries to it, liveliness to the controller."""
     port = free_port()
-    proc, endpoints = router.spawn(["--config", str(ZENOH / "router.json5"),
+    proc, endpoints = spawn_router(["--config", str(ZENOH / "router.json5"),
                                     "--cfg", f'listen/endpoints:["tcp/127.0.0.1:{port}"]'])
     sessions = []
     try:
@@ -330,7 +331,7 @@ def test_readme_commands_parse_and_name_shipped_files():
     ],
 )
 def test_router_command_names_what_is_wrong(argv, code, message):
-    proc = subprocess.run([str(Path(cli.__file__).parents[1] / ".venv/bin/python"), "-m", "service.cli",
+    proc = subprocess.run([str(Path(cli.__file__).parents[1] / ".venv/bin/python"), "-m", "graspsearch.cli",
                            "router", *argv], capture_output=True, text=True, timeout=60)
     assert proc.returncode == code, proc.stderr
     assert message in proc.stderr
@@ -339,7 +340,7 @@ def test_router_command_names_what_is_wrong(argv, code, message):
 
 def test_router_listens_only_where_told():
     port = free_port()
-    proc, endpoints = router.spawn(["--listen", f"tcp/127.0.0.1:{port}"])
+    proc, endpoints = spawn_router(["--listen", f"tcp/127.0.0.1:{port}"])
     try:
         assert endpoints == [f"tcp/127.0.0.1:{port}"]
         ss = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True, check=True).stdout

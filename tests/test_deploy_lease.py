@@ -12,7 +12,7 @@ import signal
 import time
 from pathlib import Path
 
-from service.cellbench import Cell
+from graspsearch.bench.cell import Cell
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
 PREFIX = "test/lease"

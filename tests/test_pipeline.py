@@ -259,10 +259,10 @@ def test_plan_scene_returns_the_plan_and_the_scene_it_was_made_on(heap_and_views
 
 
 def test_bench_grasps_reports_the_rank0_fraction_apart_from_the_fallback():
-    from graspsearch.bench.grasps import KEYS, run
+    from graspsearch.bench.grasps import KEYS, measure
 
-    with_fb = run(3, seed=5, planner=Planner(arm=None, fallback=2))
-    without = run(3, seed=5, planner=Planner(arm=None, fallback=0))
+    with_fb = measure(3, seed=5, planner=Planner(arm=None, fallback=2))
+    without = measure(3, seed=5, planner=Planner(arm=None, fallback=0))
     assert tuple(with_fb) == KEYS and "graspable_fraction_rank0" in KEYS
     # without a fallback both fractions are the same; the fallback only adds heaps, never the rank-0 ones
     assert without["graspable_fraction"] == without["graspable_fraction_rank0"]

@@ -11,9 +11,9 @@ from scipy.spatial import cKDTree
 
 from client import GraspClient, UnknownSceneError, ViewPublisher
 from graspsearch import io
+from graspsearch.cli import main
 from graspsearch.gripper import load_gripper
 from graspsearch.render import RenderParams, _project, label_colours, look_at
-from service.cli import main
 from service.planfile import load_plan
 
 PREFIX = "test/cell"

@@ -212,7 +212,7 @@ def test_invalid_search_inputs_raise_value_errors_naming_the_field():
 def test_bench_table1_writes_rows_with_exactly_the_issue_keys(tmp_path, capsys):
     import json
 
-    from service.cli import main
+    from graspsearch.cli import main
 
     out = tmp_path / "t1.json"
     rc = main(["bench", "table1", "--samples", "3", "--spreads", "paper", "--json", str(out)])

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -22,7 +21,7 @@ import zenoh
 
 from client import GraspClient, keys
 from client.errors import NoServiceError
-from service.commands import router
+from graspsearch.bench.cell import free_port, spawn_router
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 PREFIX = keys.DEFAULT_PREFIX
@@ -32,10 +31,6 @@ ROLES = ("service", "sensor", "controller")
 WAIT_S = 1.0  # how long to wait for a message that must NOT arrive (loopback delivers in < 10 ms)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def make_certs(directory: Path) -> Path:
@@ -75,7 +70,7 @@ def cell(tmp_path_factory):
     """``(port, certs)`` of a secure router running for the whole module."""
     certs = make_certs(tmp_path_factory.mktemp("certs"))
     port = free_port()
-    proc, endpoints = router.spawn(secure_router_argv(certs, port))
+    proc, endpoints = spawn_router(secure_router_argv(certs, port))
     assert endpoints == [f"tls/127.0.0.1:{port}"]
     yield port, certs
     proc.terminate()
@@ -267,7 +262,7 @@ class Serve:
     def __init__(self, config: Path, store: Path, instance: str) -> None:
         env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE", OMP_NUM_THREADS="1")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--mode", "client", "--instance", instance,
+            [sys.executable, "-m", "graspsearch.cli", "serve", "--mode", "client", "--instance", instance,
              "--workers", "1", "--zenoh-config", str(config), "--store", str(store)],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
         self.lines: list[str] = []
@@ -298,7 +293,7 @@ def test_the_real_service_sensors_and_client_work_through_the_secure_router(cell
     serve = Serve(files["service"], store, "real-a")
     try:
         sensors = subprocess.run(
-            [sys.executable, "-m", "service.cli", "sensors", "--scene", SCENE, "--seed", "3",
+            [sys.executable, "-m", "graspsearch.cli", "sensors", "--scene", SCENE, "--seed", "3",
              "--zenoh-config", str(files["sensor"])],
             capture_output=True, text=True, timeout=300, env=dict(os.environ, OMP_WAIT_POLICY="PASSIVE"))
         assert sensors.returncode == 0, sensors.stderr

@@ -270,7 +270,7 @@ def test_sigterm_answers_or_refuses_what_is_in_flight(heap_views, tmp_path):
         [
             sys.executable,
             "-m",
-            "service.cli",
+            "graspsearch.cli",
             "serve",
             "--listen",
             ep,
@@ -322,7 +322,8 @@ def test_sigterm_answers_or_refuses_what_is_in_flight(heap_views, tmp_path):
 def test_plan_command_prints_json_and_a_table(service, two_scenes):
     import json
 
-    base = [sys.executable, "-m", "service.cli", "plan", "--scene", "heap-a", "--connect", service.endpoint]
+    base = [sys.executable, "-m", "graspsearch.cli", "plan", "--scene", "heap-a"]
+    base += ["--connect", service.endpoint]
     base += ["--prefix", PREFIX]
     out = subprocess.run([*base, "--json"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -341,7 +342,7 @@ def test_networked_demo_prints_the_plan_reply_and_draws_it(tmp_path):
     png = tmp_path / "plan.png"
     env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
     out = subprocess.run(
-        [sys.executable, "-m", "service.cli", "demo", "--json", "--png", str(png)],
+        [sys.executable, "-m", "graspsearch.cli", "demo", "--json", "--png", str(png)],
         capture_output=True,
         text=True,
         timeout=300,
@@ -536,7 +537,7 @@ def test_zenoh_session_of_an_instance_takes_the_files_mode_unless_mode_is_given(
 ):
     import json
 
-    from service.cli import build_parser
+    from graspsearch.cli import build_parser
     from service.config import from_args
     from service.server import session_config
 

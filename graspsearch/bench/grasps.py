@@ -10,6 +10,8 @@ kinematics at the returned joints is compared with the grasp and pre-grasp poses
 
 from __future__ import annotations
 
+import argparse
+import os
 import statistics
 from collections.abc import Callable
 
@@ -21,8 +23,9 @@ from ..heap import Heap, make_heap
 from ..pipeline import Planner
 from ..result import REJECT_REASONS, Grasp
 from ..sensors import simulate_views
+from ._report import add_heap_arguments, print_values, write_json
 
-__all__ = ["independent_collision_free", "run", "KEYS"]
+__all__ = ["independent_collision_free", "configure", "measure", "run", "KEYS"]
 
 #: The keys of the benchmark's JSON object, in order.
 KEYS: tuple[str, ...] = (
@@ -63,7 +66,7 @@ def independent_collision_free(heap: Heap, gripper: Gripper, grasp: Grasp, step:
     return True
 
 
-def run(
+def measure(
     heaps: int = 20,
     *,
     seed: int = 0,
@@ -123,3 +126,43 @@ def run(
         "ms_total": statistics.median(ms["total"]),
         "rejected_by_reason": rejected,
     }
+
+
+# ---- the command line: `graspsearch bench grasps` ----
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_heap_arguments(parser)
+    parser.add_argument("--q-min", type=float, default=None, help="accept optima from this q (default 0.95)")
+    parser.add_argument(
+        "--fallback",
+        type=int,
+        default=2,
+        help="next free objects tried when the selected one fails (default 2)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from dataclasses import replace
+
+    from graspsearch.pipeline import Planner
+    from graspsearch.search import TabuParams
+
+    from ._report import progress as tqdm
+
+    if args.heaps < 1 or args.fallback < 0 or not 1 <= args.min_objects <= args.max_objects:
+        print("bench grasps: need --heaps >= 1, --fallback >= 0, 1 <= --min-objects <= --max-objects")
+        return 2
+    tabu = TabuParams() if args.q_min is None else replace(TabuParams(), q_min=args.q_min)
+    res = measure(
+        args.heaps,
+        planner=Planner(tabu=tabu, fallback=args.fallback),
+        seed=args.seed,
+        n_min=args.min_objects,
+        n_max=args.max_objects,
+        progress=lambda it: tqdm(it, desc="heaps", unit="heap"),
+    )
+    print_values(res, KEYS)
+    write_json(args.json, {k: res[k] for k in KEYS})
+    return 0

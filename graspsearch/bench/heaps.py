@@ -22,6 +22,8 @@ Fractions are over heaps; times are the planner's ``timings_ms["total"]`` (views
 
 from __future__ import annotations
 
+import argparse
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,9 +34,12 @@ from ..heap import Heap, make_heap_of, settle_report, support_pairs
 from ..merge import merge_views
 from ..pipeline import Planner
 from ..sensors import simulate_views
+from ._report import print_values, write_json
 from .scene import segmentation_scores, truth_labels
 
-__all__ = ["KEYS", "HeapsBenchParams", "object_set", "run", "free_objects", "target_object"]
+__all__ = [
+    "KEYS", "HeapsBenchParams", "object_set", "configure", "measure", "run", "free_objects", "target_object"
+]
 
 #: The keys of the benchmark's JSON object, in order (extra keys follow them).
 KEYS: tuple[str, ...] = (
@@ -103,7 +108,7 @@ def target_object(heap: Heap, vertex_ids: np.ndarray, truth: np.ndarray) -> int 
     return ids.index(oid) if oid in ids else None
 
 
-def run(
+def measure(
     heaps: int = 30,
     *,
     params: HeapsBenchParams | None = None,
@@ -235,3 +240,42 @@ def _summary(rows: list[dict]) -> dict:
     ]
     out["per_heap"] = rows
     return out
+
+
+# ---- the command line: `graspsearch bench heaps` ----
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--heaps", type=int, default=30, help="number of settled heaps (default 30)")
+    parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the heaps (default 0)")
+    parser.add_argument(
+        "--objects", metavar="DIR", help="directory of shared parts (default ../shared/objects when present)"
+    )
+    parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
+    parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from ._report import progress as tqdm
+
+
+    if args.heaps < 1 or not 1 <= args.min_objects <= args.max_objects:
+        print("bench heaps: need --heaps >= 1 and 1 <= --min-objects <= --max-objects")
+        return 2
+    params = HeapsBenchParams(n_min=args.min_objects, n_max=args.max_objects, seed=args.seed)
+    try:
+        res = measure(
+            args.heaps,
+            params=params,
+            objects_dir=args.objects,
+            progress=lambda it: tqdm(it, desc="heaps", unit="heap"),
+        )
+    except ValueError as e:
+        print(f"bench heaps: {e}")
+        return 2
+    print_values(res, KEYS)
+    write_json(args.json, res)
+    return 0

@@ -14,6 +14,7 @@ Frames and units: world frame z up, metres; times in milliseconds.
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import re
@@ -30,9 +31,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from ._report import print_values, write_json
 from .objectset import Part, builtin_parts, default_objects_dir, load_shared_parts, rest_stable
 
-__all__ = ["KEYS", "K", "default_parts", "cli_indices", "run"]
+__all__ = ["KEYS", "K", "default_parts", "cli_indices", "configure", "measure", "run"]
 
 #: The keys of the benchmark's JSON object that come first, in order (extra keys follow them).
 KEYS: tuple[str, ...] = (
@@ -86,10 +88,10 @@ def _judge_api():
 
 def _cli_command(path: str) -> list[str]:
     """``graspsearch grasp PATH --json`` with the console script next to this interpreter, or
-    ``python -m service.cli`` when there is none."""
+    ``python -m graspsearch.cli`` when there is none."""
     script = Path(sys.executable).with_name("graspsearch")
-    head = [str(script)] if script.is_file() else [sys.executable, "-m", "service.cli"]
-    return [*head, "grasp", path, "--json"]
+    head = [str(script)] if script.is_file() else [sys.executable, "-m", "graspsearch.cli"]
+    return [*head, "grasp", path, "--units", "m", "--json"]
 
 
 def _time_cli(path: str, timeout_s: float = 300.0) -> tuple[float, int, str]:
@@ -281,7 +283,7 @@ def _summary(recs: Sequence[dict]) -> dict:
     }
 
 
-def run(
+def measure(
     parts: Sequence[Part],
     *,
     planner=None,
@@ -372,3 +374,63 @@ def run(
     out["failure_counts"] = dict(Counter(_reason_key(f) for f in out["failures"]).most_common())
     out["per_part"] = recs
     return out
+
+
+# ---- the command line: `graspsearch bench parts` ----
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
+    parser.add_argument(
+        "--objects",
+        metavar="DIR",
+        help="directory of blobNNN.obj parts (default: ../shared/objects beside the repo, when present)",
+    )
+    parser.add_argument(
+        "--no-builtin", action="store_true", help="leave out the built-in parts of our own kinds"
+    )
+    parser.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N parts")
+
+
+def _print_extras(res: dict) -> None:
+    print("by kind (parts, planned, valid, oracle graspable, false not graspable, k3 valid mean):")
+    for kind, v in res["by_kind"].items():
+        print(
+            f"  {kind:10s} {v['parts']:4d} {v['planned_fraction']:6.2f} {v['valid_fraction']:6.2f} "
+            f"{v['oracle_graspable_fraction']:6.2f} {v['false_not_graspable']:6.2f} {v['k3_valid_mean']:6.2f}"
+        )
+    print(f"errors: {len(res['errors'])}")
+    for e in res["errors"]:
+        where = f" ({e['where']})" if e["where"] else ""
+        orc = {True: "graspable", False: "not graspable", None: "not run"}[e["oracle_graspable"]]
+        print(f"  {e['name']}: {e['stage']}: {e['type']}: {e['message']}{where}; oracle: {orc}")
+    print(f"failures: {len(res['failures'])}")
+    for f in res["failures"]:
+        mu = "-" if f["mu"] is None else f"{f['mu']:.1f}"
+        print(f"  {f['name']}: {f['what']}: {f['reason']} (mu {mu})")
+    print("failures by reason:")
+    for reason, n in res["failure_counts"].items():
+        print(f"  {n:4d}  {reason}")
+    print(f"seconds {res['seconds']:.1f}")
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from ._report import progress as tqdm
+
+
+    if args.limit is not None and args.limit < 1:
+        print("bench parts: --limit must be >= 1")
+        return 2
+    try:
+        parts = default_parts(args.objects, builtin=not args.no_builtin)
+    except ValueError as e:
+        print(f"bench parts: {e}")
+        return 2
+    if args.limit is not None:
+        parts = parts[: args.limit]
+    res = measure(parts, progress=lambda it: tqdm(it, total=len(parts), desc="parts", unit="part"))
+    print_values(res, KEYS)
+    _print_extras(res)
+    write_json(args.json, res)
+    return 0

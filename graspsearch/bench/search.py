@@ -9,6 +9,7 @@ pair matrix (marked ``exhaustive_estimated``), as the full run would take minute
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 from collections.abc import Callable, Iterable
@@ -19,8 +20,9 @@ import numpy as np
 from ..features import QualityParams, pair_energy, prepare
 from ..objects import PAPER_VERTICES, TEST_OBJECTS
 from ..search import TabuParams, exhaustive_search, jump_points, tabu_search
+from ._report import write_json
 
-__all__ = ["KEYS", "run", "exhaustive_time"]
+__all__ = ["KEYS", "configure", "measure", "run", "exhaustive_time"]
 
 #: The keys of each row, in order.
 KEYS: tuple[str, ...] = (
@@ -58,7 +60,7 @@ def exhaustive_time(
     return 1000.0 * dt * (n * (n - 1) / 2) / done, True
 
 
-def run(
+def measure(
     sizes: Iterable[int] = (0, 5000, 50000),
     *,
     objects: Iterable[str] = tuple(TEST_OBJECTS),
@@ -109,3 +111,45 @@ def run(
             if progress:
                 progress(1)
     return out
+
+
+# ---- the command line: `graspsearch bench search` ----
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", metavar="FILE", help="also write the rows to FILE as a JSON list")
+    parser.add_argument("--repeats", type=int, default=21, help="searches per object and size (default 21)")
+    parser.add_argument(
+        "--sizes", type=int, nargs="+", default=[0, 5000, 50000],
+        help="vertex counts (0: the Table 1 size; default 0 5000 50000)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from graspsearch.objects import TEST_OBJECTS
+
+    from ._report import progress as tqdm
+
+    if args.repeats < 1 or any(s < 0 for s in args.sizes):
+        print("graspsearch bench search: need --repeats >= 1 and sizes >= 0")
+        return 2
+    with tqdm(total=len(args.sizes) * len(TEST_OBJECTS), desc="objects x sizes", unit="row") as bar:
+        rows = measure(args.sizes, repeats=args.repeats, seed=args.seed, progress=bar.update)
+    head = (
+        f"{'object':9s}{'vertices':>9s}{'prep ms':>9s}{'cog ms':>8s}{'rand ms':>9s}{'rand it':>8s}"
+        f"{'rand ok':>8s}{'q cog':>7s}{'exhaustive ms':>15s}"
+    )
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        ex = f"{r['exhaustive_ms']:.0f}" + (" (est.)" if r["exhaustive_estimated"] else "")
+        print(
+            f"{r['object']:9s}{r['vertices']:9d}{r['prepare_ms']:9.1f}{r['search_ms_median']:8.2f}"
+            f"{r['search_ms_median_random']:9.2f}{r['n_iter_median_random']:8.0f}{r['ok_fraction_random']:8.2f}"
+            f"{r['q_best_cog']:7.3f}{ex:>15s}"
+        )
+    print("median wall times of one search (cog: centre-of-gravity start, rand: random starts);")
+    print("goal: < 5 ms at ~700 vertices, < 100 ms at 50 000. Shared machine: timings are noisy.")
+    write_json(args.json, [{k: r[k] for k in KEYS} for r in rows])
+    return 0

@@ -41,14 +41,14 @@ def _say(args, text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
     import os
-    import socket
 
     from service.worker import THREAD_ENV
 
     os.environ.update(THREAD_ENV)
     from client import GraspClient, GraspSearchError, NotGraspableError, UnknownSceneError, ViewPublisher
+    from graspsearch.bench.cell import free_port
+    from graspsearch.sensors import simulated_views
     from service.commands.plan import format_table, reply_json
-    from service.commands.sensors import simulated_views
     from service.config import ServiceConfig
     from service.planfile import SUFFIXES
     from service.server import Service, json_logger
@@ -57,10 +57,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"graspsearch demo: --out must end in .json or .msgpack, got {args.out!r}", file=sys.stderr)
         return 2
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     prefix = "graspsearch/demo"
     t0 = time.perf_counter()
     log = json_logger("graspsearch.demo", "warning")

@@ -12,9 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import subprocess
 import sys
-import tempfile
 import threading
 
 EXIT_CONFIG = 2  #: the config file or an override is invalid
@@ -99,38 +97,3 @@ def run(args: argparse.Namespace) -> int:
         session.close()
     return 0
 
-
-def spawn(
-    argv: list[str], *, timeout_s: float = 20.0, env: dict[str, str] | None = None
-) -> tuple[subprocess.Popen, list[str]]:
-    """Start ``graspsearch router ARGV...`` as a child process and wait for its ready line.
-
-    Returns ``(process, endpoints it listens on)``. Raises ``RuntimeError`` with the router's stderr
-    when it exits or prints no ready line within ``timeout_s`` seconds (the child is then killed).
-    Stop it with ``process.terminate(); process.wait()``. For tests and benchmarks on loopback.
-    """
-    err_file = tempfile.TemporaryFile(mode="w+")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "router", *argv],
-        stdout=subprocess.PIPE,
-        stderr=err_file,
-        text=True,
-        env=env,
-    )
-    ready: list[str] = []
-
-    def read_ready() -> None:
-        line = proc.stdout.readline()
-        if line.startswith(_READY):
-            ready.append(line)
-
-    reader = threading.Thread(target=read_ready, daemon=True)
-    reader.start()
-    reader.join(timeout_s)
-    if not ready:
-        proc.kill()
-        proc.wait(timeout=10)
-        err_file.seek(0)
-        err = err_file.read()
-        raise RuntimeError(f"graspsearch router {' '.join(argv)} did not start: {err.strip()[-2000:]}")
-    return proc, json.loads(ready[0].split(" listening on ", 1)[1])

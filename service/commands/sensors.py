@@ -33,17 +33,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def simulated_views(seed: int, n_objects: int = 5):
-    """(heap, [RangeView, ...]) of the simulated heap of ``seed`` (the demo and the benchmark use it)."""
-    import numpy as np
-
-    from graspsearch.heap import make_heap
-    from graspsearch.sensors import simulate_views
-
-    heap = make_heap(n_objects, np.random.default_rng(seed))
-    return heap, [v for v, _ in simulate_views(heap, np.random.default_rng(seed + 1))]
-
-
 def stamped(view, seq: int, stamp: float):
     """``view`` (a library RangeView) with the ``seq`` and ``stamp`` it is published with."""
     from dataclasses import replace
@@ -54,6 +43,7 @@ def stamped(view, seq: int, stamp: float):
 def run(args: argparse.Namespace) -> int:
     from client import GraspSearchError, ViewPublisher
     from client.keys import DEFAULT_PREFIX
+    from graspsearch.sensors import simulated_views
 
     try:
         if args.record:  # refused before anything is simulated or published

@@ -1,17 +1,25 @@
-"""A robot cell of real processes on loopback, and the measurement of ``graspsearch bench cell``.
+"""A robot cell of real processes on loopback, for the tests and the benchmarks alike; ``bench cell``.
 
-:class:`Cell` starts a ``graspsearch router`` on a free 127.0.0.1 port (scouting off) and service instances
-(``graspsearch serve`` in zenoh client mode, connected to the router, one process group each), reads each
-instance's JSON log, kills one with SIGKILL, and stops everything it started (also when used as a context
-manager that exits on an error).  Tests and the benchmark share it.
+The one place that starts the project's processes the way a user would (``python -m graspsearch.cli ...``),
+all on 127.0.0.1 with free ports and zenoh multicast and gossip scouting off:
+
+- :func:`free_port`: a free TCP port on 127.0.0.1 (the only definition; the tests import it);
+- :func:`spawn_router`: ``graspsearch router`` as a child, waiting for its ready line;
+- :class:`InstanceProcess`: one ``graspsearch serve`` child (its own process group) and its JSON log;
+- :func:`start_service`: one instance listening on a loopback endpoint (``bench service``);
+- :class:`Cell`: a router and service instances in zenoh client mode connected to it; it can start
+  ``graspsearch sensors`` and ``publish`` children against the router (:meth:`Cell.command`), kill an
+  instance with SIGKILL, and stops everything it started (also as a context manager exiting on an error).
 
 :func:`run_clients` drives concurrent controllers (one ``GraspClient`` and one zenoh session per thread,
 each on its own scene, a new seed per plan so the plan caches do not answer) and measures each plan as the
-controller sees it; it can kill an instance once a given number of plans is done.
+controller sees it; it can kill an instance once a given number of plans is done.  :func:`configure` and
+:func:`run` are ``graspsearch bench cell``: plans/s with one and two instances and a kill -9 mid-run.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -19,18 +27,26 @@ import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+
+from ._report import write_json
 
 __all__ = [
     "Cell",
     "InstanceProcess",
     "PlanRecord",
     "RunResult",
+    "command_argv",
+    "configure",
     "free_port",
+    "run",
     "run_clients",
+    "spawn_router",
+    "start_service",
     "summarise",
     "wait_views",
 ]
@@ -46,13 +62,53 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def command_argv(*argv: str) -> list[str]:
+    """``graspsearch ARGV...`` as this interpreter runs it (``python -m graspsearch.cli``)."""
+    return [sys.executable, "-m", "graspsearch.cli", *argv]
+
+
+_ROUTER_READY = "graspsearch router ready:"
+
+
+def spawn_router(
+    argv: Sequence[str], *, timeout_s: float = 20.0, env: dict[str, str] | None = None
+) -> tuple[subprocess.Popen, list[str]]:
+    """Start ``graspsearch router ARGV...`` as a child process and wait for its ready line.
+
+    Returns ``(process, endpoints it listens on)``. Raises ``RuntimeError`` with the router's stderr
+    when it exits or prints no ready line within ``timeout_s`` seconds (the child is then killed).
+    Stop it with ``process.terminate(); process.wait()``.
+    """
+    err_file = tempfile.TemporaryFile(mode="w+")
+    proc = subprocess.Popen(
+        command_argv("router", *argv), stdout=subprocess.PIPE, stderr=err_file, text=True, env=env
+    )
+    ready: list[str] = []
+
+    def read_ready() -> None:
+        line = proc.stdout.readline()
+        if line.startswith(_ROUTER_READY):
+            ready.append(line)
+
+    reader = threading.Thread(target=read_ready, daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    if not ready:
+        proc.kill()
+        proc.wait(timeout=10)
+        err_file.seek(0)
+        err = err_file.read()
+        raise RuntimeError(f"graspsearch router {' '.join(argv)} did not start: {err.strip()[-2000:]}")
+    return proc, json.loads(ready[0].split(" listening on ", 1)[1])
+
+
 class InstanceProcess:
     """One ``graspsearch serve`` child process and the JSON lines of its log (stderr)."""
 
     def __init__(self, name: str, argv: list[str], env: dict[str, str]) -> None:
         self.name = name
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--instance", name, *argv],
+            command_argv("serve", "--instance", name, *argv),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
@@ -144,15 +200,13 @@ class Cell:
     """A router and service instances on loopback.  ``with Cell(prefix) as cell: cell.add("a") ...``."""
 
     def __init__(self, prefix: str = "bench/cell", *, workers: int = 1, start_timeout_s: float = 180.0):
-        from service.commands.router import spawn
-
         self.prefix = prefix
         self.workers = int(workers)
         self.start_timeout_s = start_timeout_s
         self.env = dict(os.environ, **CHILD_ENV)
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.router, _ = spawn(["--listen", self.endpoint], env=self.env)
+        self.router, _ = spawn_router(["--listen", self.endpoint], env=self.env)
         self.instances: dict[str, InstanceProcess] = {}
 
     def start(
@@ -179,6 +233,14 @@ class Cell:
         for inst in started:
             inst.wait_serving(self.start_timeout_s)
         return started
+
+    def command(self, *argv: str, **popen) -> subprocess.Popen:
+        """Start ``graspsearch ARGV... --connect ROUTER --prefix PREFIX`` (e.g. ``sensors``, ``publish``)
+        with the cell's environment, stdout and stderr piped as text; the caller waits for it."""
+        return subprocess.Popen(
+            command_argv(*argv, "--connect", self.endpoint, "--prefix", self.prefix),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=self.env, **popen,
+        )
 
     def client_zenoh_file(self, path: str) -> str:
         """Write a zenoh JSON5 file for a process in client mode connected to this router; returns path."""
@@ -227,6 +289,15 @@ class Cell:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def start_service(
+    endpoint: str, prefix: str, *, instance: str = "bench", workers: int = 1, extra: Sequence[str] = ()
+) -> InstanceProcess:
+    """One ``graspsearch serve --listen ENDPOINT`` instance (peer mode, listening on loopback), with the
+    cell's thread-capped environment; wait for it with :meth:`InstanceProcess.wait_serving`."""
+    argv = ["--listen", endpoint, "--prefix", prefix, "--workers", str(workers), *extra]
+    return InstanceProcess(instance, argv, dict(os.environ, **CHILD_ENV))
 
 
 def wait_views(client, scene: str, instances: Sequence[str], seqs: Sequence[int], timeout_s: float = 30.0):
@@ -408,3 +479,129 @@ def _count(items) -> dict[str, int]:
     for x in items:
         out[x] = out.get(x, 0) + 1
     return out
+
+
+# ---- the command line: `graspsearch bench cell` (plans/s with 1 and 2 instances, a kill) ----
+
+#: the keys of ``bench cell --json`` at the top level (the kill run's numbers)
+KEYS = ("instances", "clients", "plans", "plans_per_s", "p50_ms", "p99_ms", "lost", "failover_ms")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
+    parser.add_argument(
+        "--clients", type=int, default=4, help="concurrent controllers, one scene each (default 4)"
+    )
+    parser.add_argument("--plans", type=int, default=6, help="plans per client and run (default 6)")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes per instance (default 1)")
+    parser.add_argument("--objects", type=int, default=5, help="objects per simulated heap (default 5)")
+    parser.add_argument("--deadline", type=float, default=60.0, help="deadline of each plan, s (default 60)")
+
+
+def cores() -> dict:
+    """The cores of this machine and those this process may run on, and the load when measured."""
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        usable = os.cpu_count() or 1
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    return {"cpu_count": os.cpu_count(), "usable": usable, "loadavg_1m": round(load[0], 2)}
+
+
+def _row(label: str, r: dict) -> str:
+    return (
+        f"{label:<22} {r['instances']:>9} {r['clients']:>7} {r['plans']:>5} {r['plans_per_s']:>11.2f} "
+        f"{r['p50_ms']:>8.0f} {r['p99_ms']:>8.0f} {r['lost']:>4} {r['failover_ms']:>11.1f}"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """``graspsearch bench cell [--json FILE]``: a router, instances (``serve --mode client``, ``--workers``
+    worker processes each) and ``--clients`` concurrent controllers (threads of this process, one simulated
+    heap each, a new seed per plan so no cache answers).  Three runs of ``--plans`` plans per client: one
+    instance; two instances; two, one killed with SIGKILL once half of the run's plans are done.
+
+    Printed as a table; ``--json FILE`` writes one object: the kill run's :data:`KEYS` at the top level,
+    every run under ``runs``, the usable cores under ``cores`` and ``speedup_2_vs_1``.  The goal of 1.6x
+    with two instances needs cores for both: with fewer cores than instances x workers it is capped.
+    """
+    for name in ("clients", "plans", "workers", "objects"):
+        if getattr(args, name) < 1:
+            print(f"graspsearch bench cell: --{name} must be >= 1", file=sys.stderr)
+            return 2
+    if not args.deadline > 0:
+        print("graspsearch bench cell: --deadline must be > 0", file=sys.stderr)
+        return 2
+    from graspsearch.sensors import simulated_views
+
+    from ._report import progress as tqdm
+
+    info = cores()
+    print(
+        f"cores: {info['cpu_count']} on the machine, {info['usable']} usable by this process "
+        f"(load {info['loadavg_1m']}); {args.workers} worker(s) per instance; timings are noisy when "
+        "other work shares the cores",
+        flush=True,
+    )
+    scenes = [f"bench-{i}" for i in range(args.clients)]
+    heaps = [simulated_views(100 + i, args.objects)[1] for i in range(args.clients)]
+    runs: list[tuple[str, dict]] = []
+    with Cell("bench/cell", workers=args.workers) as cell, tqdm(
+        total=3 * args.clients * args.plans, desc="plans", unit="plan", file=sys.stderr
+    ) as bar:
+
+        def publish_all(names: list[str]) -> None:
+            with cell.client() as c:
+                for scene, views in zip(scenes, heaps, strict=True):
+                    wait_views(c, scene, names, cell.publish(scene, views))
+
+        def one(label: str, n: int, seed0: int, kill: str | None = None) -> None:
+            res = run_clients(
+                cell,
+                scenes,
+                args.plans,
+                deadline_s=args.deadline,
+                seed0=seed0,
+                kill=kill,
+                kill_after=args.clients * args.plans // 2,
+                on_plan=lambda _rec: bar.update(1),
+            )
+            runs.append((label, summarise(res, n, args.clients)))
+
+        cell.add("bench-a")
+        publish_all(["bench-a"])
+        one("1 instance", 1, 0)
+        cell.add("bench-b")
+        publish_all(["bench-a", "bench-b"])  # new revisions on both: nothing cached
+        one("2 instances", 2, 100_000)
+        one("2 instances, 1 killed", 2, 200_000, kill="bench-a")
+    print(
+        f"{'run':<22} {'instances':>9} {'clients':>7} {'plans':>5} {'plans_per_s':>11} "
+        f"{'p50_ms':>8} {'p99_ms':>8} {'lost':>4} {'failover_ms':>11}"
+    )
+    for label, r in runs:
+        print(_row(label, r))
+    one_, two, killed = (r for _, r in runs)
+    speedup = two["plans_per_s"] / one_["plans_per_s"] if one_["plans_per_s"] > 0 else float("nan")
+    print(
+        f"2 instances / 1: {speedup:.2f}x plans per second (goal 1.6x with cores for both: "
+        f"{info['usable']} usable core(s) for 2 x {args.workers} worker(s))"
+    )
+    print(
+        f"kill run: {killed['failed_over']} plan(s) failed over from {killed['killed']}, "
+        f"lost {killed['lost']}, kill -> last re-send {killed['failover_ms']:.1f} ms, "
+        f"kill -> its answer {killed['failover_answer_ms']:.1f} ms"
+    )
+    out = {k: killed[k] for k in KEYS}
+    out.update(
+        cores=info,
+        workers_per_instance=args.workers,
+        plans_per_client=args.plans,
+        speedup_2_vs_1=round(speedup, 3),
+        measured_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        runs=[{"run": label, **r} for label, r in runs],
+    )
+    write_json(args.json, out)
+    if args.json:
+        print(f"wrote {args.json}")
+    return 0 if all(r["lost"] == 0 for _, r in runs) else 1

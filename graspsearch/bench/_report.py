@@ -1,4 +1,4 @@
-"""What the commands share: benchmark values printed and written as JSON, and the common options."""
+"""What the benchmarks share: values printed and written as JSON, and the options of the heap benchmarks."""
 
 from __future__ import annotations
 
@@ -34,13 +34,33 @@ def add_heap_arguments(parser) -> None:
     parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
 
 
-def add_local_plan_arguments(parser, drawn: str) -> None:
-    """The options of the commands that plan locally and print a plan (``grasp``, ``plan-files``);
-    ``drawn`` says what the PNG shows besides the grasps."""
-    parser.add_argument("--k", type=int, default=3, help="at most this many grasps (default 3)")
-    parser.add_argument("--gripper", metavar="FILE", help="gripper JSON file (default: 85 mm hand)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    parser.add_argument("--png", metavar="FILE", help=f"draw {drawn} and the grasps to a PNG")
-    parser.add_argument("--out", metavar="FILE", help="save the plan (.json or .msgpack)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the search's random start (default 0)")
-    parser.add_argument("--no-arm", action="store_true", help="skip the arm reachability check")
+class _NoBar:
+    """Stands in for a tqdm bar when tqdm (the ``bench`` extra) is not installed: no output."""
+
+    def __init__(self, iterable=None, *args, **kwargs) -> None:
+        self.iterable = iterable
+
+    def __iter__(self):
+        return iter(self.iterable)
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> _NoBar:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+
+def progress(*args: Any, **kwargs: Any):
+    """A tqdm progress bar (same arguments) when the ``bench`` extra is installed, else one that prints
+    nothing: tqdm is imported here, when a benchmark runs, and nowhere else."""
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return _NoBar(*args, **kwargs)
+    return tqdm(*args, **kwargs)

@@ -17,17 +17,13 @@ Goal: overhead under 10 ms, a cached plan under 5 ms.  Timings are noisy on a sh
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import socket
 import statistics
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 
-from service.commands._report import write_json
+from ._report import write_json
+from .cell import free_port, start_service
 
 KEYS = (
     "plan_ms_median",
@@ -54,38 +50,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=1, help="heap seed (default 1)")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _p95(xs: list[float]) -> float:
     s = sorted(xs)
     return s[min(len(s) - 1, round(0.95 * (len(s) - 1)))]
 
 
-def _start_service(endpoint: str, prefix: str, workers: int, log_path: str) -> subprocess.Popen:
-    cmd = [
-        sys.executable,
-        "-m",
-        "service.cli",
-        "serve",
-        "--listen",
-        endpoint,
-        "--prefix",
-        prefix,
-        "--workers",
-        str(workers),
-        "--instance",
-        "bench",
-        "--log-level",
-        "info",
-    ]
-    return subprocess.Popen(cmd, stderr=open(log_path, "w"))
-
-
-def _connect(endpoint: str, prefix: str, proc: subprocess.Popen, timeout_s: float = 120.0):
+def _connect(endpoint: str, prefix: str, inst, timeout_s: float = 120.0):
     from client import GraspClient, NoServiceError
 
     end = time.monotonic() + timeout_s
@@ -97,8 +67,9 @@ def _connect(endpoint: str, prefix: str, proc: subprocess.Popen, timeout_s: floa
             c.close()
         except NoServiceError:
             pass
-        if proc.poll() is not None or time.monotonic() > end:
-            raise RuntimeError("the service did not start (see its log)")
+        if inst.proc.poll() is not None or time.monotonic() > end:
+            tail = "".join(inst.raw[-20:])
+            raise RuntimeError(f"the service did not start (exit {inst.proc.poll()}):\n{tail}")
         time.sleep(0.2)
 
 
@@ -124,16 +95,15 @@ def run(args: argparse.Namespace) -> int:
 
     from client import ViewPublisher
     from graspsearch.pipeline import Planner
-    from service.commands.sensors import simulated_views
+    from graspsearch.sensors import simulated_views
 
     _, views = simulated_views(args.seed)
     prefix = "bench/cell"
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    log = tempfile.NamedTemporaryFile(prefix="bench-service-", suffix=".log", delete=False).name
-    proc = _start_service(endpoint, prefix, args.workers, log)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    inst = start_service(endpoint, prefix, workers=args.workers, extra=["--log-level", "info"])
     out: dict[str, float] = {}
     try:
-        c = _connect(endpoint, prefix, proc)
+        c = _connect(endpoint, prefix, inst)
         pub = ViewPublisher("bench-0", endpoints=[endpoint], prefix=prefix)
         put_ms, plan_ms, worker_ms, lib_ms = [], [], [], []
         planner = Planner()
@@ -215,19 +185,15 @@ def run(args: argparse.Namespace) -> int:
         pub.close()
         c.close()
     finally:
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        inst.stop()
     # where the time between the service's submit and done goes (from the service's own log)
-    rounds = [json.loads(line) for line in open(log) if '"event": "plan"' in line]
+    rounds = inst.events("plan")
     if rounds:
         trip = statistics.median(r["round_trip_ms"] - r["job_ms"] for r in rounds)
         dec = statistics.median(r["job_ms"] - r["library_ms"] for r in rounds)
         out["pool_transfer_ms_median"] = trip
         out["worker_decode_ms_median"] = dec
-        print(f"  pool transfer {trip:.1f} ms, decoding in the worker {dec:.1f} ms (medians; log {log})")
+        print(f"  pool transfer {trip:.1f} ms, decoding in the worker {dec:.1f} ms (medians of the log)")
     for k in (*KEYS, "overhead_paired_ms_median"):
         print(f"{k:>26}: {out[k]:10.2f}")
     print(

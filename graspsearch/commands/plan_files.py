@@ -14,7 +14,7 @@ import json
 import os
 import sys
 
-from service.commands._report import add_local_plan_arguments
+from graspsearch.commands.options import add_local_plan_arguments
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -1,40 +1,50 @@
 """graspsearch: grasp planning on unmodelled objects from range views.
 
-Every subcommand lives in a module of its own that defines ``configure(parser)`` and ``run(args) -> int``;
-this file only maps names to modules and imports the one asked for, so ``graspsearch plan`` does not load
-Open3D and ``graspsearch --help`` stays fast.
+The console entry (``graspsearch = "graspsearch.cli:main"``).  Every subcommand lives in a module of its own
+that defines ``configure(parser)`` and ``run(args) -> int``: local commands that need no service in
+``graspsearch/commands/``, networked ones in ``service/commands/``, benchmarks in ``graspsearch/bench/``.
+This file only maps names to module paths and imports the one asked for, so ``graspsearch plan`` does not
+load Open3D and ``graspsearch --help`` loads neither zenoh nor Open3D.  A registered module that is not
+part of this build is reported as such (exit code 2), never as a crash.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from types import ModuleType
 
-#: subcommand -> module path.  ``bench`` has subcommands of its own.
+#: subcommand -> module path.  ``bench`` has subcommands of its own (:data:`BENCHMARKS`).
 COMMANDS: dict[str, str] = {
+    # networked: they talk to a service over zenoh
     "demo": "service.commands.demo_service",
     "serve": "service.commands.serve",
     "sensors": "service.commands.sensors",
     "plan": "service.commands.plan",
-    "grasp": "service.commands.grasp",
-    "plan-files": "service.commands.plan_files",
-    "render": "service.commands.render",
     "publish": "service.commands.publish",
     "router": "service.commands.router",
-    "objects": "service.commands.objects",
+    "bridge": "service.commands.bridge",
+    # local: the library alone, no service
+    "grasp": "graspsearch.commands.grasp",
+    "plan-files": "graspsearch.commands.plan_files",
+    "render": "graspsearch.commands.render",
+    "objects": "graspsearch.commands.objects",
 }
 
+#: ``graspsearch bench NAME`` -> module path; every benchmark lives in ``graspsearch/bench/``.
 BENCHMARKS: dict[str, str] = {
-    "service": "service.commands.bench_service",
-    "table1": "service.commands.bench_table1",
-    "search": "service.commands.bench_search",
-    "grasps": "service.commands.bench_grasps",
-    "scene": "service.commands.bench_scene",
-    "cell": "service.commands.bench_cell",
-    "parts": "service.commands.bench_parts",
-    "heaps": "service.commands.bench_heaps",
-    "calibrate": "service.commands.bench_calibrate",
+    "service": "graspsearch.bench.service",
+    "table1": "graspsearch.bench.table1",
+    "search": "graspsearch.bench.search",
+    "grasps": "graspsearch.bench.grasps",
+    "scene": "graspsearch.bench.scene",
+    "cell": "graspsearch.bench.cell",
+    "parts": "graspsearch.bench.parts",
+    "heaps": "graspsearch.bench.heaps",
+    "calibrate": "graspsearch.bench.calibrate",
+    "hostile": "graspsearch.bench.hostile",
 }
 
 _HELP: dict[str, str] = {
@@ -49,6 +59,8 @@ _HELP: dict[str, str] = {
     "publish": "publish one depth image + camera file as a range view to a running service",
     "router": "run a routing-only zenoh router (stands in for zenohd) from a config file or endpoints",
     "objects": "the grasp search alone on the paper's four test objects (no sensors, no service)",
+    "bridge": "ROS 2 depth images in as views, grasps out as ROS 2 messages, over zenoh",
+    "hostile": "hostile and malformed input against a running service: each refused, the service serves on",
     "table1": "reproduce the paper's Table 1 on the four test objects",
     "search": "time one search and the exhaustive search against mesh size",
     "grasps": "plan on simulated heaps: graspable fraction, independent collision check, IK error, timings",
@@ -70,6 +82,21 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class NotInBuild(Exception):
+    """A registered subcommand whose module is not part of this build."""
+
+
+def _load(module: str) -> ModuleType:
+    """Import a command module; :class:`NotInBuild` when the module itself does not exist (an import
+    error inside an existing module is a bug and propagates)."""
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        if e.name is not None and (module == e.name or module.startswith(e.name + ".")):
+            raise NotInBuild(module) from None
+        raise
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     """Build the parser; only the module of the subcommand named in ``argv`` is imported."""
     parser = argparse.ArgumentParser(prog="graspsearch", description=__doc__.splitlines()[0])
@@ -80,7 +107,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=_HELP.get(name), description=_HELP.get(name))
         p.set_defaults(_module=module)
         if name == chosen:
-            importlib.import_module(module).configure(p)
+            _configure(p, module)
     bench = sub.add_parser("bench", help="benchmarks that print numbers (and write JSON with --json)")
     bsub = bench.add_subparsers(dest="benchmark", required=True, metavar="BENCHMARK")
     chosen_bench = argv[1] if chosen == "bench" and len(argv) > 1 else None
@@ -88,18 +115,43 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
         p = bsub.add_parser(name, help=_HELP.get(name), description=_HELP.get(name))
         p.set_defaults(_module=module)
         if name == chosen_bench:
-            importlib.import_module(module).configure(p)
+            _configure(p, module)
     return parser
 
 
+def _configure(parser: argparse.ArgumentParser, module: str) -> None:
+    try:
+        _load(module).configure(parser)
+    except NotInBuild:
+        parser.description = f"{parser.description} (not installed in this build: no module {module})"
+        parser.set_defaults(_missing=module)  # reported by main, after --help has had its say
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Parse ``argv`` (``sys.argv[1:]`` when None), run the chosen command; its exit code
+    (:mod:`graspsearch.commands.exit`)."""
+    from graspsearch.commands.exit import BAD_INPUT, INTERRUPTED
+
     argv = list(sys.argv[1:] if argv is None else argv)
+    # before numpy, Open3D or OpenBLAS load: spinning OpenMP threads make every stage slow and noisy
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    if argv[:1] == ["bench"]:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = build_parser(argv).parse_args(argv)
-    module = importlib.import_module(args._module)
+    missing = getattr(args, "_missing", None)
+    if missing is not None:
+        name = " ".join(argv[:2]) if argv[:1] == ["bench"] else argv[0]
+        print(f"graspsearch {name}: not installed in this build (no module {missing})", file=sys.stderr)
+        return BAD_INPUT
+    try:
+        module = _load(args._module)
+    except NotInBuild:
+        print(f"graspsearch: {args._module} is not installed in this build", file=sys.stderr)
+        return BAD_INPUT
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
-        return 130
+        return INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -1,0 +1,30 @@
+"""The exit codes of every ``graspsearch`` command, in one place.
+
+======  ===================  =========================================================================
+code    name                 meaning
+======  ===================  =========================================================================
+0       ``OK``               done: a plan with grasps, a file written, a benchmark whose checks hold
+1       ``NOT_GRASPABLE``    the command ran and the answer is "no grasp" (a plan with status
+                             ``not_graspable`` or ``no_objects``); for a benchmark: a check it prints failed
+2       ``BAD_INPUT``        the input was refused before any work: a flag, a file, a value (the message
+                             names it), or a command not installed in this build
+3       ``SERVICE_ERROR``    the service or the network failed: no service reachable, no reply within the
+                             deadline, a zenoh session that could not open, an error reply of the service
+130     ``INTERRUPTED``      stopped with Ctrl-C
+======  ===================  =========================================================================
+"""
+
+from __future__ import annotations
+
+__all__ = ["OK", "NOT_GRASPABLE", "BAD_INPUT", "SERVICE_ERROR", "INTERRUPTED", "for_plan_status"]
+
+OK = 0
+NOT_GRASPABLE = 1
+BAD_INPUT = 2
+SERVICE_ERROR = 3
+INTERRUPTED = 130
+
+
+def for_plan_status(status: str) -> int:
+    """The exit code of a command that printed a plan of ``status`` ("ok", "not_graspable", "no_objects")."""
+    return OK if status == "ok" else NOT_GRASPABLE
