@@ -1,0 +1,422 @@
+"""ROS 2 through rmw_zenoh's keys, without a ROS install: keys, tokens, attachments, conversions, and the
+bridge end to end on loopback (camera messages in, views into a real service, grasps out as ROS 2
+messages decoded with rosbags).
+
+The ROS side of the end-to-end test writes its keys and attachments by hand, from rmw_zenoh's rules, not
+with the module under test.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from conftest import start_service
+from rosbags.typesys import Stores, get_typestore
+
+from client import GraspClient
+from client.client import zenoh_config
+from client.protocol import ViewMsg, decode
+from graspsearch.gripper import Gripper
+from service.ros2 import messages as rm
+from service.ros2.bridge import Bridge, BridgeParams, CameraSpec
+from service.ros2.rmw import Qos, attachment, liveliness_key, parse_attachment, resolve_topic, topic_key
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+T = TS.types
+IMAGE_HASH = "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47"
+PREFIX = "test/ros2"
+
+
+# -- names -------------------------------------------------------------------------------------------
+def test_data_keys_and_tokens_are_rmw_zenohs():
+    assert TS.hash_rihs01("sensor_msgs/msg/Image") == IMAGE_HASH
+    assert (
+        topic_key(0, "/camera/depth/image_rect", "sensor_msgs/msg/Image", IMAGE_HASH)
+        == f"0/camera/depth/image_rect/sensor_msgs::msg::dds_::Image_/{IMAGE_HASH}"
+    )
+    # defaults of rmw_zenoh (reliable, transient local, keep last 42) are left empty
+    assert Qos(reliability="reliable", durability="transient_local", depth=42).token() == "::,:,:,:,,"
+    assert Qos().token() == ":2:,10:,:,:,,"
+    assert Qos(reliability="best_effort", history="keep_all", depth=5).token() == "2:2:2,5:,:,:,,"
+    tok = liveliness_key(
+        3,
+        "a1b2",
+        0,
+        7,
+        "MP",
+        "bridge",
+        topic="/graspsearch/grasps",
+        msgtype="geometry_msgs/msg/PoseArray",
+        type_hash="RIHS01_x",
+        qos=Qos(),
+    )
+    assert tok == (
+        "@ros2_lv/3/a1b2/0/7/MP/%/%/bridge/%graspsearch%grasps/geometry_msgs::msg::dds_::PoseArray_/RIHS01_x/"
+        ":2:,10:,:,:,,"
+    )
+    assert liveliness_key(0, "z", 4, 4, "NN", "n", namespace="/robot") == "@ros2_lv/0/z/4/4/NN/%/%robot/n"
+    assert resolve_topic("grasps", "/robot") == "/robot/grasps"
+    for bad in ("", "/a//b", "/1abc", "/a b", "/a/"):
+        with pytest.raises(ValueError, match="topic"):
+            resolve_topic(bad)
+
+
+def test_attachment_layout():
+    gid = bytes(range(16))
+    a = attachment(5, 1_700_000_000_123_456_789, gid)
+    assert a == struct.pack("<qq", 5, 1_700_000_000_123_456_789) + b"\x10" + gid  # LEB128 length 16
+    assert parse_attachment(a) == (5, 1_700_000_000_123_456_789, gid)
+    with pytest.raises(ValueError, match="too short"):
+        parse_attachment(a[:10])
+    with pytest.raises(ValueError, match="does not match"):
+        parse_attachment(a[:-1])
+
+
+# -- conversions -------------------------------------------------------------------------------------
+def _rot(rng):
+    q = rng.standard_normal(4)
+    return rm.matrix_from_tq(rng.standard_normal(3), q), q / np.linalg.norm(q)
+
+
+def test_quaternions_round_trip():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        m, q = _rot(rng)
+        got = rm.quaternion_xyzw(m)
+        assert got[3] >= 0 and np.isclose(np.linalg.norm(got), 1, atol=1e-12)
+        assert np.allclose(got, q if q[3] >= 0 else -q, atol=1e-12)
+        np.testing.assert_allclose(rm.matrix_from_tq(m[:3, 3], got), m, atol=1e-12)
+    # half turns (w = 0) about each axis, where the trace method alone fails
+    for axis in np.eye(3):
+        m = rm.matrix_from_tq([0, 0, 0], [*axis, 0.0])
+        assert np.allclose(np.abs(rm.quaternion_xyzw(m)), [*axis, 0.0], atol=1e-12)
+
+
+def _image(depth, encoding, *, stamp=(100, 5), frame="cam_optical", pad=0, big=False):
+    h, w = depth.shape
+    if encoding == "16UC1":
+        raw = depth.astype(">u2" if big else "<u2")
+    elif encoding == "32FC1":
+        raw = depth.astype(">f4" if big else "<f4")
+    else:
+        raw = np.repeat(depth.astype(np.uint8)[..., None], 3, -1)
+    rows = raw.reshape(h, -1).view(np.uint8)
+    if pad:
+        rows = np.concatenate([rows, np.full((h, pad), 0xAB, np.uint8)], axis=1)
+    return T["sensor_msgs/msg/Image"](
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=stamp[0], nanosec=stamp[1]), frame_id=frame
+        ),
+        height=h,
+        width=w,
+        encoding=encoding,
+        is_bigendian=int(big),
+        step=rows.shape[1],
+        data=np.ascontiguousarray(rows).reshape(-1),
+    )
+
+
+def _info(
+    w,
+    h,
+    fx=500.0,
+    fy=501.0,
+    cx=None,
+    cy=None,
+    d=(0, 0, 0, 0, 0),
+    model="plumb_bob",
+    stamp=(100, 5),
+    frame="cam_optical",
+):
+    cx = (w - 1) / 2 if cx is None else cx
+    cy = (h - 1) / 2 if cy is None else cy
+    return rm.default_message(
+        TS,
+        "sensor_msgs/msg/CameraInfo",
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=stamp[0], nanosec=stamp[1]), frame_id=frame
+        ),
+        height=h,
+        width=w,
+        distortion_model=model,
+        d=np.asarray(d, dtype=np.float64),
+        k=np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1.0]),
+        r=np.eye(3).reshape(-1),
+        p=np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1.0, 0]),
+    )
+
+
+def test_depth_images_in_metres():
+    mm = np.array([[0, 1234, 65535], [500, 7, 1000]], np.uint16)
+    for big in (False, True):
+        for pad in (0, 6):
+            got = rm.depth_from_image(_image(mm, "16UC1", pad=pad, big=big))
+            assert got.dtype == np.float32 and got.shape == (2, 3)
+            np.testing.assert_allclose(got, mm / 1000.0, rtol=1e-6)
+    m = np.array([[0.5, np.nan, np.inf], [-1.0, 1.25, 0.0]], np.float32)
+    got = rm.depth_from_image(_image(m, "32FC1", pad=4))
+    np.testing.assert_array_equal(got, [[0.5, 0, 0], [0, 1.25, 0]])
+    with pytest.raises(ValueError, match="image.encoding 'rgb8' is not a depth encoding.*16UC1.*32FC1"):
+        rm.depth_from_image(_image(mm, "rgb8"))
+    img = _image(mm, "16UC1")
+    img.step = 4
+    with pytest.raises(ValueError, match="image.step 4"):
+        rm.depth_from_image(img)
+
+
+def test_camera_info_refusals_say_which():
+    assert rm.camera_intrinsics(_info(4, 3, cx=1.5, cy=1.0), 4, 3) == (500.0, 501.0, 1.5, 1.0)
+    assert rm.camera_intrinsics(_info(4, 3, model="equidistant", d=(0, 0, 0, 0)), 4, 3)[0] == 500.0
+    with pytest.raises(ValueError, match="not rectified: camera_info.d has non-zero plumb_bob"):
+        rm.camera_intrinsics(_info(4, 3, d=(0.1, 0, 0, 0, 0)), 4, 3)
+    with pytest.raises(ValueError, match="distortion_model 'equidistant' with non-zero coefficients cannot"):
+        rm.camera_intrinsics(_info(4, 3, model="equidistant", d=(0.1, 0, 0, 0)), 4, 3)
+    with pytest.raises(ValueError, match="camera_info.width x height 4 x 3 differs from the image's 5 x 3"):
+        rm.camera_intrinsics(_info(4, 3), 5, 3)
+
+
+def test_static_transforms_chain_to_the_world():
+    rng = np.random.default_rng(1)
+    w_b, _ = _rot(rng)
+    b_c, _ = _rot(rng)
+
+    def stamped(parent, child, m):
+        q = rm.quaternion_xyzw(m)
+        return rm.default_message(
+            TS,
+            "geometry_msgs/msg/TransformStamped",
+            header=T["std_msgs/msg/Header"](
+                stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=parent
+            ),
+            child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=m[0, 3], y=m[1, 3], z=m[2, 3]),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+            ),
+        )
+
+    buf = rm.TfBuffer()
+    # the camera is published as the parent of nothing and the child of base; base the child of world
+    buf.add(
+        T["tf2_msgs/msg/TFMessage"](transforms=[stamped("base", "cam", b_c), stamped("world", "base", w_b)])
+    )
+    np.testing.assert_allclose(buf.lookup("world", "cam"), w_b @ b_c, atol=1e-12)
+    np.testing.assert_allclose(buf.lookup("cam", "world"), np.linalg.inv(w_b @ b_c), atol=1e-12)
+    with pytest.raises(ValueError, match="no transform from frame 'world' to frame 'other'"):
+        buf.lookup("world", "other")
+
+
+# -- end to end --------------------------------------------------------------------------------------
+DEPTH_TOPIC, INFO_TOPIC = "camera{i}/depth/image_rect", "camera{i}/depth/camera_info"
+GRASPS_KEY = "0/graspsearch/grasps/geometry_msgs::msg::dds_::PoseArray_/" + TS.hash_rihs01(
+    "geometry_msgs/msg/PoseArray"
+)
+MARKERS_KEY = "0/graspsearch/grasp_markers/visualization_msgs::msg::dds_::MarkerArray_/" + TS.hash_rihs01(
+    "visualization_msgs/msg/MarkerArray"
+)
+
+
+def _ros_key(topic, msgtype):
+    pkg, _, name = msgtype.split("/")
+    return f"0/{topic}/{pkg}::msg::dds_::{name}_/{TS.hash_rihs01(msgtype)}"
+
+
+class RosSide:
+    """What a ROS 2 camera driver and rviz would do through rmw_zenoh, written out by hand."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = zenoh.open(zenoh_config(endpoints=[endpoint]))
+        self.gid = bytes(range(100, 116))
+        self.seq = 0
+        self.got: dict[str, list] = {GRASPS_KEY: [], MARKERS_KEY: []}
+        self.attachments: list[bytes] = []
+        self._subs = [self.session.declare_subscriber(k, self._on) for k in self.got]
+
+    def _on(self, sample):
+        self.got[str(sample.key_expr)].append(sample.payload.to_bytes())
+        self.attachments.append(sample.attachment.to_bytes() if sample.attachment is not None else b"")
+
+    def put(self, topic, msgtype, msg):
+        self.seq += 1
+        att = struct.pack("<qqB", self.seq, time.time_ns(), 16) + self.gid
+        self.session.put(_ros_key(topic, msgtype), bytes(TS.serialize_cdr(msg, msgtype)), attachment=att)
+
+    def close(self):
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+
+
+@pytest.fixture(scope="module")
+def cell(heap_views):
+    svc = start_service(prefix=PREFIX)
+    ros = RosSide(svc.endpoint)
+    session = zenoh.open(zenoh_config(endpoints=[svc.endpoint]))
+    views = heap_views[1][1]
+    params = BridgeParams(
+        scene="ros-heap",
+        cameras=tuple(
+            CameraSpec("/" + DEPTH_TOPIC.format(i=i), "/" + INFO_TOPIC.format(i=i), f"cam{i}")
+            for i in range(len(views))
+        ),
+        deadline_s=60.0,
+        plan_period_s=30.0,
+    )
+    bridge = Bridge(session, params, Gripper(), prefix=PREFIX)
+    stop = threading.Event()
+    thread = threading.Thread(target=bridge.run, args=(stop,), daemon=True)
+    thread.start()
+    yield svc, ros, bridge, views
+    stop.set()
+    thread.join(10)
+    bridge.close()
+    ros.close()
+    session.close()
+    svc.svc.stop()
+
+
+def _tf(views):
+    """/tf_static as a camera rig publishes it: world -> rig, rig -> cam{i}_optical."""
+    rig = rm.matrix_from_tq([0.1, -0.2, 0.3], [0.0, 0.0, np.sin(0.35), np.cos(0.35)])
+    tfs = []
+    for parent, child, m in [("world", "rig", rig)] + [
+        ("rig", f"cam{i}_optical", np.linalg.inv(rig) @ v.world_M_sensor) for i, v in enumerate(views)
+    ]:
+        q = rm.quaternion_xyzw(m)
+        tfs.append(
+            rm.default_message(
+                TS,
+                "geometry_msgs/msg/TransformStamped",
+                header=T["std_msgs/msg/Header"](
+                    stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=parent
+                ),
+                child_frame_id=child,
+                transform=T["geometry_msgs/msg/Transform"](
+                    translation=T["geometry_msgs/msg/Vector3"](x=m[0, 3], y=m[1, 3], z=m[2, 3]),
+                    rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+                ),
+            )
+        )
+    return T["tf2_msgs/msg/TFMessage"](transforms=tfs)
+
+
+def _wait(pred, timeout_s=60.0, bridge=None):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        if bridge is not None and bridge.errors:
+            return False
+        time.sleep(0.02)
+    return False
+
+
+def test_bridge_views_in_grasps_out(cell):
+    svc, ros, bridge, views = cell
+    got_views: list[ViewMsg] = []
+    tap = ros.session.declare_subscriber(
+        f"{PREFIX}/scenes/ros-heap/views/*",
+        lambda s: got_views.append(decode(s.payload.to_bytes(), expect=ViewMsg)),
+    )
+    # the ROS graph sees the bridge's node, publishers and subscriptions
+    tokens = [str(r.ok.key_expr) for r in ros.session.liveliness().get("@ros2_lv/0/**", timeout=5.0) if r.ok]
+    zid = str(bridge.node.session.info.zid())
+    assert any(t.startswith(f"@ros2_lv/0/{zid}/") and "/NN/%/%/graspsearch_bridge" in t for t in tokens)
+    assert any(
+        t.endswith(
+            "/MP/%/%/graspsearch_bridge/%graspsearch%grasps/geometry_msgs::msg::dds_::PoseArray_/"
+            + TS.hash_rihs01("geometry_msgs/msg/PoseArray")
+            + "/:2:,10:,:,:,,"
+        )
+        for t in tokens
+    )
+    assert any(
+        "/MS/%/%/graspsearch_bridge/%camera0%depth%image_rect/sensor_msgs::msg::dds_::Image_/" + IMAGE_HASH
+        in t
+        for t in tokens
+    )
+    ros.put("tf_static", "tf2_msgs/msg/TFMessage", _tf(views))
+    stamp = (int(time.time()), 250_000_000)
+    for i, v in enumerate(views):  # 16UC1 millimetres, as depth cameras publish
+        mm = np.round(v.depth * 1000).astype(np.uint16)
+        h, w = mm.shape
+        ros.put(
+            INFO_TOPIC.format(i=i),
+            "sensor_msgs/msg/CameraInfo",
+            _info(w, h, v.fx, v.fy, v.cx, v.cy, stamp=stamp, frame=f"cam{i}_optical"),
+        )
+        ros.put(
+            DEPTH_TOPIC.format(i=i),
+            "sensor_msgs/msg/Image",
+            _image(mm, "16UC1", stamp=(stamp[0], stamp[1] + 1000), frame=f"cam{i}_optical"),
+        )
+    assert _wait(lambda: ros.got[GRASPS_KEY] and ros.got[MARKERS_KEY], bridge=bridge), (
+        f"nothing published: {list(bridge.errors)}"
+    )
+    tap.undeclare()
+    assert not bridge.errors
+
+    # the views: millimetres became metres, the pose is the chain of /tf_static, intrinsics from camera_info
+    assert sorted(m.sensor_id for m in got_views) == ["cam0", "cam1", "cam2"]
+    for m in got_views:
+        v = views[int(m.sensor_id[3:])]
+        mm = np.round(v.depth * 1000).astype(np.uint16)
+        r, c = np.unravel_index(np.argmax(mm), mm.shape)
+        assert m.depth[r, c] == pytest.approx(mm[r, c] / 1000.0, abs=1e-7) and mm[r, c] > 100
+        np.testing.assert_allclose(m.depth, mm / 1000.0, atol=1e-6)
+        np.testing.assert_allclose(m.world_M_sensor, v.world_M_sensor, atol=1e-9)
+        assert (m.fx, m.fy, m.cx, m.cy) == (v.fx, v.fy, v.cx, v.cy)
+        assert m.stamp == pytest.approx(stamp[0] + stamp[1] * 1e-9 + 1e-6, abs=1e-6)
+
+    # the grasps: the same as the service's own answer on that revision
+    pub = bridge.published[-1]
+    with GraspClient(endpoints=[svc.endpoint], prefix=PREFIX) as c:
+        mine = c.plan("ros-heap", k=3, deadline_s=60)
+    assert mine.revision == pub.reply.revision and len(mine.grasps) >= 1
+    poses = TS.deserialize_cdr(ros.got[GRASPS_KEY][-1], "geometry_msgs/msg/PoseArray")
+    assert poses.header.frame_id == pub.frame_id == getattr(mine, "frame_id", "world")
+    assert rm.stamp_seconds(poses.header.stamp) == pytest.approx(pub.stamp, abs=1e-9)
+    if hasattr(mine, "stamp"):
+        assert pub.stamp == pub.reply.stamp
+    assert len(poses.poses) == len(mine.grasps)
+    for p, g in zip(poses.poses, mine.grasps, strict=True):
+        m = rm.matrix_from_tq(
+            [p.position.x, p.position.y, p.position.z],
+            [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w],
+        )
+        np.testing.assert_allclose(m, g.pose, atol=1e-12)
+    markers = TS.deserialize_cdr(ros.got[MARKERS_KEY][-1], "visualization_msgs/msg/MarkerArray").markers
+    assert markers[0].action == 3 and [mk.id for mk in markers[1:]] == list(range(len(mine.grasps)))
+    grip = Gripper()
+    for mk, g in zip(markers[1:], mine.grasps, strict=True):
+        assert mk.type == 5 and mk.header.frame_id == pub.frame_id and len(mk.points) == 72
+        pts = np.array([[q.x, q.y, q.z] for q in mk.points])
+        np.testing.assert_allclose(pts[:2], grip.box_corners(g.pose, g.width)[0][[0, 1]], atol=1e-12)
+    # every sample carries rmw_zenoh's attachment, numbered from 1 per publisher
+    seqs = [parse_attachment(a)[0] for a in ros.attachments]
+    assert len(seqs) >= 2 and all(s >= 1 for s in seqs)
+
+
+def test_bridge_refuses_what_it_cannot_use_and_keeps_running(cell):
+    svc, ros, bridge, views = cell
+    ros.put("tf_static", "tf2_msgs/msg/TFMessage", _tf(views))
+    before = bridge.views_published
+    h, w = 6, 8
+    for enc, info in (
+        ("rgb8", _info(w, h, frame="cam0_optical")),
+        ("16UC1", _info(w, h, d=(0.2, 0, 0, 0, 0), frame="cam0_optical")),
+    ):
+        info.header.stamp = T["builtin_interfaces/msg/Time"](sec=5, nanosec=len(enc))
+        ros.put(INFO_TOPIC.format(i=0), "sensor_msgs/msg/CameraInfo", info)
+        img = _image(np.full((h, w), 700, np.uint16), enc, stamp=(5, len(enc)), frame="cam0_optical")
+        ros.put(DEPTH_TOPIC.format(i=0), "sensor_msgs/msg/Image", img)
+    assert _wait(lambda: len(bridge.errors) >= 2, 20.0), list(bridge.errors)
+    errs = list(bridge.errors)
+    assert any("/camera0/depth/image_rect: image.encoding 'rgb8' is not a depth encoding" in e for e in errs)
+    assert any("the image is not rectified: camera_info.d has non-zero plumb_bob" in e for e in errs)
+    assert bridge.views_published == before
