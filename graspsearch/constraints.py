@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -26,7 +26,7 @@ from .collision import FreeSpace, SceneCollider
 from .gripper import Gripper
 from .kinematics import Arm
 from .mesh import Mesh
-from .search import Verdict
+from .search import CheckTally, Placement, Verdict
 
 __all__ = ["ConstraintParams", "Constraints", "approach_directions", "grasp_poses", "pregrasp_poses"]
 
@@ -222,12 +222,12 @@ class Constraints:
         g, p = self.gripper, self.params
         c = np.asarray(contacts, dtype=np.float64)
         if c.shape != (2, 3) or not np.isfinite(c).all():
-            return Verdict(False, "collision", {"error": "non-finite or malformed contacts"})
+            return Verdict(False, "collision", tally=CheckTally(error="non-finite or malformed contacts"))
         dist = float(np.linalg.norm(c[1] - c[0]))
         width = dist + g.clearance
         if dist < g.min_opening or width > g.max_opening + 1e-12:
             self.ms += 1e3 * (time.perf_counter() - t0)
-            return Verdict(False, "outside_opening", {"distance": dist, "max_opening": g.max_opening})
+            return Verdict(False, "outside_opening", tally=CheckTally(distance=dist, width=width))
         normal = None if mesh is None else self._object_normal(mesh)
         dirs = approach_directions(c, away=self.away, mean_normal=normal, params=p)
         poses = grasp_poses(c, dirs)
@@ -241,10 +241,12 @@ class Constraints:
         free = np.flatnonzero(~hit)
         self.counts["approaches"] += len(poses)
         self.counts["collision"] += int(hit.sum())
-        detail = {"approaches": len(poses), "collision_free": len(free), "unseen": n_unseen, "width": width}
+        tally = CheckTally(
+            approaches=len(poses), collision_free=len(free), unseen=n_unseen, distance=dist, width=width
+        )
         if free.size == 0:
             self.ms += 1e3 * (time.perf_counter() - t0)
-            return Verdict(False, "collision", detail)
+            return Verdict(False, "collision", tally=tally)
         pres = pregrasp_poses(poses, g.pregrasp_distance)
         empty = np.zeros(0)
         for k in free[: p.max_ik_tries] if self.arm is not None else free[:1]:
@@ -257,22 +259,19 @@ class Constraints:
                     self.counts["unreachable"] += 1
                     continue
             self.ms += 1e3 * (time.perf_counter() - t0)
-            return Verdict(
-                True,
-                "",
-                {
-                    "pose": poses[k].copy(),
-                    "pregrasp": pres[k].copy(),
-                    "width": width,
-                    "joints": q,
-                    "pregrasp_joints": q_pre,
-                    "approach": dirs[k].copy(),
-                    "ik_pos_err": err,
-                },
+            placement = Placement(
+                pose=poses[k].copy(),
+                pregrasp=pres[k].copy(),
+                width=width,
+                joints=np.asarray(q, dtype=np.float64),
+                pregrasp_joints=np.asarray(q_pre, dtype=np.float64),
+                approach=dirs[k].copy(),
+                ik_pos_err=float(err),
             )
+            return Verdict(True, "", placement, tally)
         self.ms += 1e3 * (time.perf_counter() - t0)
-        detail["ik_tried"] = int(min(len(free), p.max_ik_tries))
-        return Verdict(False, "unreachable", detail)
+        tally = replace(tally, ik_tried=int(min(len(free), p.max_ik_tries)))
+        return Verdict(False, "unreachable", tally=tally)
 
     def __call__(self, mesh: Mesh, i: int, j: int) -> Verdict:
         """The search's check on vertex pair (i, j) of ``mesh`` (the object being searched)."""

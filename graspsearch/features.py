@@ -155,11 +155,11 @@ class Prepared:
 
 
 def prepare(mesh: Mesh, params: QualityParams = QualityParams()) -> Prepared:
-    """Precompute the per-vertex arrays :func:`pair_energy` needs (cached on the mesh per params)."""
-    key = ("quality", params)
-    hit = mesh._cache.get(key)
-    if hit is not None:
-        return hit
+    """Precompute the per-vertex arrays :func:`pair_energy` needs (kept with the mesh per params)."""
+    return mesh.memo(("features", "prepared", params), lambda: _prepare(mesh, params))
+
+
+def _prepare(mesh: Mesh, params: QualityParams) -> Prepared:
     v = mesh.vertices
     r = mesh.cog[None, :] - v
     h = v[:, 2] - mesh.base_z
@@ -184,7 +184,6 @@ def prepare(mesh: Mesh, params: QualityParams = QualityParams()) -> Prepared:
         table_i=table_i,
         table_j=table_j,
     )
-    mesh._cache[key] = out
     return out
 
 
@@ -228,33 +227,33 @@ def pair_energy(p: Prepared, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     dots = np.add.reduce(g * g[0:1], axis=1)  # (4,) + pairs: d.d, r_i.d, -n_i.d, n_j.d
     terms = s[9:15]  # (6,) + pairs: rows 9-11 (n_j) are free now; row 12 (r2_i) is read before written
     l2 = np.maximum(dots[0], 1e-24)
-    inv = 1.0 / np.sqrt(l2)
+    inv_len = 1.0 / np.sqrt(l2)
     # cos alpha of both contacts stacked on a leading axis, so each following call serves both; alpha
     # widened by each contact's normal cone (rows 15 and 16: the worst face a flat pad may rest on)
-    c = dots[2:4] * inv
-    np.minimum(c, 1.0, out=c)
-    np.maximum(c, -1.0, out=c)
-    a = np.arccos(c)
-    a += s[15:17]
-    np.minimum(a, math.pi, out=a)
-    am = np.maximum(a[0], a[1])
-    a *= a
-    np.multiply(a[0] + a[1], 1.0 / q.sigma_opposite**2, out=terms[0, ...])
-    length = l2 * inv
-    w = np.maximum(length - q.max_opening, 0.0)
+    cos_a = dots[2:4] * inv_len
+    np.minimum(cos_a, 1.0, out=cos_a)
+    np.maximum(cos_a, -1.0, out=cos_a)
+    alpha = np.arccos(cos_a)
+    alpha += s[15:17]
+    np.minimum(alpha, math.pi, out=alpha)
+    alpha_worse = np.maximum(alpha[0], alpha[1])
+    alpha *= alpha
+    np.multiply(alpha[0] + alpha[1], 1.0 / q.sigma_opposite**2, out=terms[0, ...])
+    length = l2 * inv_len
+    excess = np.maximum(length - q.max_opening, 0.0)
     if q.min_opening > 0:
-        w = np.maximum(w, q.min_opening - length)
-    np.multiply(w * w, 1.0 / q.sigma_opening**2, out=terms[1, ...])
+        excess = np.maximum(excess, q.min_opening - length)
+    np.multiply(excess * excess, 1.0 / q.sigma_opening**2, out=terms[1, ...])
     # friction of the worse contact, as _friction_sq
-    cm = np.maximum(
-        np.cos(np.minimum(am, 0.5 * math.pi)), 1.0 / math.sqrt(1.0 + (q.friction_cap * q.mu) ** 2)
+    cos_worse = np.maximum(
+        np.cos(np.minimum(alpha_worse, 0.5 * math.pi)), 1.0 / math.sqrt(1.0 + (q.friction_cap * q.mu) ** 2)
     )
-    cm *= cm
-    np.multiply(1.0 / cm - 1.0, 1.0 / (q.mu * q.sigma_friction) ** 2, out=terms[2, ...])
-    rd = dots[1]
-    np.multiply(np.maximum(s[12] - rd * rd / l2, 0.0), 1.0 / q.sigma_torque**2, out=terms[3, ...])
+    cos_worse *= cos_worse
+    np.multiply(1.0 / cos_worse - 1.0, 1.0 / (q.mu * q.sigma_friction) ** 2, out=terms[2, ...])
+    r_dot_d = dots[1]
+    np.multiply(np.maximum(s[12] - r_dot_d * r_dot_d / l2, 0.0), 1.0 / q.sigma_torque**2, out=terms[3, ...])
     # height: the lower contact against what a finger needs there (d_z / L is sin of the axis's tilt)
-    short = height_shortfall(p, np.minimum(ti[14], tj[14]), np.abs(s[2]) * inv)
+    short = height_shortfall(p, np.minimum(ti[14], tj[14]), np.abs(s[2]) * inv_len)
     np.multiply(short * short, 1.0 / q.sigma_height**2, out=terms[5, ...])  # terms[4]: e_conc_i + e_conc_j
     return np.add.reduce(terms, axis=0)
 

@@ -9,10 +9,14 @@ Frames and units: world frame, z up, metres, right-handed.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 import scipy.sparse as sp
+
+T = TypeVar("T")
 
 __all__ = [
     "Mesh",
@@ -355,6 +359,19 @@ class Mesh:
     def degree(self) -> np.ndarray:
         """Number of 1-ring neighbours per vertex, ``(n,) int64``."""
         return np.diff(self.adj_indptr)
+
+    def memo(self, key: Hashable, make: Callable[[], T]) -> T:
+        """``make()``, computed the first time ``key`` is asked for and kept with this mesh after that.
+
+        For data other modules derive from the mesh and reuse (quality tables, jump points, ray-casting
+        scenes): the mesh is immutable, so what is derived from it stays valid.  ``key`` starts with the
+        owning module's name, e.g. ``("search", "jump")``, so modules cannot collide.
+        """
+        try:
+            return self._cache[key]
+        except KeyError:
+            value = self._cache[key] = make()
+            return value
 
     def adjacency(self) -> sp.csr_array:
         """The 1-ring adjacency as a boolean ``scipy.sparse.csr_array`` (n, n), cached."""

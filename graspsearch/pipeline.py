@@ -5,7 +5,6 @@ A :class:`Planner` is built once per worker process from plain configuration (a 
 stage's frozen parameter dataclass); it holds the arm model and data. :meth:`Planner.plan` answers one
 request on range views, :meth:`Planner.plan_scene` the same with the segmented merged scene it planned on
 (a :class:`ScenePlan`, to draw or save), :meth:`Planner.plan_mesh` on one object given as a mesh.
-:func:`plan_grasps` is the one-off form.
 
 Every answer is a :class:`graspsearch.result.Plan`: up to k grasps ranked by quality, or
 ``"not_graspable"`` with the prominent optima refused, counted by reason, and the reason in words.
@@ -47,8 +46,8 @@ __all__ = [
     "Planner",
     "PlannerConfig",
     "ScenePlan",
+    "SearchOutcome",
     "ResampleParams",
-    "plan_grasps",
     "object_info",
     "search_mesh",
     "fitted_normals",
@@ -61,6 +60,22 @@ STAGES: tuple[str, ...] = ("triangulate", "merge", "segment", "search", "constra
 #: The words a plan's reason carries when free objects were left untried for want of time (such a plan
 #: answers its own request; with more time another object might have been grasped).
 UNTRIED = "not tried within the time budget"
+
+
+@dataclass(frozen=True)
+class SearchOutcome:
+    """What the search with step (E) gave on one object (before it becomes a :class:`Plan`).
+
+    grasps : accepted grasps, best first; rejected : prominent optima refused, by reason (every key of
+    :data:`~graspsearch.result.REJECT_REASONS`); stats : the search's counters; reason : the search's
+    own reason in words ("" when it found k grasps); ms : {"search": ms, "constraints": ms}.
+    """
+
+    grasps: tuple[Grasp, ...]
+    rejected: dict[str, int]
+    stats: SearchStats
+    reason: str
+    ms: dict[str, float]
 
 
 @dataclass(frozen=True)
@@ -328,7 +343,7 @@ class Planner:
         """Tabu search on ``mesh`` (resampled, unless ``resample`` is false: a part's surface already
         prepared for the search) with the constraints as step (E).
 
-        Returns (grasps, rejected, stats, search reason, {"search": ms, "constraints": ms}).
+        Returns a :class:`SearchOutcome`.
         """
         t0 = time.perf_counter()
         check = Constraints(
@@ -348,7 +363,7 @@ class Planner:
             res = tabu_search(smesh, qp, replace(self.tabu, k=int(k)), check=check, rng=rng)
             rejected = {r: rejected[r] + int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         grasps = []
-        for i, j, qv, detail in res.accepted:
+        for i, j, qv, placement in res.accepted:
             ij = np.array([int(i), int(j)])
             _, primary, normalised = quality(smesh, ij[:1], ij[1:], qp, explain=True)
             contacts = smesh.vertices[ij]
@@ -363,17 +378,17 @@ class Planner:
                     quality=float(qv),
                     features={n: float(v[0]) for n, v in normalised.items()},
                     primary={n: float(v[0]) for n, v in primary.items()},
-                    pose=np.asarray(detail["pose"]),
-                    pregrasp=np.asarray(detail["pregrasp"]),
-                    width=float(detail["width"]),
-                    joints=np.asarray(detail["joints"], dtype=np.float64),
-                    pregrasp_joints=np.asarray(detail["pregrasp_joints"], dtype=np.float64),
+                    pose=np.asarray(placement.pose),
+                    pregrasp=np.asarray(placement.pregrasp),
+                    width=float(placement.width),
+                    joints=np.asarray(placement.joints, dtype=np.float64),
+                    pregrasp_joints=np.asarray(placement.pregrasp_joints, dtype=np.float64),
                 )
             )
         grasps.sort(key=lambda gr: -gr.quality)
         total = _ms(t0)
         ms = {"search": max(total - check.ms, 0.0), "constraints": check.ms}
-        return tuple(grasps), rejected, res.stats, res.reason, ms
+        return SearchOutcome(tuple(grasps), rejected, res.stats, res.reason, ms)
 
     @staticmethod
     def _explain(rejected: dict[str, int], stats: SearchStats, search_reason: str) -> str:
@@ -401,22 +416,20 @@ class Planner:
         resample=True,
         quality_params=None,
     ) -> Plan:
-        grasps, rejected, stats, sreason, ms = self._search(
-            mesh, collider, obj_id, k, away, rng, free, resample, quality_params
-        )
-        timings.update(ms)
+        out = self._search(mesh, collider, obj_id, k, away, rng, free, resample, quality_params)
+        timings.update(out.ms)
         timings["total"] = _ms(t_start)
-        ok = len(grasps) > 0
+        ok = len(out.grasps) > 0
         return Plan(
             status="ok" if ok else "not_graspable",
-            grasps=grasps,
+            grasps=out.grasps,
             objects=objects,
             target=int(obj_id),
-            rejected=rejected,
-            reason=self._explain(rejected, stats, sreason)
+            rejected=out.rejected,
+            reason=self._explain(out.rejected, out.stats, out.reason)
             if not ok
-            else ("" if len(grasps) >= k else sreason),
-            search=stats,
+            else ("" if len(out.grasps) >= k else out.reason),
+            search=out.stats,
             timings_ms=timings,
         )
 
@@ -633,10 +646,3 @@ def _away(mesh: Mesh, others: Sequence) -> np.ndarray | None:
     a[2] = 0.0
     n = np.linalg.norm(a)
     return a / n if n > 1e-6 else None
-
-
-def plan_grasps(
-    views: Sequence, *, k: int = 3, target=None, rng: np.random.Generator | None = None, **kw
-) -> Plan:
-    """One-off planning: build a :class:`Planner` from ``kw`` and plan on ``views``."""
-    return Planner(**kw).plan(views, k=k, target=target, rng=rng)

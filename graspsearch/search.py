@@ -66,6 +66,8 @@ __all__ = [
     "Verdict",
     "Check",
     "Accepted",
+    "CheckTally",
+    "Placement",
     "SearchResult",
     "JumpPoints",
     "jump_points",
@@ -130,17 +132,58 @@ class TabuParams:
             raise ValueError(f"tabu.restart_on must hold reasons of {REJECT_REASONS}, got {bad}")
 
 
+@dataclass(frozen=True, eq=False)
+class Placement:
+    """How the hand takes an accepted contact pair, as the check at step (E) computed it.
+
+    pose, pregrasp : (4, 4) float64, ``world_M_tool`` at the grasp and at the pre-grasp pose (metres)
+    width : float, metres: the opening the hand closes from (contact distance plus clearance)
+    joints, pregrasp_joints : (n,) float64, radians: the arm at each pose (empty without an arm)
+    approach : (3,) float64 unit vector, world frame: the direction the hand moves along to the grasp
+    ik_pos_err : float, metres: position error of the arm's solution at the grasp (0 without an arm)
+    """
+
+    pose: np.ndarray
+    pregrasp: np.ndarray
+    width: float
+    joints: np.ndarray
+    pregrasp_joints: np.ndarray
+    approach: np.ndarray
+    ik_pos_err: float = 0.0
+
+
+@dataclass(frozen=True)
+class CheckTally:
+    """What a check at step (E) tried on one pair, to explain a refusal.
+
+    approaches : approach directions tried; collision_free : of those, free of the scene;
+    unseen : free ones refused for entering space no sensor saw; ik_tried : free ones given to the arm;
+    distance : metres between the contacts (NaN when not measured); width : metres, the opening needed;
+    error : what made the pair unusable before any check (e.g. non-finite contacts), else "".
+    """
+
+    approaches: int = 0
+    collision_free: int = 0
+    unseen: int = 0
+    ik_tried: int = 0
+    distance: float = float("nan")
+    width: float = float("nan")
+    error: str = ""
+
+
 @dataclass(frozen=True)
 class Verdict:
     """Answer of a global-constraint check at step (E).
 
-    ``reason`` is one of :data:`graspsearch.result.REJECT_REASONS` when ``ok`` is false; ``detail``
-    (e.g. the gripper pose and arm joints the check computed) is kept with an accepted grasp.
+    ``reason`` is one of :data:`graspsearch.result.REJECT_REASONS` when ``ok`` is false.  ``placement``
+    (the gripper poses and arm joints the check computed) is kept with an accepted grasp; ``tally`` says
+    what the check tried.
     """
 
     ok: bool
     reason: str = ""
-    detail: object = None
+    placement: Placement | None = None
+    tally: CheckTally | None = None
 
 
 #: A global-constraint check: ``check(mesh, i, j) -> Verdict`` for the contact vertices i, j.
@@ -148,12 +191,13 @@ Check = Callable[[Mesh, int, int], Verdict]
 
 
 class Accepted(NamedTuple):
-    """An accepted grasp: contact vertex ids i, j, quality q and the check's detail."""
+    """An accepted grasp: contact vertex ids i, j, quality q and how the hand takes it (None when the
+    search ran without a check)."""
 
     i: int
     j: int
     q: float
-    detail: object
+    placement: Placement | None
 
 
 @dataclass(frozen=True, eq=False)
@@ -241,9 +285,12 @@ def jump_points(mesh: Mesh, *, hops: int = 3, min_count: int = 4, rng: np.random
 
     Returns :class:`JumpPoints`.
     """
-    default = hops == 3 and min_count == 4 and rng is None
-    if default and "jump" in mesh._cache:
-        return mesh._cache["jump"]
+    if hops == 3 and min_count == 4 and rng is None:
+        return mesh.memo(("search", "jump"), lambda: _jump_points(mesh, hops, min_count, None))
+    return _jump_points(mesh, hops, min_count, rng)
+
+
+def _jump_points(mesh: Mesh, hops: int, min_count: int, rng: np.random.Generator | None) -> JumpPoints:
     if hops < 1 or min_count < 1:
         raise ValueError(f"hops and min_count must be >= 1, got {hops}, {min_count}")
     rng = np.random.default_rng(0) if rng is None else rng
@@ -325,8 +372,6 @@ def jump_points(mesh: Mesh, *, hops: int = 3, min_count: int = 4, rng: np.random
         hops=hops,
         min_count=min_count,
     )
-    if default:
-        mesh._cache["jump"] = out
     return out
 
 
@@ -365,11 +410,7 @@ class Antipodes:
     @classmethod
     def of(cls, mesh: Mesh, max_opening: float) -> Antipodes:
         """The antipodes of ``mesh`` for ``max_opening``, made once and kept with the mesh."""
-        key = ("antipodes", float(max_opening))
-        hit = mesh._cache.get(key)
-        if hit is None:
-            hit = mesh._cache[key] = cls(mesh, max_opening)
-        return hit
+        return mesh.memo(("search", "antipodes", float(max_opening)), lambda: cls(mesh, max_opening))
 
     def _find(self, a: np.ndarray) -> np.ndarray:
         """Antipodes of the vertices ``a`` (k,), as (k,) int64 (-1: none)."""
@@ -542,9 +583,7 @@ def tabu_search(
         raise ValueError(f"jump points are for a mesh of {len(jp.is_jump)} vertices, this one has {n}")
     prep = prepare(mesh, quality_params)
     v = mesh.vertices
-    vl = mesh._cache.get("vertex_list")
-    if vl is None:
-        vl = mesh._cache["vertex_list"] = v.tolist()
+    vl = mesh.memo(("search", "vertex_list"), v.tolist)
     nb_ptr, nb_idx = jp.nb_indptr, jp.nb_indices
     ring_ptr, ring_idx = jp.ring_indptr, jp.ring_indices
     q_jump = params.q_min if params.jumps_until_q_min else np.inf
@@ -587,41 +626,43 @@ def tabu_search(
         if accepted and params.patience and it - last_accept > params.patience:
             break  # k > 1: no further grasp for `patience` iterations after the last one
         n_iter = it + 1
-        # (B) the neighbourhood N(a) x N(b) and its q
+        # (B) the neighbourhood N(a) x N(b) (around_a, around_b: vertex ids) and its q
         if q_cur < q_jump:
-            na = nb_idx[nb_ptr[a] : nb_ptr[a + 1]]
-            nb = nb_idx[nb_ptr[b] : nb_ptr[b + 1]]
+            around_a = nb_idx[nb_ptr[a] : nb_ptr[a + 1]]
+            around_b = nb_idx[nb_ptr[b] : nb_ptr[b + 1]]
         else:
-            na = ring_idx[ring_ptr[a] : ring_ptr[a + 1]]
-            nb = ring_idx[ring_ptr[b] : ring_ptr[b + 1]]
+            around_a = ring_idx[ring_ptr[a] : ring_ptr[a + 1]]
+            around_b = ring_idx[ring_ptr[b] : ring_ptr[b + 1]]
         if anti is not None and q_cur < q_jump and since >= params.antipodal_after:
             # the antipodes, like jump points while q is below q_min: (anti(b), b) and (a, anti(a)) join
             # the grid as one more row and column
             xa, xb = anti[b], anti[a]
-            if xa >= 0 and xa not in na:
-                na = np.append(na, xa)
-            if xb >= 0 and xb not in nb:
-                nb = np.append(nb, xb)
-        kb = len(nb)
-        ii, jj = na[:, None], nb[None, :]  # the pairs N(a) x N(b) as a broadcast (ka, kb) grid
+            if xa >= 0 and xa not in around_a:
+                around_a = np.append(around_a, xa)
+            if xb >= 0 and xb not in around_b:
+                around_b = np.append(around_b, xb)
+        n_cols = len(around_b)
+        # the pairs N(a) x N(b) as a broadcast (rows, n_cols) grid; pair m is (around_a[m // n_cols],
+        # around_b[m % n_cols])
+        ii, jj = around_a[:, None], around_b[None, :]
         q = np.exp(-pair_energy(prep, ii, jj)).ravel()
         seen.append((ii * n + jj).ravel())  # ordered keys; made unordered once, after the search
-        na_l, nb_l = na.tolist(), nb.tolist()
+        around_a_list, around_b_list = around_a.tolist(), around_b.tolist()
         valid = (ii != jj).ravel()
         for x, y in ((a, b), (b, a)):  # the current state, in either order (N(p) holds no repeats)
-            if x in na_l and y in nb_l:
-                valid[na_l.index(x) * kb + nb_l.index(y)] = False
+            if x in around_a_list and y in around_b_list:
+                valid[around_a_list.index(x) * n_cols + around_b_list.index(y)] = False
         if forbidden:
             keys = (np.minimum(ii, jj) * n + np.maximum(ii, jj)).ravel()
             valid &= ~(keys[:, None] == forbidden_arr[None, :]).any(axis=1)
         if regions:
             # every tabu surrounding at once: a pair is in one when its contacts are in that region's two
-            # halves, in either order; (ka, R) @ (R, kb) counts the regions holding each pair
+            # halves, in either order; (ka, R) @ (R, n_cols) counts the regions holding each pair
             if region_a is None:
                 region_a = np.array([r[0] for r in regions], dtype=np.float64)
                 region_b = np.array([r[1] for r in regions], dtype=np.float64)
-            ra_a, rb_b = region_a[:, na], region_b[:, nb]
-            rb_a, ra_b = region_b[:, na], region_a[:, nb]
+            ra_a, rb_b = region_a[:, around_a], region_b[:, around_b]
+            rb_a, ra_b = region_b[:, around_a], region_a[:, around_b]
             valid &= ((ra_a.T @ rb_b) + (rb_a.T @ ra_b) == 0).ravel()
         qv = np.where(valid, q, -1.0)
         m = int(qv.argmax())
@@ -629,30 +670,30 @@ def tabu_search(
             # (C) a new optimum
             q_best = float(qv[m])
             since = 0
-            na_, nb_ = na_l[m // kb], nb_l[m % kb]
-            move = _move_key(vl, a, b, na_, nb_, bins)
+            next_a, next_b = around_a_list[m // n_cols], around_b_list[m % n_cols]
+            move = _move_key(vl, a, b, next_a, next_b, bins)
         else:
             # (D) tabu filter and frequency diversification, best-first: the state-visit penalty only
             # lowers q_next, so candidates are taken in order of q - vertex penalty until none can win
-            pen = (vertex_visits[na][:, None] + vertex_visits[nb][None, :]).ravel()
-            qn0 = np.where(valid, q - r_vertex * pen, -np.inf)
-            order = (-qn0).argsort()
-            qn0_l = qn0.tolist()
+            pen = (vertex_visits[around_a][:, None] + vertex_visits[around_b][None, :]).ravel()
+            q_penalised = np.where(valid, q - r_vertex * pen, -np.inf)
+            order = (-q_penalised).argsort()
+            q_penalised_list = q_penalised.tolist()
             best_val, m, m_tabu, best_tabu = -np.inf, -1, -1, -np.inf
             for c in order.tolist():
-                ub = qn0_l[c]
-                if ub == -np.inf or ub <= best_val:
+                bound = q_penalised_list[c]
+                if bound == -np.inf or bound <= best_val:
                     break
-                x, y = na_l[c // kb], nb_l[c % kb]
-                val = ub - r_state * state_visits.get(x * n + y if x < y else y * n + x, 0)
+                x, y = around_a_list[c // n_cols], around_b_list[c % n_cols]
+                val = bound - r_state * state_visits.get(x * n + y if x < y else y * n + x, 0)
                 if val <= best_val:
                     continue
-                mk = _move_key(vl, a, b, x, y, bins)
-                if params.t and mk in recent:
+                cand_move = _move_key(vl, a, b, x, y, bins)
+                if params.t and cand_move in recent:
                     if val > best_tabu:
-                        m_tabu, best_tabu, mk_tabu = c, val, mk
+                        m_tabu, best_tabu, tabu_move = c, val, cand_move
                     continue
-                best_val, m, move = val, c, mk
+                best_val, m, move = val, c, cand_move
             if m < 0:
                 if m_tabu < 0:
                     # no move left: every neighbour lies around an accepted grasp (the 1-ring of an
@@ -667,17 +708,17 @@ def tabu_search(
                     qs.append(q_cur)
                     since += 1
                     continue
-                m, move = m_tabu, mk_tabu  # aspiration: every move is tabu
-            na_, nb_ = na_l[m // kb], nb_l[m % kb]
+                m, move = m_tabu, tabu_move  # aspiration: every move is tabu
+            next_a, next_b = around_a_list[m // n_cols], around_b_list[m % n_cols]
             since += 1
         if params.t:
             recent.append(move)
         if since == 0:
-            best = (na_, nb_)
+            best = (next_a, next_b)
         q_new = float(q[m])
         if q_new < q_cur:
             n_down += 1
-        a, b, q_cur = na_, nb_, q_new
+        a, b, q_cur = next_a, next_b, q_new
         visit(a, b)
         states.append((a, b))
         qs.append(q_cur)
@@ -697,7 +738,7 @@ def tabu_search(
         else:
             verdict = Verdict(True)
         if verdict.ok:
-            accepted.append(Accepted(i_b, j_b, q_best, verdict.detail))
+            accepted.append(Accepted(i_b, j_b, q_best, verdict.placement))
             last_accept = it
             if len(accepted) >= params.k:
                 break

@@ -135,30 +135,31 @@ def default_rig(
 
 def _scene(heap: Heap, base_half: float):
     """The heap's ray-casting scene (cached on the heap) and the label of each geometry id."""
-    key = ("raycast", base_half)
-    if key not in heap._cache:
-        import open3d as o3d
+    return heap.memo(("sensors", "raycast", base_half), lambda: _make_scene(heap, base_half))
 
-        rc = o3d.t.geometry.RaycastingScene()
-        labels = {}
-        for o in heap.objects:
-            gid = rc.add_triangles(
-                o3d.core.Tensor(np.asarray(o.mesh.vertices, np.float32)),
-                o3d.core.Tensor(np.asarray(o.mesh.faces, np.uint32)),
-            )
-            labels[gid] = o.id
-        cx, cy = heap.center
-        h, z = base_half, heap.base_z
-        bv = np.array([[cx - h, cy - h, z], [cx + h, cy - h, z], [cx + h, cy + h, z], [cx - h, cy + h, z]])
+
+def _make_scene(heap: Heap, base_half: float):
+    import open3d as o3d
+
+    rc = o3d.t.geometry.RaycastingScene()
+    labels = {}
+    for o in heap.objects:
         gid = rc.add_triangles(
-            o3d.core.Tensor(bv.astype(np.float32)),
-            o3d.core.Tensor(np.array([[0, 1, 2], [0, 2, 3]], np.uint32)),
+            o3d.core.Tensor(np.asarray(o.mesh.vertices, np.float32)),
+            o3d.core.Tensor(np.asarray(o.mesh.faces, np.uint32)),
         )
-        labels[gid] = BASE_LABEL
-        lut = np.full(max(labels) + 1, NO_RETURN, dtype=np.int32)
-        lut[list(labels)] = list(labels.values())
-        heap._cache[key] = (rc, lut)
-    return heap._cache[key]
+        labels[gid] = o.id
+    cx, cy = heap.center
+    h, z = base_half, heap.base_z
+    bv = np.array([[cx - h, cy - h, z], [cx + h, cy - h, z], [cx + h, cy + h, z], [cx - h, cy + h, z]])
+    gid = rc.add_triangles(
+        o3d.core.Tensor(bv.astype(np.float32)),
+        o3d.core.Tensor(np.array([[0, 1, 2], [0, 2, 3]], np.uint32)),
+    )
+    labels[gid] = BASE_LABEL
+    lut = np.full(max(labels) + 1, NO_RETURN, dtype=np.int32)
+    lut[list(labels)] = list(labels.values())
+    return rc, lut
 
 
 def pixel_rays(spec: SensorSpec) -> np.ndarray:

@@ -65,9 +65,9 @@ def test_grasp_inside_a_gap_narrower_than_the_fingers_is_collision():
     across = check.check_pair(np.array([[0, -0.02, 0.035], [0, 0.02, 0.035]]))
     along = check.check_pair(np.array([[-0.02, 0, 0.035], [0.02, 0, 0.035]]))
     assert not across.ok and across.reason == "collision"
-    assert across.detail["approaches"] >= 8 and across.detail["collision_free"] == 0
-    assert along.ok
-    assert not collider.collides(G, along.detail["pose"][None], along.detail["width"])[0]
+    assert across.placement is None and across.tally.approaches >= 8 and across.tally.collision_free == 0
+    assert along.ok and along.tally.collision_free >= 1
+    assert not collider.collides(G, along.placement.pose[None], along.placement.width)[0]
 
 
 def test_contacts_wider_than_the_gripper_are_outside_opening():

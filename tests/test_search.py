@@ -12,6 +12,8 @@ from graspsearch.features import PAPER_QUALITY, QualityParams, quality
 from graspsearch.objects import TEST_OBJECTS, box, cylinder
 from graspsearch.search import (
     Antipodes,
+    CheckTally,
+    Placement,
     TabuParams,
     Verdict,
     axis_bin,
@@ -109,15 +111,19 @@ def test_a_mesh_without_a_valid_pair_is_not_graspable_with_a_reason():
     assert f"{res.rejected['below_q_min']} below q min" in res.reason
 
 
-def test_refused_optima_are_tabu_counted_by_reason_and_detail_is_kept():
+def test_refused_optima_are_tabu_counted_by_reason_and_the_placement_is_kept():
     mesh = MESHES["box"]
     calls = []
+    placements = []
 
     def check(m, i, j):
         calls.append((i, j))
         if len(calls) <= 2:
-            return Verdict(False, "collision", {"n": len(calls)})
-        return Verdict(True, detail={"pose": "here", "pair": (i, j)})
+            return Verdict(False, "collision", tally=CheckTally(approaches=len(calls)))
+        pose = np.eye(4)
+        pose[:3, 3] = (m.vertices[i] + m.vertices[j]) / 2
+        placements.append(Placement(pose, pose.copy(), 0.05, np.zeros(6), np.zeros(6), -pose[:3, 2]))
+        return Verdict(True, placement=placements[-1])
 
     res = tabu_search(mesh, check=check)
     assert res.status == "ok" and len(calls) == 3
@@ -125,7 +131,7 @@ def test_refused_optima_are_tabu_counted_by_reason_and_detail_is_kept():
     assert sum(res.rejected.values()) == res.stats.n_optima - 1
     assert len({frozenset(c) for c in calls}) == 3  # a refused optimum is never offered again
     g = res.accepted[0]
-    assert (g.i, g.j) == calls[-1] and g.detail == {"pose": "here", "pair": calls[-1]}
+    assert (g.i, g.j) == calls[-1] and len(placements) == 1 and g.placement is placements[0]
 
 
 def test_a_check_refusing_everything_ends_not_graspable_with_its_reasons():
