@@ -50,7 +50,16 @@ class ServiceConfig:
     reachability: bool = True  #: False skips the arm (collision only)
     planner: dict[str, dict[str, Any]] = field(default_factory=dict)  #: stage -> parameter overrides
     max_message_bytes: int = 72 * 1024 * 1024  #: largest view message accepted, bytes
-    max_scenes: int = 256  #: scenes held at most (the least recently updated is dropped)
+    max_scenes: int = 256  #: scenes held at most (a view of a further scene is refused: over_budget)
+    #: sensors held per scene (a view of a further one: too_many_sensors); None: the views the planner merges
+    max_sensors_per_scene: int | None = None
+    max_views: int = 768  #: views held across all scenes (each costs 2 file descriptors and a block)
+    max_view_bytes: int = 1 << 30  #: bytes held across all scenes (wire payload + shared-memory block)
+    fd_reserve: int = 256  #: file descriptors kept free for zenoh's links, the store and the logs
+    view_max_age_s: float = 60.0  #: a view expires this long after its capture stamp, seconds
+    stamp_skew_s: float = 5.0  #: a stamp this far in the future is still taken as the capture time, seconds
+    job_grace_s: float = 2.0  #: a worker still on a job this long after its last deadline is killed, s
+    frame_id: str = "world"  #: the frame the plan replies' poses are in (reply field ``frame_id``)
     cache_per_scene: int = 8  #: distinct plan requests cached per scene revision
     store: str | None = None  #: directory of the durable view store (None: views are kept in memory only)
     store_max_age_s: float = 24 * 3600.0  #: views older than this are not reloaded
@@ -78,6 +87,9 @@ class ServiceConfig:
             ("workers", 1),
             ("max_message_bytes", 1024),
             ("max_scenes", 1),
+            ("max_views", 1),
+            ("max_view_bytes", 1024),
+            ("fd_reserve", 0),
             ("cache_per_scene", 1),
             ("store_max_per_scene", 1),
             ("retry_crashed", 0),
@@ -85,12 +97,20 @@ class ServiceConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-        if not (
-            isinstance(self.store_max_age_s, int | float)
-            and math.isfinite(self.store_max_age_s)
-            and self.store_max_age_s > 0
-        ):
-            raise ValueError(f"store_max_age_s must be a positive number, got {self.store_max_age_s!r}")
+        v = self.max_sensors_per_scene
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+            raise ValueError(f"max_sensors_per_scene must be None or an integer >= 1, got {v!r}")
+        for name, lo in (("store_max_age_s", 0.0), ("view_max_age_s", 0.0), ("job_grace_s", 0.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > lo):
+                raise ValueError(f"{name} must be a number of seconds > {lo:g}, got {v!r}")
+        v = self.stamp_skew_s
+        if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"stamp_skew_s must be a number of seconds >= 0, got {v!r}")
+        if not isinstance(self.frame_id, str) or not self.frame_id or len(self.frame_id) > 256:
+            raise ValueError(
+                f"frame_id must be a non-empty string of at most 256 characters, got {self.frame_id!r}"
+            )
         if self.log_level not in ("debug", "info", "warning", "error"):
             raise ValueError(f"log_level must be debug, info, warning or error, got {self.log_level!r}")
         if not isinstance(self.planner, dict) or not all(isinstance(v, dict) for v in self.planner.values()):
@@ -129,6 +149,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--tool-frame", help="URDF frame the gripper is mounted on")
     a("--no-reachability", action="store_true", default=None, help="skip the arm (collision only)")
     a("--store", metavar="DIR", help="persist accepted views here and reload them at start-up")
+    a("--frame-id", help='the frame plan replies name for their poses (default "world")')
+    a("--view-max-age", type=float, metavar="S", help="seconds after its capture a view expires (default 60)")
     a("--log-level", choices=("debug", "info", "warning", "error"))
 
 
@@ -148,6 +170,8 @@ def from_args(args: argparse.Namespace) -> ServiceConfig:
         "tool_frame": args.tool_frame,
         "reachability": False if args.no_reachability else None,
         "store": args.store,
+        "frame_id": getattr(args, "frame_id", None),
+        "view_max_age_s": getattr(args, "view_max_age", None),
         "log_level": args.log_level,
     }
     data.update({k: v for k, v in flags.items() if v is not None})

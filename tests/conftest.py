@@ -76,8 +76,9 @@ def start_service(prefix: str = "test/cell", **overrides) -> RunningService:
 
 @pytest.fixture(scope="session")
 def service():
-    """One grasp service for the whole session (1 worker, prefix ``test/cell``, 4 MB message limit)."""
-    rs = start_service(max_message_bytes=4 * 1024 * 1024)
+    """One grasp service for the whole session (1 worker, prefix ``test/cell``, 4 MB message limit; views
+    expire after an hour, not the default minute, as the session's tests plan on views published early)."""
+    rs = start_service(max_message_bytes=4 * 1024 * 1024, view_max_age_s=3600.0)
     yield rs
     rs.svc.stop()
     logging.getLogger(f"graspsearch.test.{rs.endpoint.rsplit(':', 1)[1]}").handlers.clear()

@@ -247,7 +247,7 @@ def test_worker_killed_mid_job_is_survived(heap_views):
             c.instances(wait_s=5)
             publish(rs.endpoint, "k", heap_views[1][1], prefix="test/kill")
             wait_revision(c, "k", 3)
-            pids = list(rs.svc._pool._processes)
+            pids = rs.svc.worker_pids()
             out = {}
             t = threading.Thread(target=lambda: out.setdefault("r", c.plan("k", deadline_s=120)))
             t.start()
@@ -257,7 +257,7 @@ def test_worker_killed_mid_job_is_survived(heap_views):
             assert out["r"].status == "ok" and not out["r"].cached
             assert rs.svc.counters["crashes"] == 1
             assert any(r["event"] == "job_retried" for r in rs.log_lines())
-            assert list(rs.svc._pool._processes) != pids
+            assert rs.svc.worker_pids() != pids
     finally:
         rs.svc.stop()
 
@@ -366,7 +366,7 @@ def test_a_crash_beyond_the_retries_is_refused_with_a_clear_error_and_the_servic
             publish(rs.endpoint, "k", heap_views[2][1], prefix="test/crash")
             wait_revision(c, "k", 3)
             key = keys.plan_key("test/crash", rs.instance, "k")
-            pids = list(rs.svc._pool._processes)
+            pids = rs.svc.worker_pids()
             out = {}
             t = threading.Thread(
                 target=lambda: out.setdefault(
@@ -473,11 +473,12 @@ def test_a_burst_of_ten_10_mb_views_from_several_sensors_loses_none():
         rng = np.random.default_rng(3)
         depth = rng.uniform(0.5, 1.5, (h, w)).astype(np.float32)
         pose = np.eye(4)
-        sent: dict[str, int] = {}
+        sent: dict[tuple[str, str], int] = {}
 
-        def sensor(i: int) -> None:
-            with ViewPublisher("burst", f"s{i}", endpoints=[rs.endpoint], prefix="test/burst") as pub:
-                sent[f"s{i}"] = pub.publish(depth, 1000.0, 1000.0, 799.5, 799.5, pose, seq=100 + i)
+        def sensor(i: int) -> None:  # three sensors a scene, as many as a scene holds
+            scene = f"burst{i // 3}"
+            with ViewPublisher(scene, f"s{i}", endpoints=[rs.endpoint], prefix="test/burst") as pub:
+                sent[scene, f"s{i}"] = pub.publish(depth, 1000.0, 1000.0, 799.5, 799.5, pose, seq=100 + i)
                 time.sleep(0.5)
 
         threads = [threading.Thread(target=sensor, args=(i,)) for i in range(10)]
@@ -485,11 +486,15 @@ def test_a_burst_of_ten_10_mb_views_from_several_sensors_loses_none():
             t.start()
         for t in threads:
             t.join(60)
+        got = {}
         with GraspClient(endpoints=[rs.endpoint], prefix="test/burst") as c:
             c.instances(wait_s=5)
-            st = wait_revision(c, "burst", 10, timeout_s=60)
-        assert {v.sensor: v.seq for v in st.views} == sent
-        assert all(v.shape == (h, w) for v in st.views)
+            for scene in sorted({s for s, _ in sent}):
+                n = sum(1 for s, _ in sent if s == scene)
+                st = wait_revision(c, scene, n, timeout_s=60)
+                assert all(v.shape == (h, w) for v in st.views)
+                got.update({(scene, v.sensor): v.seq for v in st.views})
+        assert got == sent and len(got) == 10
         assert rs.svc.counters["views_refused"] == 0
     finally:
         rs.svc.stop()
@@ -513,7 +518,7 @@ def test_target_by_rank_and_by_point_and_overrides(client, two_scenes):
     assert ei.value.field == "plan_request.target"
     with pytest.raises(InvalidRequestError, match="nope") as ei:
         client.plan("heap-a", gripper={"nope": 1.0}, deadline_s=120)
-    assert ei.value.field == "plan_request.gripper"
+    assert ei.value.field == "plan_request.gripper.nope"
     for clearance in (0.01, 0.004):  # the default, then an override: the opening is contact distance + it
         reply = client.plan("heap-a", gripper={"clearance": clearance}, deadline_s=120)
         for g in reply.grasps:
