@@ -15,6 +15,13 @@ are projected and their edges rasterised, solid where they are in front of the s
 hides them; the contacts are marked with dots. Rank 0 (the best grasp) is drawn in red, the others in
 blues; a legend top left gives each one's quality.
 
+Bottom left, the world axes as the camera sees them (x red, y green, z blue, labelled); bottom right,
+a scale bar of a round length (1, 2 or 5 x 10^n m) as long as that length appears at the depth of the
+framed centre (nearer things look larger: perspective).
+
+:func:`write_glb` writes the same scene as glTF binary for 3D viewers: the segments coloured, the gripper
+boxes at each grasp, the world axes; :func:`read_glb` reads such a file back.
+
 Camera frame as everywhere: x right, y down, z forward; ``world_M_camera`` maps it into the world
 (z up, metres).
 """
@@ -30,7 +37,18 @@ import numpy as np
 
 from .io import write_png
 
-__all__ = ["RenderParams", "render_plan", "render_arrays", "look_at", "label_colours"]
+__all__ = [
+    "RenderParams",
+    "render_plan",
+    "render_arrays",
+    "look_at",
+    "label_colours",
+    "write_glb",
+    "read_glb",
+    "GlbScene",
+    "AXIS_COLOURS",
+    "scale_bar_length",
+]
 
 #: Edges of a box as pairs of corner indices, corners ordered as ``Gripper.box_corners`` gives them
 #: (sign of x, y, z over (-1, 1) with z fastest).
@@ -38,6 +56,8 @@ _BOX_EDGES = np.array(
     [[0, 1], [2, 3], [4, 5], [6, 7], [0, 2], [1, 3], [4, 6], [5, 7], [0, 4], [1, 5], [2, 6], [3, 7]]
 )
 _RANK_COLOURS = np.array([[215, 25, 40], [25, 90, 200], [60, 140, 230], [110, 170, 240], [150, 195, 245]])
+#: colours of the world axes x, y, z (RGB), in the picture and in the glTF file
+AXIS_COLOURS = np.array([[240, 0, 0], [0, 170, 0], [0, 0, 240]])
 
 
 @dataclass(frozen=True)
@@ -55,6 +75,8 @@ class RenderParams:
     floor: bool = True  #: draw a floor quad at the base plane
     legend: bool = True  #: print each grasp's rank colour and quality top left
     base_faces: bool = False  #: draw faces labelled 0 (the base plane); else the floor quad stands for them
+    axes: bool = True  #: draw the world axes bottom left
+    scale_bar: bool = True  #: draw a scale bar bottom right
     background: tuple[int, int, int] = (250, 250, 250)
 
     def __post_init__(self) -> None:
@@ -256,9 +278,7 @@ def render_arrays(
         f = f[keep]
     scene = o3d.t.geometry.RaycastingScene()
     if len(f):
-        scene.add_triangles(
-            o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32))
-        )
+        scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
     floor_id = -2
     if prm.floor:
         s = max(4.0 * radius, 0.2)
@@ -327,15 +347,109 @@ def render_arrays(
             _draw_points(out, cuv, cz, ccol, t_hit, prm.line_px + 1, tol=0.004)
     if prm.legend and qualities is not None and len(qualities):
         _legend(out, np.asarray(qualities, dtype=np.float64))
+    if prm.axes:
+        _axes_gizmo(out, camera_M_world)
+    if prm.scale_bar:
+        depth = float((camera_M_world[:3, :3] @ centre + camera_M_world[:3, 3])[2])
+        _scale_bar(out, k_mat[0, 0], depth)
     return out
 
 
-#: A 3 x 5 pixel font for the legend: digits, '.', 'q', '=', ' ' (rows top to bottom, 3 bits each).
+def _gizmo_geometry(shape: tuple[int, ...], camera_M_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Where the axes go: centre (2,) pixels, the (3, 2) image directions of world x, y, z (unit length
+    for an axis across the view), and the length in pixels of an axis across the view."""
+    h, _ = shape[:2]
+    length = max(12, h // 10)
+    centre = np.array([length + h // 30 + 4, h - length - h // 30 - 4], dtype=np.float64)
+    return centre, camera_M_world[:2, :3].T.copy(), length  # rows: world axis -> (u, v) in camera x, y
+
+
+def _axes_gizmo(img: np.ndarray, camera_M_world: np.ndarray) -> None:
+    """The world axes as seen from the camera, bottom left, each labelled (in place). An axis pointing
+    away from the camera is drawn first, so the nearer ones cover it."""
+    centre, dirs, length = _gizmo_geometry(img.shape, camera_M_world)
+    scale = max(1, img.shape[0] // 240)
+    depth_of = camera_M_world[2, :3]  # camera z of each world axis
+    for a in np.argsort(-depth_of):  # farthest first
+        end = centre + length * dirs[a]
+        n = int(np.ceil(np.abs(end - centre).max())) + 1
+        t = np.linspace(0.0, 1.0, n)[:, None]
+        pts = centre + t * (end - centre)
+        _splat(img, pts, AXIS_COLOURS[a], max(2, scale + 1))
+        tip = centre + (length + 4 * scale + 2) * dirs[a]
+        mask = _text_mask("xyz"[a], scale)
+        _stamp_text(img, mask, int(round(tip[0] - mask.shape[1] / 2)), int(round(tip[1] - mask.shape[0] / 2)),
+                    AXIS_COLOURS[a])  # fmt: skip
+
+
+def scale_bar_length(pixels_per_metre: float, target_px: float) -> float:
+    """The round length (1, 2 or 5 x 10^n metres) whose image comes closest below ``target_px`` pixels."""
+    raw = target_px / max(pixels_per_metre, 1e-12)
+    e = math.floor(math.log10(raw))
+    best = 10.0**e
+    for m in (1.0, 2.0, 5.0, 10.0):
+        if m * 10.0**e <= raw:
+            best = m * 10.0**e
+    return best
+
+
+def _length_label(metres: float) -> str:
+    if metres >= 1.0:
+        return f"{metres:g} m"
+    if metres >= 0.01:
+        return f"{metres * 100:g} cm"
+    return f"{metres * 1000:g} mm"
+
+
+def _scale_bar(img: np.ndarray, focal_px: float, depth_m: float) -> tuple[int, int, int]:
+    """Bottom right, a bar of a round length as it appears at ``depth_m`` and its label (in place).
+    Returns (x0, x1, y) of the bar in pixels."""
+    h, w = img.shape[:2]
+    scale = max(1, h // 240)
+    ppm = focal_px / max(depth_m, 1e-6)
+    metres = scale_bar_length(ppm, 0.2 * w)
+    n = int(round(metres * ppm))
+    margin = h // 30 + 4
+    x1 = w - margin
+    x0 = x1 - n
+    y = h - margin
+    thick = max(2, scale + 1)
+    img[y - thick + 1 : y + 1, x0 : x1 + 1] = (30, 30, 30)
+    img[y - 3 * thick : y + 1, x0 : x0 + thick] = (30, 30, 30)  # end ticks
+    img[y - 3 * thick : y + 1, x1 - thick + 1 : x1 + 1] = (30, 30, 30)
+    mask = _text_mask(_length_label(metres), scale)
+    _stamp_text(
+        img, mask, int((x0 + x1) / 2 - mask.shape[1] / 2), y - 3 * thick - mask.shape[0] - scale, (30, 30, 30)
+    )
+    return x0, x1, y
+
+
+def _stamp_text(img: np.ndarray, mask: np.ndarray, x0: int, y0: int, colour) -> None:
+    """Paint ``mask`` (h, w) bool at (x0, y0), clipped to the image (in place)."""
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    ys, xs = ys + y0, xs + x0
+    ok = (ys >= 0) & (ys < img.shape[0]) & (xs >= 0) & (xs < img.shape[1])
+    img[ys[ok], xs[ok]] = colour
+
+
+def _splat(img: np.ndarray, pts: np.ndarray, colour, size: int) -> None:
+    """(n, 2) pixel positions as size x size squares of one colour, no depth test (in place)."""
+    base = np.round(pts).astype(np.int64) - (size - 1) // 2
+    off = np.stack(np.meshgrid(np.arange(size), np.arange(size)), -1).reshape(-1, 2)
+    px = (base[:, None, :] + off[None]).reshape(-1, 2)
+    ok = (px[:, 0] >= 0) & (px[:, 0] < img.shape[1]) & (px[:, 1] >= 0) & (px[:, 1] < img.shape[0])
+    img[px[ok, 1], px[ok, 0]] = colour
+
+
+#: A 3 x 5 pixel font for the legend, axes and scale bar: digits, ".", "q", "=", " ", "x", "y", "z", "c",
+#: "m" (rows top to bottom, 3 bits each).
 _FONT = {
     "0": (7, 5, 5, 5, 7), "1": (2, 6, 2, 2, 7), "2": (7, 1, 7, 4, 7), "3": (7, 1, 7, 1, 7),
     "4": (5, 5, 7, 1, 1), "5": (7, 4, 7, 1, 7), "6": (7, 4, 7, 5, 7), "7": (7, 1, 1, 1, 1),
     "8": (7, 5, 7, 5, 7), "9": (7, 5, 7, 1, 7), ".": (0, 0, 0, 0, 2), "q": (0, 7, 5, 7, 1),
-    "=": (0, 7, 0, 7, 0), " ": (0, 0, 0, 0, 0),
+    "=": (0, 7, 0, 7, 0), " ": (0, 0, 0, 0, 0), "x": (5, 5, 2, 5, 5), "y": (5, 5, 7, 1, 6),
+    "z": (7, 1, 2, 4, 7), "c": (0, 7, 4, 4, 7), "m": (0, 5, 7, 5, 5),
 }  # fmt: skip
 
 
@@ -438,3 +552,169 @@ def render_plan(
     if path is not None:
         write_png(path, img)
     return img
+
+
+# -- glTF binary --------------------------------------------------------------------------------------
+#: glTF's +y is up; this node's rotation stands the z-up world upright in any glTF viewer
+GLTF_M_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
+_BOX_NAMES = ("finger_1", "finger_2", "palm")
+
+
+def _segment_name(label: int) -> str:
+    return "scene/base" if label == 0 else "scene/unassigned" if label < 0 else f"scene/segment_{label}"
+
+
+def write_glb(
+    path: str | Path,
+    scene_mesh,
+    labels: np.ndarray | None,
+    grasps: Sequence,
+    gripper,
+    *,
+    axes_length: float = 0.1,
+    contacts: bool = True,
+) -> Path:
+    """Write a plan as glTF binary: the surface by segment, the gripper at each grasp, the world axes.
+
+    Nodes (every transform relative to the node ``world_z_up``, metres, world frame z up):
+
+    - ``world_z_up``: the world frame; its own transform (:data:`GLTF_M_WORLD`, below the file's root)
+      turns z up into glTF's y up, so viewers show the scene upright;
+    - ``scene/segment_<id>`` (one mesh per object, in :func:`label_colours`' colour), ``scene/base``
+      (the base plane), ``scene/unassigned``: the faces whose first vertex has that label;
+    - ``grasp_<rank>`` (an empty node at ``world_M_tool``, best first) with children
+      ``grasp_<rank>/finger_1`` (-y), ``grasp_<rank>/finger_2`` (+y), ``grasp_<rank>/palm`` (boxes of
+      the hand opened to the grasp's width, each at the box centre in the tool frame) and
+      ``grasp_<rank>/contact_1``, ``contact_2`` (2 mm spheres) when ``contacts``;
+    - ``axes/x``, ``axes/y``, ``axes/z``: boxes ``axes_length`` long along each world axis from the origin.
+
+    Parameters as :func:`render_plan`. Returns the path written.
+    """
+    import trimesh
+
+    v, f = _as_vertices_faces(scene_mesh)
+    lab = np.full(len(v), 1, np.int64) if labels is None else np.asarray(labels, dtype=np.int64).reshape(-1)
+    if lab.shape != (len(v),):
+        raise ValueError(f"labels must have one entry per vertex ({len(v)}), got {lab.shape}")
+    gs = list(grasps)
+    if gs and gripper is None:
+        raise ValueError("a gripper is needed to draw grasps")
+    if not (math.isfinite(axes_length) and axes_length > 0):
+        raise ValueError(f"axes_length must be a positive number of metres, got {axes_length!r}")
+    scene = trimesh.Scene(base_frame="gltf_root")
+    scene.graph.update(frame_to="world_z_up", frame_from="gltf_root", matrix=GLTF_M_WORLD)
+
+    def rgba(rgb01) -> np.ndarray:
+        return np.append(np.round(np.asarray(rgb01, dtype=np.float64) * 255), 255).astype(np.uint8)
+
+    def add(mesh, name: str, colour, parent: str = "world_z_up", transform=None) -> None:
+        mesh.visual = trimesh.visual.ColorVisuals(
+            mesh, vertex_colors=np.tile(colour, (len(mesh.vertices), 1))
+        )
+        scene.add_geometry(
+            mesh,
+            geom_name=name,
+            node_name=name,
+            parent_node_name=parent,
+            transform=np.eye(4) if transform is None else transform,
+        )
+
+    face_lab = lab[f[:, 0]] if len(f) else np.zeros(0, np.int64)
+    for label in np.unique(face_lab):  # one mesh per segment: a few dozen
+        sel = f[face_lab == label]
+        used, inverse = np.unique(sel.reshape(-1), return_inverse=True)
+        mesh = trimesh.Trimesh(v[used], inverse.reshape(-1, 3), process=False)
+        add(mesh, _segment_name(int(label)), rgba(label_colours(np.array([label]))[0]))
+    for rank, g in enumerate(gs):  # k grasps
+        pose = np.asarray(g.pose, dtype=np.float64)
+        name = f"grasp_{rank}"
+        scene.graph.update(frame_to=name, frame_from="world_z_up", matrix=pose)
+        colour = np.append(_RANK_COLOURS[min(rank, len(_RANK_COLOURS) - 1)], 255).astype(np.uint8)
+        sizes, centres = gripper.boxes(float(g.width))
+        for box_name, size, c in zip(_BOX_NAMES, sizes, centres, strict=True):
+            m = np.eye(4)
+            m[:3, 3] = c
+            add(trimesh.creation.box(extents=size), f"{name}/{box_name}", colour, name, m)
+        if contacts and getattr(g, "contacts", None) is not None:
+            tool_M_world = np.linalg.inv(pose)
+            for i, p in enumerate(np.asarray(g.contacts, dtype=np.float64).reshape(-1, 3)[:2]):
+                m = np.eye(4)
+                m[:3, 3] = tool_M_world[:3, :3] @ p + tool_M_world[:3, 3]
+                add(
+                    trimesh.creation.icosphere(1, 0.002),
+                    f"{name}/contact_{i + 1}",
+                    np.array([250, 250, 250, 255], np.uint8),
+                    name,
+                    m,
+                )
+    thick = 0.05 * axes_length
+    for a, axis in enumerate("xyz"):
+        ext = np.full(3, thick)
+        ext[a] = axes_length
+        m = np.eye(4)
+        m[a, 3] = axes_length / 2
+        add(
+            trimesh.creation.box(extents=ext),
+            f"axes/{axis}",
+            np.append(AXIS_COLOURS[a], 255).astype(np.uint8),
+            "world_z_up",
+            m,
+        )
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(scene.export(file_type="glb"))
+    return out
+
+
+@dataclass(frozen=True)
+class GlbScene:
+    """What :func:`read_glb` reads back from a file of :func:`write_glb`; world frame, metres."""
+
+    vertices: np.ndarray  #: (n, 3) float64, the scene surface
+    faces: np.ndarray  #: (m, 3) int64
+    labels: np.ndarray  #: (n,) int64 segment label per vertex (from the node names)
+    poses: np.ndarray  #: (k, 4, 4) float64 world_M_tool of the grasps, best first
+    widths: np.ndarray  #: (k,) float64 finger openings (from the fingers' distance), metres
+    nodes: dict  #: node name -> (4, 4) world_M_node for every named node
+
+
+def read_glb(path: str | Path, gripper) -> GlbScene:
+    """Read a file of :func:`write_glb` back (with the gripper it was written for, to recover widths)."""
+    import trimesh
+
+    scene = trimesh.load(str(path), force="scene")
+    graph = scene.graph
+    world_M = {}
+    for name in graph.nodes:
+        if name == "world_z_up" or name.startswith(("scene/", "grasp_", "axes/")):
+            world_M[name] = np.asarray(graph.get(frame_to=name, frame_from="world_z_up")[0], dtype=np.float64)
+    verts, faces, labels = [], [], []
+    n0 = 0
+    for name in sorted(n for n in world_M if n.startswith("scene/")):
+        geom = scene.geometry[graph[name][1]]
+        m = world_M[name]
+        vv = np.asarray(geom.vertices, dtype=np.float64) @ m[:3, :3].T + m[:3, 3]
+        tail = name.split("/", 1)[1]
+        label = 0 if tail == "base" else -1 if tail == "unassigned" else int(tail.rsplit("_", 1)[1])
+        verts.append(vv)
+        faces.append(np.asarray(geom.faces, dtype=np.int64) + n0)
+        labels.append(np.full(len(vv), label, np.int64))
+        n0 += len(vv)
+    ranks = sorted(int(n.split("_")[1]) for n in world_M if n.startswith("grasp_") and "/" not in n)
+    poses = np.array([world_M[f"grasp_{r}"] for r in ranks]).reshape(-1, 4, 4)
+    widths = np.array(
+        [
+            np.linalg.norm(world_M[f"grasp_{r}/finger_2"][:3, 3] - world_M[f"grasp_{r}/finger_1"][:3, 3])
+            - gripper.finger_thickness
+            for r in ranks
+        ]
+    )
+    cat = lambda xs, shape: np.concatenate(xs) if xs else np.zeros(shape)  # noqa: E731
+    return GlbScene(
+        cat(verts, (0, 3)),
+        cat(faces, (0, 3)).astype(np.int64),
+        cat(labels, (0,)).astype(np.int64),
+        poses,
+        widths,
+        world_M,
+    )

@@ -11,7 +11,20 @@ import trimesh
 
 from graspsearch import io
 from graspsearch.gripper import Gripper
-from graspsearch.render import RenderParams, _project, label_colours, look_at, render_plan
+from graspsearch.render import (
+    AXIS_COLOURS,
+    GLTF_M_WORLD,
+    RenderParams,
+    _gizmo_geometry,
+    _project,
+    label_colours,
+    look_at,
+    read_glb,
+    render_arrays,
+    render_plan,
+    scale_bar_length,
+    write_glb,
+)
 
 RED = np.array([215, 25, 40])
 
@@ -110,3 +123,132 @@ def test_a_part_without_labels_is_drawn_in_full_colour():
     c1 = label_colours(np.array([1]))[0]
     hue = img / np.maximum(img.max(axis=2, keepdims=True), 1)
     assert (np.linalg.norm(hue - c1 / c1.max(), axis=2) < 0.05).sum() > 100
+
+
+def _camera(mesh, grasps, grip, prm):
+    """The camera the renderer frames (every object and the grippers), recomputed."""
+    corners = [grip.box_corners(g.pose, g.width).reshape(-1, 3) for g in grasps]
+    pts = np.concatenate([mesh[0], *corners])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = (lo + hi) / 2
+    k, world_M_camera = look_at(centre, 0.5 * np.linalg.norm(hi - lo), prm)
+    return k, np.linalg.inv(world_M_camera), centre
+
+
+def test_axes_are_drawn_bottom_left_along_the_projected_world_axes():
+    mesh, labels = _scene()
+    prm = RenderParams(width=320, height=240, legend=False, scale_bar=False)
+    img = render_plan(mesh, labels, [], None, params=prm).astype(int)
+    bare = render_plan(mesh, labels, [], None, params=replace(prm, axes=False)).astype(int)
+    _, camera_M_world, _ = _camera(mesh, [], Gripper(), prm)
+    centre, dirs, length = _gizmo_geometry(img.shape, camera_M_world)
+    for a in range(3):
+        ys, xs = np.nonzero(np.all(img == AXIS_COLOURS[a], axis=2))
+        assert len(xs) > length, f"axis {'xyz'[a]} is not drawn"
+        assert not np.all(bare == AXIS_COLOURS[a], axis=2).any()  # the colour is the axis's alone
+        rel = np.column_stack([xs, ys]) - centre
+        d = dirs[a] / np.linalg.norm(dirs[a])
+        along, across = rel @ d, np.abs(rel @ np.array([-d[1], d[0]]))
+        # every pixel of the colour lies on the axis (its line, or the letter at its tip) ...
+        assert across.max() <= 8 and along.min() >= -3
+        # ... which reaches as far as the world axis projects
+        assert along.max() >= 0.95 * length * np.linalg.norm(dirs[a])
+    # the camera looks down on the heap from above: world z points up the picture
+    assert dirs[2][1] < -0.5
+    assert np.nonzero(np.all(img == AXIS_COLOURS[2], axis=2))[0].mean() < centre[1]
+
+
+def test_scale_bar_is_as_long_as_its_length_at_the_framed_depth():
+    assert scale_bar_length(1000.0, 192.0) == pytest.approx(0.1)
+    assert scale_bar_length(1000.0, 250.0) == pytest.approx(0.2)
+    assert scale_bar_length(100.0, 60.0) == pytest.approx(0.5)
+    assert scale_bar_length(3000.0, 20.0) == pytest.approx(0.005)
+    mesh, labels = _scene()
+    prm = RenderParams(width=320, height=240, legend=False, axes=False)
+    img = render_plan(mesh, labels, [], None, params=prm)
+    bare = render_plan(mesh, labels, [], None, params=replace(prm, scale_bar=False))
+    k, camera_M_world, centre = _camera(mesh, [], Gripper(), prm)
+    depth = (camera_M_world[:3, :3] @ centre + camera_M_world[:3, 3])[2]
+    ppm = k[0, 0] / depth
+    metres = scale_bar_length(ppm, 0.2 * prm.width)
+    changed = np.any(img != bare, axis=2)
+    ys, xs = np.nonzero(changed)
+    assert xs.min() > prm.width / 2 and ys.min() > prm.height / 2  # bottom right only
+    bar_row = np.all(img[ys.max()] == (30, 30, 30), axis=1)
+    assert abs(int(bar_row.sum()) - (round(metres * ppm) + 1)) <= 1
+
+
+def test_glb_holds_the_scene_the_grippers_and_the_axes(tmp_path):
+    import trimesh
+
+    mesh, labels = _scene()
+    grip = Gripper()
+    g0, g1 = _grasp(), _grasp()
+    g1.pose = g1.pose.copy()
+    g1.pose[:3, 3] = [0.08, 0.0, 0.03]
+    g1.width, g1.contacts = 0.03, g1.contacts + [0.08, 0, 0]
+    path = write_glb(tmp_path / "plan.glb", mesh, labels, [g0, g1], grip, axes_length=0.05)
+    loaded = trimesh.load(str(path), force="scene")
+    graph = loaded.graph
+    named = {n for n in graph.nodes if n.startswith(("scene/", "grasp_", "axes/"))}
+    per_grasp = {"finger_1", "finger_2", "palm", "contact_1", "contact_2"}
+    assert named == (
+        {"scene/segment_1", "scene/segment_2", "grasp_0", "grasp_1", "axes/x", "axes/y", "axes/z"}
+        | {f"grasp_{r}/{b}" for r in (0, 1) for b in per_grasp}
+    )
+    assert len(graph.nodes_geometry) == 2 + 2 * 5 + 3
+    np.testing.assert_allclose(graph.get("world_z_up")[0], GLTF_M_WORLD, atol=1e-12)  # y up for viewers
+
+    def world_M(node):
+        return graph.get(frame_to=node, frame_from="world_z_up")[0]
+
+    for r, g in enumerate((g0, g1)):
+        np.testing.assert_allclose(world_M(f"grasp_{r}"), g.pose, atol=1e-6)
+        sizes, centres = grip.boxes(g.width)
+        for b, (size, c) in enumerate(zip(sizes, centres, strict=True)):
+            node = f"grasp_{r}/{('finger_1', 'finger_2', 'palm')[b]}"
+            m = world_M(node)
+            np.testing.assert_allclose(m[:3, 3], g.pose[:3, :3] @ c + g.pose[:3, 3], atol=1e-6)
+            geom = loaded.geometry[graph[node][1]]
+            np.testing.assert_allclose(geom.extents, size, atol=1e-6)
+        for i in (0, 1):
+            np.testing.assert_allclose(world_M(f"grasp_{r}/contact_{i + 1}")[:3, 3], g.contacts[i], atol=1e-6)
+    for a, axis in enumerate("xyz"):
+        centre = np.zeros(3)
+        centre[a] = 0.025
+        np.testing.assert_allclose(world_M(f"axes/{axis}")[:3, 3], centre, atol=1e-9)
+        geom = loaded.geometry[graph[f"axes/{axis}"][1]]
+        assert geom.extents[a] == pytest.approx(0.05) and tuple(geom.visual.vertex_colors[0][:3]) == tuple(
+            AXIS_COLOURS[a]
+        )
+    for label in (1, 2):
+        geom = loaded.geometry[graph[f"scene/segment_{label}"][1]]
+        want = np.round(label_colours(np.array([label]))[0] * 255)
+        np.testing.assert_array_equal(
+            geom.visual.vertex_colors[:, :3], np.tile(want, (len(geom.vertices), 1))
+        )
+        np.testing.assert_allclose(
+            np.sort(np.asarray(geom.vertices), axis=0), np.sort(mesh[0][labels == label], axis=0), atol=1e-7
+        )
+
+    # read back and drawn headless: the same picture as the plan itself
+    back = read_glb(path, grip)
+    np.testing.assert_allclose(back.poses, [g0.pose, g1.pose], atol=1e-6)
+    np.testing.assert_allclose(back.widths, [g0.width, g1.width], atol=1e-6)
+    prm = RenderParams(width=320, height=240, legend=False)
+    want = render_plan(mesh, labels, [g0, g1], grip, params=prm, target=1)
+    got = render_arrays(back.vertices, back.faces, back.labels, back.poses, back.widths, grip, target=1,
+                        contacts=np.stack([g0.contacts, g1.contacts]), params=prm)  # fmt: skip
+    differ = np.any(np.abs(got.astype(int) - want.astype(int)) > 2, axis=2)
+    assert differ.mean() < 0.002
+    assert np.all(np.abs(got.astype(int) - RED) <= 2, axis=2).sum() > 100  # the best grasp, drawn
+
+
+def test_glb_refuses_bad_input(tmp_path):
+    mesh, labels = _scene()
+    with pytest.raises(ValueError, match="labels must have one entry per vertex"):
+        write_glb(tmp_path / "a.glb", mesh, labels[:-1], [], None)
+    with pytest.raises(ValueError, match="a gripper is needed"):
+        write_glb(tmp_path / "a.glb", mesh, labels, [_grasp()], None)
+    with pytest.raises(ValueError, match="axes_length"):
+        write_glb(tmp_path / "a.glb", mesh, labels, [], None, axes_length=0.0)
