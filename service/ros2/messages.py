@@ -112,10 +112,12 @@ def matrix_from_tq(translation: Sequence[float], quaternion_xyzw: Sequence[float
     t = np.asarray(translation, dtype=np.float64).reshape(-1)
     q = np.asarray(quaternion_xyzw, dtype=np.float64).reshape(-1)
     if t.shape != (3,) or not np.isfinite(t).all():
-        raise ValueError(f"translation must be 3 finite numbers (metres), got {list(t)}")
+        raise ValueError(f"translation must be 3 finite numbers (metres), got {[float(x) for x in t]}")
     n = float(np.linalg.norm(q)) if q.shape == (4,) and np.isfinite(q).all() else 0.0
     if n < 1e-9:
-        raise ValueError(f"quaternion must be 4 finite numbers (x, y, z, w), not all zero, got {list(q)}")
+        raise ValueError(
+            f"quaternion must be 4 finite numbers (x, y, z, w), not all zero, got {[float(x) for x in q]}"
+        )
     x, y, z, w = q / n
     m = np.eye(4)
     m[:3, :3] = [
