@@ -77,13 +77,33 @@ def test_config_parses_and_is_closed(path):
         return
     assert cfg(config, "transport/link/protocols") == ["tls"]
     assert tls["enable_mtls"] is True and tls["close_link_on_expiration"] is True
-    assert tls["root_ca_certificate"] == ETC_CERTS + "ca.crt"
+    own = f"{ETC_CERTS}{role}/"  # the role's own directory: every path of the config is in it
+    assert tls["root_ca_certificate"] == own + "ca.crt"
     side = "listen" if role == "router" else "connect"
     other = "connect" if role == "router" else "listen"
-    assert (tls[f"{side}_certificate"], tls[f"{side}_private_key"]) == (ETC_CERTS + f"{role}.crt",
-                                                                          ETC_CERTS + f"{role}.key")
+    assert (tls[f"{side}_certificate"], tls[f"{side}_private_key"]) == (own + f"{role}.crt",
+                                                                          own + f"{role}.key")
+    assert set(re.findall(r"/etc/graspsearch/certs/[^\"]*", path.read_text())) == {
+        own + "ca.crt", own + f"{role}.crt", own + f"{role}.key"}
     assert tls[f"{other}_certificate"] is None and tls[f"{other}_private_key"] is None
     assert cfg(config, "access_control/enabled") is (role == "router")
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_every_config_bounds_reassembly_at_the_protocols_message_limit(path):
+    """zenoh reassembles at most the protocol's message limit plus 64 KiB of framing per message (its
+    default 1 GiB let four 200 MB puts take a service to 662 MB); the service sets the same itself."""
+    from client.protocol import MAX_MESSAGE_BYTES
+    from service.config import ServiceConfig
+    from service.server import session_config
+
+    key = "transport/link/rx/max_message_size"
+    limit = MAX_MESSAGE_BYTES + 64 * 1024
+    assert cfg(zenoh.Config.from_file(str(path)), key) == limit
+    assert cfg(session_config(ServiceConfig()), key) == limit
+    if path.name.startswith("service"):
+        from_file = ServiceConfig(zenoh_config=str(path), listen=(), max_message_bytes=MAX_MESSAGE_BYTES * 2)
+        assert cfg(session_config(from_file), key) == limit  # the file's smaller limit is kept
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
@@ -108,6 +128,8 @@ def test_router_acl_is_default_deny_and_grants_each_role_exactly_its_keys():
         assert all(v is None for k, v in s.items() if k not in ("id", "cert_common_names")), s
     views, alive, errors = keys.views_all(PREFIX), keys.alive_all(PREFIX), keys.errors_all(PREFIX)
     answers = {f"{PREFIX}/svc/*/plan/*", f"{PREFIX}/svc/*/status/*"}
+    deletes = [f"{PREFIX}/svc/*/delete/**"]
+    assert keys.delete_all(PREFIX, "x").replace("/x/", "/*/") == deletes[0]
 
     def grants(role: str) -> set[tuple[str, str, str]]:
         (policy,) = [p for p in acl["policies"] if p["id"] == role]
@@ -124,11 +146,13 @@ def test_router_acl_is_default_deny_and_grants_each_role_exactly_its_keys():
         | each("ingress", ["declare_subscriber"], [errors]) | each("egress", ["put"], [errors]))
     assert grants("controller") == (
         each("ingress", ["query"], answers) | each("egress", ["reply", "declare_queryable"], answers)
+        | each("ingress", ["query"], deletes) | each("egress", ["reply", "declare_queryable"], deletes)
         | each("ingress", ["declare_liveliness_subscriber", "liveliness_query"], [alive])
         | each("egress", ["liveliness_token", "reply"], [alive]))
     assert grants("service") == (
         each("ingress", ["declare_subscriber"], [views]) | each("egress", ["put"], [views])
         | each("ingress", ["declare_queryable", "reply"], answers) | each("egress", ["query"], answers)
+        | each("ingress", ["declare_queryable", "reply"], deletes) | each("egress", ["query"], deletes)
         | each("ingress", ["liveliness_token"], [alive])
         | each("ingress", ["put"], [errors]) | each("egress", ["declare_subscriber"], [errors]))
 
@@ -137,34 +161,45 @@ def openssl(*args: str) -> str:
     return subprocess.run(["openssl", *args], capture_output=True, text=True, check=True).stdout
 
 
-def test_make_dev_certs_issues_one_verified_certificate_per_role(tmp_path):
+def test_make_dev_certs_gives_each_role_its_own_directory_and_keeps_the_ca_key_apart(tmp_path):
     assert shutil.which("openssl"), "openssl is not installed: the Makefile's setup must install it"
     out = tmp_path / "certs"
     subprocess.run([str(DEPLOY / "make-dev-certs"), str(out), "--router-name", "cell-7.example",
                     "--router-name", "10.1.2.3", "--test-extras"],
                    check=True, capture_output=True, timeout=60)
-    assert stat.S_IMODE(out.stat().st_mode) == 0o700
-    names = {p.name for p in out.iterdir()}
     roles = ["router", *ROLES, "intruder", "other-controller"]
-    assert names == {f"{n}.{e}" for n in ["ca", "other-ca", *roles] for e in ("crt", "key")}
-    for key in out.glob("*.key"):
+    files = {str(p.relative_to(out)) for p in out.rglob("*")}
+    cas = {f"{c}{f}" for c in ("ca", "other-ca") for f in ("", f"/{c}.crt", f"/{c}.key")}
+    assert files == cas | {f"{r}{f}" for r in roles for f in ("", "/ca.crt", f"/{r}.crt", f"/{r}.key")}
+    for d in [out, *(p for p in out.iterdir())]:
+        assert d.is_dir() and stat.S_IMODE(d.stat().st_mode) == 0o700, d.name
+    for key in out.rglob("*.key"):
         assert stat.S_IMODE(key.stat().st_mode) == 0o600, key.name
+    ca_key = (out / "ca" / "ca.key").read_bytes()
+    for role in roles:  # a role's directory has no CA key, and no other role's key
+        assert not any(p.read_bytes() == ca_key for p in (out / role).iterdir())
+        assert {p.name for p in (out / role).glob("*.key")} == {f"{role}.key"}
+        assert (out / role / "ca.crt").read_bytes() == (out / "ca" / "ca.crt").read_bytes()
     for role in roles:
-        crt = str(out / f"{role}.crt")
+        crt = str(out / role / f"{role}.crt")
         cn = role.removeprefix("other-")
         assert f"CN=graspsearch-{cn}" in openssl("x509", "-in", crt, "-noout", "-subject").replace(" ", "")
-        issuer = "other-ca" if role.startswith("other-") else "ca"
-        stranger = "ca" if issuer == "other-ca" else "other-ca"
-        openssl("verify", "-CAfile", str(out / f"{issuer}.crt"), crt)
-        refused = subprocess.run(["openssl", "verify", "-CAfile", str(out / f"{stranger}.crt"), crt],
-                                 capture_output=True)
+        issuer, stranger = out / "ca" / "ca.crt", out / "other-ca" / "other-ca.crt"
+        if role.startswith("other-"):
+            issuer, stranger = stranger, issuer
+        openssl("verify", "-CAfile", str(issuer), crt)
+        refused = subprocess.run(["openssl", "verify", "-CAfile", str(stranger), crt], capture_output=True)
         assert refused.returncode != 0, role
         pub_crt = openssl("x509", "-in", crt, "-noout", "-pubkey")
-        assert pub_crt == openssl("pkey", "-in", str(out / f"{role}.key"), "-pubout"), role
-    san = openssl("x509", "-in", str(out / "router.crt"), "-noout", "-ext", "subjectAltName")
+        assert pub_crt == openssl("pkey", "-in", str(out / role / f"{role}.key"), "-pubout"), role
+    san = openssl("x509", "-in", str(out / "router" / "router.crt"), "-noout", "-ext", "subjectAltName")
     for name in ("DNS:localhost", "IP Address:127.0.0.1", "DNS:graspsearch-router", "DNS:cell-7.example",
                  "IP Address:10.1.2.3"):
         assert name in san
+    again = subprocess.run([str(DEPLOY / "make-dev-certs"), str(out)], capture_output=True, text=True,
+                           timeout=60)
+    assert again.returncode == 2 and "exists" in again.stderr  # never overwrites a CA
+    assert (out / "ca" / "ca.key").read_bytes() == ca_key
 
 
 @pytest.mark.parametrize(("argv", "message"), [([], "usage"), (["--days", "x", "d"], "--days"),
@@ -249,6 +284,41 @@ def test_unit_command_parses_and_uses_its_roles_secure_config(unit):
     assert configs == [f"{ETC_ZENOH}{role}-secure.json5"]
 
 
+KEY_DIRS = ("ca", "router", *ROLES)
+
+
+def unit_settings(path: Path) -> dict[str, list[str]]:
+    """``key -> values`` of a unit file's [Service] section (continuation lines joined)."""
+    text = path.read_text().replace("\\\n", " ")
+    section, out = "", {}
+    for line in text.splitlines():
+        if line.startswith("["):
+            section = line.strip("[]")
+        elif section == "Service" and "=" in line and not line.startswith("#"):
+            key, value = line.split("=", 1)
+            out.setdefault(key, []).append(value)
+    return out
+
+
+@pytest.mark.parametrize("unit", UNITS, ids=lambda p: p.name)
+def test_each_unit_runs_as_its_roles_user_and_cannot_reach_the_ca_or_another_roles_key(unit):
+    role = {"router": "router", "service@": "service", "sensors@": "sensor",
+            "controller@": "controller"}[unit.name.removeprefix("graspsearch-").removesuffix(".service")]
+    conf = unit_settings(unit)
+    assert conf["User"] == [f"graspsearch-{role}"] and conf["Group"] == [f"graspsearch-{role}"]
+    (hidden,) = conf["InaccessiblePaths"]
+    assert sorted(hidden.split()) == sorted(f"-{ETC_CERTS}{d}" for d in KEY_DIRS if d != role)
+    for key in ("ReadWritePaths", "BindPaths", "BindReadOnlyPaths", "LoadCredential"):
+        assert key not in conf, key  # nothing brings a key directory back in
+    assert conf["ProtectSystem"] == ["strict"]
+    mentioned = set(re.findall(r"/etc/graspsearch/certs/[\w.-]*", unit.read_text()))
+    assert mentioned == {f"{ETC_CERTS}{d}" for d in KEY_DIRS if d != role}  # only to hide them
+    (config,) = [a for a in unit_exec_start(unit) if a.startswith(ETC_ZENOH)]
+    config_text = (ZENOH / config.removeprefix(ETC_ZENOH)).read_text()
+    keys_read = re.findall(r"/etc/graspsearch/certs/[^\"]*", config_text)
+    assert keys_read and all(k.startswith(f"{ETC_CERTS}{role}/") for k in keys_read)
+
+
 def test_units_pass_systemd_analyze_verify(tmp_path):
     """systemd's own check (unknown keys, bad values, missing binaries), with the binary of this venv."""
     analyze = shutil.which("systemd-analyze")
@@ -280,6 +350,40 @@ def test_containerfile_copies_what_exists_and_runs_the_secure_router():
     assert json.loads(cmd)[:3] == ["router", "--config", f"{ETC_ZENOH}router-secure.json5"]
     assert "cp -r deploy/zenoh /etc/graspsearch/zenoh" in text
     assert "certs" not in " ".join(copies)  # certificates are mounted, never baked in
+    (volumes,) = re.findall(r"^VOLUME (.+)$", text, re.M)
+    assert json.loads(volumes) == ["/var/lib/graspsearch"]  # no volume over the certificates' directory
+    pyproject = (DEPLOY.parent / "pyproject.toml").read_text()
+    for name in re.findall(r'^license-files = \[(.*)\]$', pyproject, re.M)[0].replace('"', "").split(","):
+        assert name.strip() in " ".join(copies).split(), name  # pip install . needs it
+
+
+def podman_runs() -> list[list[str]]:
+    """The words of every ``podman run`` command line in deploy/README.md."""
+    text = (DEPLOY / "README.md").read_text()
+    runs = []
+    for block in re.findall(r"```sh\n(.*?)```", text, re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            words = shlex.split(line, comments=True)
+            if words[:2] == ["podman", "run"]:
+                runs.append(words)
+    return runs
+
+
+def test_each_readme_container_mounts_only_its_roles_key_directory():
+    runs = podman_runs()
+    assert len(runs) == 3
+    seen = set()
+    for words in runs:
+        rest = words[words.index("graspsearch") + 1 :]
+        role = {"": "router", "serve": "service", "plan": "controller", "sensors": "sensor"}[
+            rest[0] if rest else ""]
+        seen.add(role)
+        mounts = [words[i + 1] for i, w in enumerate(words) if w == "-v"]
+        certs = [m for m in mounts if "certs" in m]
+        (mount,) = certs
+        src, dst, opts = mount.split(":")
+        assert (Path(src).name, dst, opts) == (role, f"{ETC_CERTS}{role}", "ro")
+    assert seen == {"router", "service", "controller"}
 
 
 def readme_commands() -> list[list[str]]:

@@ -44,24 +44,27 @@ def secure_router_argv(certs: Path, port: int) -> list[str]:
     return [
         "--config", str(DEPLOY / "zenoh" / "router-secure.json5"),
         "--cfg", f"listen/endpoints:{json.dumps([f'tls/127.0.0.1:{port}'])}",
-        "--cfg", f"transport/link/tls/root_ca_certificate:{json.dumps(str(certs / 'ca.crt'))}",
-        "--cfg", f"transport/link/tls/listen_certificate:{json.dumps(str(certs / 'router.crt'))}",
-        "--cfg", f"transport/link/tls/listen_private_key:{json.dumps(str(certs / 'router.key'))}",
+        "--cfg", f"transport/link/tls/root_ca_certificate:{json.dumps(str(certs / 'router' / 'ca.crt'))}",
+        "--cfg", f"transport/link/tls/listen_certificate:{json.dumps(str(certs / 'router' / 'router.crt'))}",
+        "--cfg", f"transport/link/tls/listen_private_key:{json.dumps(str(certs / 'router' / 'router.key'))}",
     ]
 
 
 def role_config(role: str, port: int, certs: Path, *, cert: str | None = None, ca: str = "ca",
                 secure: bool = True, endpoint: str | None = None) -> zenoh.Config:
-    """The shipped config of ``role`` pointed at 127.0.0.1:port, presenting certificate ``cert``."""
+    """The shipped config of ``role`` pointed at 127.0.0.1:port, presenting certificate ``cert`` (its own
+    directory's, from ``make-dev-certs``) and trusting the CA ``ca`` (the cell's copy in that directory)."""
     name = f"{role}-secure.json5" if secure else f"{role}.json5"
     config = zenoh.Config.from_file(str(DEPLOY / "zenoh" / name))
     proto = "tls" if secure else "tcp"
     config.insert_json5("connect/endpoints", json.dumps([endpoint or f"{proto}/127.0.0.1:{port}"]))
     if secure:
-        config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(certs / f"{ca}.crt")))
         cert = cert or role
-        config.insert_json5("transport/link/tls/connect_certificate", json.dumps(str(certs / f"{cert}.crt")))
-        config.insert_json5("transport/link/tls/connect_private_key", json.dumps(str(certs / f"{cert}.key")))
+        root = certs / cert / "ca.crt" if ca == "ca" else certs / ca / f"{ca}.crt"
+        config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(root)))
+        own = certs / cert
+        config.insert_json5("transport/link/tls/connect_certificate", json.dumps(str(own / f"{cert}.crt")))
+        config.insert_json5("transport/link/tls/connect_private_key", json.dumps(str(own / f"{cert}.key")))
     return config
 
 
@@ -104,6 +107,7 @@ class Instance:
         self.sub = session.declare_subscriber(keys.views_all(PREFIX), self._on_view)
         self.plan = session.declare_queryable(keys.plan_all(PREFIX, name), self._answer(answer))
         self.status = session.declare_queryable(keys.status_all(PREFIX, name), self._answer(b"status"))
+        self.delete = session.declare_queryable(keys.delete_all(PREFIX, name), self._answer(b"deleted"))
         self.token = session.liveliness().declare_token(keys.alive_key(PREFIX, name))
 
     def _on_view(self, sample: zenoh.Sample) -> None:
@@ -199,6 +203,23 @@ def test_only_sensors_can_publish_views(open_role):
     assert settle(lambda: len(inst.views) == n + 1)
     time.sleep(WAIT_S)  # anything forged would have arrived by now
     assert inst.views == [(genuine, b"genuine")] * n + [(genuine, b"last")]
+
+
+def test_only_a_controller_can_delete_views(open_role):
+    """The delete keys (every instance forgets a scene, or one sensor's view) are a controller's: a sensor,
+    a service and a certificate named in no ACL get no reply, and their queries never reach the instance."""
+    inst = Instance(open_role("service"))
+    controller = open_role("controller")
+    scene_key = keys.delete_key(PREFIX, "*", SCENE)
+    view_key = keys.delete_key(PREFIX, INSTANCE, SCENE, "cam_a")
+    assert settle(lambda: get_ok(controller, scene_key, 0.5) == [b"deleted"])
+    assert get_ok(controller, view_key) == [b"deleted"]
+    n = len(inst.queries)
+    for role, cert in (("sensor", None), ("sensor", "intruder"), ("service", None)):
+        other = open_role(role, cert)
+        time.sleep(0.2)  # its declarations settle
+        assert get_ok(other, scene_key, WAIT_S) == [] and get_ok(other, view_key, WAIT_S) == [], (role, cert)
+    assert inst.queries[n:] == []
 
 
 @pytest.mark.parametrize("impostor", [("sensor", None), ("controller", None), ("service", "intruder")])
