@@ -167,6 +167,11 @@ class ErrorCode(Spec):
 
 @dataclass(frozen=True)
 class Bool(Spec):
+    def encode(self, value: Any) -> bool:
+        return bool(value)
+
+    to_json = encode
+
     def decode(self, raw: Any, path: str, js: bool) -> bool:
         if not isinstance(raw, bool):
             raise _bad(path, f"must be a boolean, got {_type_name(raw)}")
@@ -182,6 +187,8 @@ class Int(Spec):
 
     def encode(self, value: Any) -> int:
         return int(value)
+
+    to_json = encode
 
     def decode(self, raw: Any, path: str, js: bool) -> int:
         if isinstance(raw, bool) or not isinstance(raw, int):
@@ -201,6 +208,8 @@ class Float(Spec):
 
     def encode(self, value: Any) -> float:
         return float(value)
+
+    to_json = encode
 
     def decode(self, raw: Any, path: str, js: bool) -> float:
         if isinstance(raw, bool) or not isinstance(raw, int | float):

@@ -1,7 +1,9 @@
 """What the pipeline returns: ranked grasps per object, or why there are none.
 
-These are plain frozen dataclasses of numpy arrays and Python scalars, so the service can turn them into
-wire messages field by field. Fields may be appended (with defaults); none is renamed or removed.
+These are plain frozen dataclasses of numpy arrays and Python scalars. The wire messages of
+``client/protocol.py`` carry the same field names (``Grasp`` and ``GraspMsg``, ...), and
+``service/convert.py`` copies between them by name: a field appended here (with a default; none is renamed
+or removed) needs its wire field of the same name there (``tests/test_planfile.py`` checks it).
 
 Frames and units: world frame, z up, metres; poses are ``world_M_tool`` (4, 4) float64.
 """

@@ -1,146 +1,184 @@
 """The only place that converts between the library's objects and the wire messages of :mod:`client.protocol`.
 
-Views: :class:`client.protocol.ViewMsg` <-> :class:`graspsearch.rangeview.RangeView`.
-Plans: :class:`graspsearch.result.Plan` -> :class:`client.protocol.PlanReply`, field by field; the segmented
-scene (:class:`graspsearch.segment.Segmentation`) -> :class:`client.protocol.SceneMeshMsg` when asked for.
+The library's records and the wire messages carry the same field names (``Grasp`` and ``GraspMsg``,
+``ObjectInfo`` and ``ObjectMsg``, ``SearchStats`` and ``SearchStatsMsg``, ``Gripper`` and
+``GripperMsg``, ``Plan`` and ``PlanReply``), so each record is copied field by field by name; the
+message declarations say how each field is written (dtype, shape, bounds) and a test checks that every
+library field has its wire field.  What differs is spelt out here: a range view's noise model, the
+segmented scene, and the fields only one side has.
+
+Library -> wire: :func:`view_to_msg`, :func:`plan_to_reply` (with the surface, the hand, the frame and
+the stamp).  Wire -> library: :func:`view_from_msg`, :func:`plan_from_reply`, :func:`gripper_from_msg`,
+:func:`surface_from_reply`.
 """
 
 from __future__ import annotations
 
+import time
+from dataclasses import fields
+from typing import Any
+
 import numpy as np
 
-from client.protocol import GraspMsg, ObjectMsg, PlanReply, SceneMeshMsg, SearchStatsMsg, ViewMsg
+from client.protocol import (
+    GraspMsg,
+    GripperMsg,
+    ObjectMsg,
+    PlanReply,
+    SceneMeshMsg,
+    SearchStatsMsg,
+    ViewMsg,
+)
+from graspsearch.gripper import Gripper
 from graspsearch.rangeview import NoiseModel, RangeView
 from graspsearch.result import Grasp, ObjectInfo, Plan, SearchStats
 from graspsearch.segment import Segmentation
 
-__all__ = ["view_from_msg", "view_to_msg", "grasp_to_msg", "object_to_msg", "scene_to_msg", "plan_to_reply"]
+__all__ = [
+    "view_from_msg",
+    "view_to_msg",
+    "plan_to_reply",
+    "plan_from_reply",
+    "scene_to_msg",
+    "surface_to_msg",
+    "surface_from_reply",
+    "gripper_to_msg",
+    "gripper_from_msg",
+    "RECORD_PAIRS",
+]
+
+#: (library record, wire message) pairs copied field by field by name
+RECORD_PAIRS: tuple[tuple[type, type], ...] = (
+    (Grasp, GraspMsg),
+    (ObjectInfo, ObjectMsg),
+    (SearchStats, SearchStatsMsg),
+    (Gripper, GripperMsg),
+)
 
 
+def _copy(src: Any, cls: type, **given: Any) -> Any:
+    """A ``cls`` with every field ``src`` has under the same name (``given`` fields as given)."""
+    kw = {f.name: getattr(src, f.name) for f in fields(cls) if f.name not in given and hasattr(src, f.name)}
+    return cls(**kw, **given)
+
+
+# -- views ------------------------------------------------------------------------------------------------
 def view_from_msg(msg: ViewMsg, *, trusted: bool = False) -> RangeView:
     """A validated :class:`RangeView`; raises ``ValueError`` naming the field the library refuses.
 
     ``trusted``: the message was decoded by :func:`client.protocol.decode` (which checks every field the
     library checks), so the view is built without validating again.
     """
+    noise = NoiseModel(msg.noise_sigma0, msg.noise_k)
     if trusted:
         depth = np.asarray(msg.depth, dtype=np.float32)
         pose = np.array(msg.world_M_sensor, dtype=np.float64)
         depth.flags.writeable = False
         pose.flags.writeable = False
         return RangeView(
-            depth=depth,
-            fx=float(msg.fx),
-            fy=float(msg.fy),
-            cx=float(msg.cx),
-            cy=float(msg.cy),
-            world_M_sensor=pose,
-            sensor_id=msg.sensor_id,
-            seq=int(msg.seq),
-            stamp=float(msg.stamp),
-            noise=NoiseModel(msg.noise_sigma0, msg.noise_k),
-        )
+            depth, float(msg.fx), float(msg.fy), float(msg.cx), float(msg.cy), pose, msg.sensor_id,
+            int(msg.seq), float(msg.stamp), noise,
+        )  # fmt: skip
     return RangeView.create(
-        msg.depth,
-        msg.fx,
-        msg.fy,
-        msg.cx,
-        msg.cy,
-        msg.world_M_sensor,
-        msg.sensor_id,
-        msg.seq,
-        msg.stamp,
-        NoiseModel(msg.noise_sigma0, msg.noise_k),
-    )
+        msg.depth, msg.fx, msg.fy, msg.cx, msg.cy, msg.world_M_sensor, msg.sensor_id, msg.seq, msg.stamp,
+        noise,
+    )  # fmt: skip
 
 
-def view_to_msg(view: RangeView) -> ViewMsg:
-    """The wire message of a range view (every field)."""
-    return ViewMsg(
-        sensor_id=view.sensor_id,
-        depth=np.asarray(view.depth, dtype=np.float32),
-        fx=view.fx,
-        fy=view.fy,
-        cx=view.cx,
-        cy=view.cy,
-        world_M_sensor=np.asarray(view.world_M_sensor, dtype=np.float64),
-        seq=view.seq,
-        stamp=view.stamp,
-        noise_sigma0=view.noise.sigma0,
-        noise_k=view.noise.k,
-    )
+def view_to_msg(view: RangeView, *, session: str = "") -> ViewMsg:
+    """The wire message of a range view (every field), from publisher session ``session``."""
+    return _copy(view, ViewMsg, noise_sigma0=view.noise.sigma0, noise_k=view.noise.k, session=session)
 
 
-def grasp_to_msg(g: Grasp) -> GraspMsg:
-    return GraspMsg(
-        object_id=int(g.object_id),
-        vertices=np.asarray(g.vertices, dtype=np.int64),
-        contacts=np.asarray(g.contacts, dtype=np.float64),
-        normals=np.asarray(g.normals, dtype=np.float64),
-        quality=float(g.quality),
-        features={k: float(v) for k, v in g.features.items()},
-        primary={k: float(v) for k, v in g.primary.items()},
-        pose=np.asarray(g.pose, dtype=np.float64),
-        pregrasp=np.asarray(g.pregrasp, dtype=np.float64),
-        width=float(g.width),
-        joints=np.asarray(g.joints, dtype=np.float64).reshape(-1),
-        pregrasp_joints=np.asarray(g.pregrasp_joints, dtype=np.float64).reshape(-1),
-    )
+# -- the hand ---------------------------------------------------------------------------------------------
+def gripper_to_msg(g: Gripper) -> GripperMsg:
+    return _copy(g, GripperMsg, palm_size=tuple(float(x) for x in g.palm_size))
 
 
-def object_to_msg(o: ObjectInfo) -> ObjectMsg:
-    return ObjectMsg(
-        id=int(o.id),
-        rank=int(o.rank),
-        n_vertices=int(o.n_vertices),
-        centroid=np.asarray(o.centroid, dtype=np.float64),
-        cog=np.asarray(o.cog, dtype=np.float64),
-        bbox_min=np.asarray(o.bbox_min, dtype=np.float64),
-        bbox_max=np.asarray(o.bbox_max, dtype=np.float64),
-        top_z=float(o.top_z),
-        supported_by=tuple(int(x) for x in o.supported_by),
-        supports=tuple(int(x) for x in o.supports),
-    )
+def gripper_from_msg(msg: GripperMsg) -> Gripper:
+    """The library's :class:`Gripper` (validated by its constructor: ``ValueError`` naming the field)."""
+    return _copy(msg, Gripper)
 
 
-def stats_to_msg(s: SearchStats) -> SearchStatsMsg:
-    return SearchStatsMsg(
-        n_iter=int(s.n_iter),
-        n_down=int(s.n_down),
-        n_pairs=int(s.n_pairs),
-        pairs_fraction=float(s.pairs_fraction),
-        n_optima=int(s.n_optima),
-        q_best=float(s.q_best),
-        ms=float(s.ms),
-    )
-
-
+# -- surfaces ---------------------------------------------------------------------------------------------
 def scene_to_msg(seg: Segmentation) -> SceneMeshMsg:
     """The wire message of a segmented scene: its merged mesh (vertices as float32, faces as int32) and
     per-vertex labels."""
+    return surface_to_msg(seg.scene.vertices, seg.scene.faces, seg.labels)
+
+
+def surface_to_msg(vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray | None = None) -> SceneMeshMsg:
+    """A surface as a scene mesh message: ``vertices`` (n, 3) metres, world frame, ``faces`` (m, 3)
+    indices, ``labels`` (n,) per-vertex object ids (None: every vertex unassigned, -1)."""
+    n = len(vertices)
+    lab = np.full(n, -1, np.int32) if labels is None else np.asarray(labels)
     return SceneMeshMsg(
-        vertices=np.asarray(seg.scene.vertices, dtype=np.float32),
-        faces=np.asarray(seg.scene.faces, dtype=np.int32),
-        labels=np.asarray(seg.labels, dtype=np.int32),
+        vertices=np.asarray(vertices, dtype=np.float32),
+        faces=np.asarray(faces, dtype=np.int32),
+        labels=lab.astype(np.int32),
     )
 
 
+def surface_from_reply(reply: PlanReply) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The surface a reply carries: vertices (n, 3) float64 metres, faces (m, 3) int64, labels (n,)
+    int32; None when it carries none."""
+    m = reply.scene_mesh
+    if m is None:
+        return None
+    return m.vertices.astype(np.float64), m.faces.astype(np.int64), m.labels.astype(np.int32)
+
+
+# -- plans ------------------------------------------------------------------------------------------------
 def plan_to_reply(
-    plan: Plan, scene: str, *, segmentation: Segmentation | None = None, **service_fields
+    plan: Plan,
+    scene: str,
+    *,
+    segmentation: Segmentation | None = None,
+    surface: SceneMeshMsg | None = None,
+    gripper: Gripper | None = None,
+    frame_id: str = "world",
+    stamp: float | None = None,
+    meta: dict[str, Any] | None = None,
+    **service_fields: Any,
 ) -> PlanReply:
-    """The plan reply of a library plan, with the scene mesh when ``segmentation`` is given (what the plan
-    was made on); ``service_fields`` fill the fields the service adds (revision, views, cached, instance,
-    request_id, service_ms)."""
+    """The plan reply of a library plan.
+
+    ``segmentation``: the segmented scene the plan was made on, sent as ``scene_mesh`` (or ``surface``,
+    a scene mesh message already made: a part's surface); ``gripper``: the hand the grasps are for;
+    ``frame_id``: the frame of every pose and point (the service's world frame); ``stamp``: when the
+    plan was made, seconds since the Unix epoch (default: now); ``meta``: a saved plan's metadata;
+    ``service_fields`` fill the fields the service adds (revision, views, cached, instance, request_id,
+    service_ms).
+    """
+    if segmentation is not None:
+        surface = scene_to_msg(segmentation)
     return PlanReply(
         scene=scene,
         status=plan.status,
-        grasps=tuple(grasp_to_msg(g) for g in plan.grasps),
-        objects=tuple(object_to_msg(o) for o in plan.objects),
+        grasps=tuple(_copy(g, GraspMsg) for g in plan.grasps),
+        objects=tuple(_copy(o, ObjectMsg) for o in plan.objects),
         target=None if plan.target is None else int(plan.target),
-        rejected={k: int(v) for k, v in plan.rejected.items()},
+        rejected=dict(plan.rejected),
         reason=plan.reason,
-        search=stats_to_msg(plan.search),
-        timings_ms={k: float(v) for k, v in plan.timings_ms.items()},
-        scene_mesh=None if segmentation is None else scene_to_msg(segmentation),
+        search=_copy(plan.search, SearchStatsMsg),
+        timings_ms=dict(plan.timings_ms),
+        scene_mesh=surface,
+        frame_id=frame_id,
+        stamp=time.time() if stamp is None else float(stamp),
+        gripper=None if gripper is None else gripper_to_msg(gripper),
+        meta=dict(meta or {}),
         **service_fields,
+    )
+
+
+def plan_from_reply(reply: PlanReply) -> Plan:
+    """The library's :class:`Plan` of a plan reply (a saved plan, or one from the service)."""
+    return _copy(
+        reply,
+        Plan,
+        grasps=tuple(_copy(g, Grasp) for g in reply.grasps),
+        objects=tuple(_copy(o, ObjectInfo) for o in reply.objects),
+        search=_copy(reply.search, SearchStats),
+        rejected=dict(reply.rejected),
+        timings_ms=dict(reply.timings_ms),
     )

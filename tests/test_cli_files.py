@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import trimesh
 
+from client.planfile import load_plan
 from graspsearch import io
 from graspsearch.bench.cell import free_port
 from graspsearch.cli import main
 from graspsearch.result import REJECT_REASONS
-from service.planfile import load_plan
 
 HALF = np.array([0.03, 0.025, 0.035])
 
@@ -50,8 +50,8 @@ def test_grasp_json_on_a_box_file_grasps_opposite_faces(box_file, tmp_path, caps
         np.testing.assert_allclose(pose[:3, :3].T @ pose[:3, :3], np.eye(3), atol=1e-9)
         assert abs(abs(pose[:3, 1] @ np.eye(3)[a]) - 1) < 1e-6  # closing axis along the face normal
     saved = load_plan(out)
-    assert saved.plan.status == "ok" and len(saved.vertices) == d["vertices"]
-    np.testing.assert_allclose(saved.plan.grasps[0].contacts, d["grasps"][0]["contacts"])
+    assert saved.status == "ok" and len(saved.scene_mesh.vertices) == d["vertices"]
+    np.testing.assert_allclose(saved.grasps[0].contacts, d["grasps"][0]["contacts"])
     assert io.read_png(png).shape == (720, 960, 3)
     small = ["--width", "200", "--height", "150"]
     assert main(["render", str(out), "--png", str(tmp_path / "r.png"), *small]) == 0
@@ -80,12 +80,13 @@ def test_plan_files_runs_the_pipeline_on_recorded_views(tmp_path, capsys):
         argv += ["--depth", str(d), "--camera", str(c)]
     code = main(argv)
     d = json.loads(capsys.readouterr().out)
-    assert d["views"] == 3 and d["status"] in ("ok", "not_graspable")
+    assert len(d["views"]) == 3 and d["status"] in ("ok", "not_graspable")
     assert code == (0 if d["status"] == "ok" else 1)
-    assert d["objects"] >= 1 and d["vertices"] > 1000
+    assert len(d["objects"]) >= 1 and d["vertices"] > 1000
     saved = load_plan(tmp_path / "plan.json")
-    assert saved.labels is not None and len(saved.labels) == len(saved.vertices) == d["vertices"]
-    assert saved.plan.target in set(saved.labels.tolist())  # the target is a segment of the saved scene
+    mesh = saved.scene_mesh
+    assert mesh is not None and len(mesh.labels) == len(mesh.vertices) == d["vertices"]
+    assert saved.target in set(mesh.labels.tolist())  # the target is a segment of the saved scene
     assert main(["render", str(tmp_path / "plan.json"), "--png", str(tmp_path / "s.png")]) == 0
     # a wrong file among the views is named, with exit code 2
     bad = argv[:]

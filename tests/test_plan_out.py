@@ -10,11 +10,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from client import GraspClient, UnknownSceneError, ViewPublisher
+from client.planfile import load_plan
+from client.rotations import matrix_from_quaternion
 from graspsearch import io
 from graspsearch.cli import main
 from graspsearch.gripper import load_gripper
 from graspsearch.render import RenderParams, _project, label_colours, look_at
-from service.planfile import load_plan
 
 PREFIX = "test/cell"
 #: the outline colours of grasps by rank (best first), as the renderer draws them
@@ -40,17 +41,26 @@ def _publish_and_wait(endpoint: str, scene: str, views) -> None:
 
 def _on_the_target(saved) -> None:
     """Every contact of the saved plan lies on its surface, on vertices labelled with the target's id."""
-    v, lab = saved.vertices, saved.labels
-    assert len(lab) == len(v) > 10000 and saved.faces.max() < len(v)
-    dist, idx = cKDTree(v).query(np.concatenate([g.contacts for g in saved.plan.grasps]), k=8)
+    v, lab = saved.scene_mesh.vertices, saved.scene_mesh.labels
+    assert len(lab) == len(v) > 10000 and saved.scene_mesh.faces.max() < len(v)
+    dist, idx = cKDTree(v).query(np.concatenate([g.contacts for g in saved.grasps]), k=8)
     assert dist[:, 0].max() < 0.003
-    assert (lab[idx] == saved.plan.target).mean() > 0.8
+    assert (lab[idx] == saved.target).mean() > 0.8
+
+
+def _in_ros_terms(d: dict) -> None:
+    """The JSON plan names its frame and stamp, and each grasp's pose as position and quaternion."""
+    assert d["frame_id"] == "world" and time.time() - 600 < d["stamp"] <= time.time()
+    for g in d["grasps"]:
+        pose = np.asarray(g["pose"])
+        assert g["position"] == pose[:3, 3].tolist() and g["quaternion_xyzw"][3] >= 0
+        np.testing.assert_allclose(matrix_from_quaternion(g["quaternion_xyzw"]), pose[:3, :3], atol=1e-12)
 
 
 def _shows_the_plan(img: np.ndarray, saved, prm: RenderParams) -> None:
     """The picture of a saved plan shows the target in its segment colour and each grasp's outline in its
     rank colour, the best grasp's where its gripper projects (the predicates of test_render)."""
-    plan, v, lab = saved.plan, saved.vertices, saved.labels
+    plan, v, lab = saved, saved.scene_mesh.vertices, saved.scene_mesh.labels
     shade = img / np.maximum(img.max(axis=2, keepdims=True), 1)
     hues = {o.id: label_colours(np.array([o.id]))[0] for o in plan.objects}
     seen = {i: int((np.linalg.norm(shade - h / h.max(), axis=2) < 0.05).sum()) for i, h in hues.items()}
@@ -87,9 +97,10 @@ def test_plan_out_saves_the_plan_with_its_scene_and_render_draws_it(
     captured = capsys.readouterr()
     d = json.loads(captured.out)
     assert d["scene_mesh"] is None and "sent no scene" not in captured.err  # the mesh goes to the file
-    saved = load_plan(out)
-    plan = saved.plan
+    saved = plan = load_plan(out)
     assert plan.status == d["status"] == "ok" and plan.target == d["target"]
+    _in_ros_terms(d)
+    assert (plan.frame_id, plan.stamp) == (d["frame_id"], d["stamp"])
     assert len(plan.grasps) == len(d["grasps"]) >= 1 and len(plan.objects) == len(d["objects"])
     for g, gd in zip(plan.grasps, d["grasps"], strict=True):
         np.testing.assert_array_equal(g.contacts, gd["contacts"])
@@ -97,8 +108,8 @@ def test_plan_out_saves_the_plan_with_its_scene_and_render_draws_it(
         np.testing.assert_array_equal(g.joints, gd["joints"])
         assert g.quality == gd["quality"] and g.width == gd["width"] and g.features == gd["features"]
     assert plan.rejected == d["rejected"] and plan.timings_ms == d["timings_ms"]
-    assert saved.meta["scene"] == "plan-out" and saved.meta["revision"] == d["revision"] == 3
-    assert saved.meta["source"] == "plan" and saved.meta["instance"] == service.instance
+    assert saved.scene == "plan-out" and saved.revision == d["revision"] == 3
+    assert saved.meta == {"source": "plan"} and saved.instance == service.instance
     # the scene is the one the service planned on, and render draws the plan on it
     _on_the_target(saved)
     png = tmp_path / "p.png"
@@ -113,7 +124,7 @@ def test_plan_out_saves_the_plan_with_its_scene_and_render_draws_it(
     old = tmp_path / "old.json"
     assert main([*argv, "--out", str(old)]) == 0
     assert "sent no scene" in capsys.readouterr().err
-    assert load_plan(old).vertices is None
+    assert load_plan(old).scene_mesh is None
     assert main(["render", str(old), "--png", str(tmp_path / "o.png")]) == 2
     assert "no surface" in capsys.readouterr().err
     # a file name that is neither .json nor .msgpack is refused before asking the service
@@ -126,12 +137,12 @@ def test_demo_out_saves_the_plan_with_its_scene_and_render_draws_it(tmp_path, ca
     out = tmp_path / "demo.json"
     assert main(["demo", "--json", "--no-png", "--out", str(out)]) == 0
     d = json.loads(capsys.readouterr().out)
-    saved = load_plan(out)
-    plan = saved.plan
+    saved = plan = load_plan(out)
     assert plan.status == d["status"] == "ok" and plan.target == d["target"]
+    _in_ros_terms(d)
     for g, gd in zip(plan.grasps, d["grasps"], strict=True):
         np.testing.assert_allclose(g.contacts, gd["contacts"], rtol=0, atol=1e-12)
-    assert saved.meta["source"] == "demo" and saved.meta["scene"] == "demo-heap"
+    assert saved.meta["source"] == "demo" and saved.scene == "demo-heap"
     # the scene came from the service with the plan: the one it planned on
     _on_the_target(saved)
     assert saved.gripper is not None

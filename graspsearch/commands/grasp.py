@@ -25,13 +25,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import time
+    from pathlib import Path
 
     import numpy as np
 
+    from client.planfile import format_plan, plan_json, save_plan, scene_name
     from graspsearch.meshfile import load_part
     from graspsearch.pipeline import Planner
-    from graspsearch.planio import SavedPlan
-    from service.planfile import format_plan, plan_json, save_plan
+    from service.convert import plan_to_reply, surface_to_msg
 
     if args.k < 1:
         print("graspsearch grasp: --k must be >= 1", file=sys.stderr)
@@ -47,27 +48,27 @@ def run(args: argparse.Namespace) -> int:
         return 2
     plan.timings_ms["load"] = load_ms
     mesh = part.mesh
-    saved = SavedPlan(
-        plan=plan,
-        vertices=mesh.vertices,
-        faces=mesh.faces,
-        labels=np.ones(mesh.n_vertices, np.int32),
+    labels = np.ones(mesh.n_vertices, np.int32)
+    reply = plan_to_reply(
+        plan,
+        scene_name(Path(args.part).stem),
+        surface=surface_to_msg(mesh.vertices, mesh.faces, labels),
         gripper=planner.gripper,
         meta={"source": "grasp", "part": str(args.part), "units": args.units, "notes": list(part.notes)},
     )
     try:
         if args.out:
-            save_plan(args.out, saved)
+            save_plan(args.out, reply)
         if args.png:
             from graspsearch.render import render_plan
 
-            render_plan(mesh, saved.labels, plan.grasps, planner.gripper, args.png)
+            render_plan(mesh, labels, plan.grasps, planner.gripper, args.png)
     except (ValueError, OSError) as e:
         print(f"graspsearch grasp: {e}", file=sys.stderr)
         return 2
     if args.json:
         out = plan_json(
-            plan,
+            reply,
             vertices=mesh.n_vertices,
             faces=mesh.n_faces,
             part=str(args.part),

@@ -28,10 +28,10 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import numpy as np
 
+    from client.planfile import format_plan, plan_json, save_plan
     from graspsearch.io import read_view
     from graspsearch.pipeline import Planner
-    from graspsearch.planio import SavedPlan
-    from service.planfile import format_plan, plan_json, save_plan
+    from service.convert import plan_to_reply
 
     def fail(msg: str) -> int:
         print(f"graspsearch plan-files: {msg}", file=sys.stderr)
@@ -54,24 +54,25 @@ def run(args: argparse.Namespace) -> int:
         # the plan with the merged surface and its labels it was made on, for the picture and the file
         result = planner.plan_scene(views, k=args.k, target=args.target, rng=np.random.default_rng(args.seed))
         plan, seg = result.plan, result.segmentation
-        saved = SavedPlan(
-            plan=plan,
-            vertices=seg.scene.vertices,
-            faces=seg.scene.faces,
-            labels=np.asarray(seg.labels, dtype=np.int32),
+        reply = plan_to_reply(
+            plan,
+            "plan-files",
+            segmentation=seg,
             gripper=planner.gripper,
+            views=tuple((v.sensor_id, int(v.seq)) for v in views),
             meta={"source": "plan-files", "depth": list(args.depth), "camera": list(args.camera)},
         )
         if args.out:
-            save_plan(args.out, saved)
+            save_plan(args.out, reply)
         if args.png:
             from graspsearch.render import render_plan
 
-            render_plan(seg.scene, saved.labels, plan.grasps, planner.gripper, args.png, target=plan.target)
+            labels = np.asarray(seg.labels, dtype=np.int32)
+            render_plan(seg.scene, labels, plan.grasps, planner.gripper, args.png, target=plan.target)
     except (ValueError, OSError) as e:
         return fail(str(e))
     if args.json:
-        print(json.dumps(plan_json(plan, views=len(views), vertices=int(seg.scene.n_vertices))))
+        print(json.dumps(plan_json(reply, vertices=int(seg.scene.n_vertices))))
     else:
         print(f"{len(views)} views, {seg.scene.n_vertices} merged vertices, {len(plan.objects)} objects; "
               f"target object {plan.target}")

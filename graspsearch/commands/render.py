@@ -21,27 +21,31 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from client.planfile import load_plan
     from graspsearch.gripper import load_gripper
     from graspsearch.render import render_plan
-    from service.planfile import load_plan
+    from service.convert import gripper_from_msg, plan_from_reply, surface_from_reply
 
     try:
-        saved = load_plan(args.plan)
-        if saved.vertices is None or saved.faces is None:
-            raise ValueError(f"{args.plan}: the plan carries no surface to draw (scene is null)")
-        gripper = saved.gripper if saved.gripper is not None else load_gripper(None)
+        reply = load_plan(args.plan)
+        surface = surface_from_reply(reply)
+        if surface is None:
+            raise ValueError(f"{args.plan}: the plan carries no surface to draw (scene_mesh is null)")
+        vertices, faces, labels = surface
+        gripper = gripper_from_msg(reply.gripper) if reply.gripper is not None else load_gripper(None)
+        plan = plan_from_reply(reply)
         render_plan(
-            (saved.vertices, saved.faces),
-            saved.labels,
-            saved.plan.grasps,
+            (vertices, faces),
+            labels,
+            plan.grasps,
             gripper,
             args.png,
-            target=saved.plan.target,
+            target=plan.target,
             width=args.width,
             height=args.height,
         )
     except (ValueError, OSError) as e:
         print(f"graspsearch render: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {args.png}: {len(saved.plan.grasps)} grasps on {len(saved.vertices)} vertices")
+    print(f"wrote {args.png}: {len(plan.grasps)} grasps on {len(vertices)} vertices")
     return 0

@@ -46,11 +46,11 @@ def run(args: argparse.Namespace) -> int:
 
     os.environ.update(THREAD_ENV)
     from client import GraspClient, GraspSearchError, NotGraspableError, UnknownSceneError, ViewPublisher
+    from client.planfile import SUFFIXES
     from graspsearch.bench.cell import free_port
     from graspsearch.sensors import simulated_views
     from service.commands.plan import format_table, reply_json
     from service.config import ServiceConfig
-    from service.planfile import SUFFIXES
     from service.server import Service, json_logger
 
     if args.out and os.path.splitext(args.out)[1].lower() not in SUFFIXES:
@@ -118,24 +118,26 @@ def run(args: argparse.Namespace) -> int:
 def _draw_and_save(args, reply) -> None:
     """The scene the service planned on, coloured by segment with the grasps (``--png``), and the saved
     plan (``--out``), both from the reply's scene mesh."""
+    from dataclasses import replace
+
+    from client.planfile import save_plan
     from graspsearch.gripper import load_gripper
     from graspsearch.render import render_plan
-    from service.planfile import save_plan, saved_from_reply
+    from service.convert import gripper_to_msg, plan_from_reply, surface_from_reply
 
     if reply.scene_mesh is None:
         raise ValueError("the service sent no scene with the plan: nothing to draw or save")
     gripper = load_gripper(None)  # the demo's service plans with the default gripper
-    saved = saved_from_reply(
-        reply, gripper=gripper, meta={"source": "demo", "seed": args.seed, "objects": args.objects}
-    )
+    meta = {**reply.meta, "source": "demo", "seed": args.seed, "objects": args.objects}
+    vertices, faces, labels = surface_from_reply(reply)
     if args.out:
-        save_plan(args.out, saved)
-        _say(args, f"wrote {args.out}: the plan and its merged scene ({len(saved.vertices)} vertices)")
+        save_plan(args.out, replace(reply, gripper=gripper_to_msg(gripper), meta=meta))
+        _say(args, f"wrote {args.out}: the plan and its merged scene ({len(vertices)} vertices)")
     if not args.no_png:
         render_plan(
-            (saved.vertices, saved.faces),
-            saved.labels,
-            list(reply.grasps),
+            (vertices, faces),
+            labels,
+            plan_from_reply(reply).grasps,
             gripper,
             args.png,
             target=reply.target,

@@ -62,7 +62,9 @@ def _save(args, reply) -> bool:
     """Save the reply's plan to ``args.out`` when asked; False (and one line on stderr) on failure."""
     if not args.out or reply is None:
         return True
-    from service.planfile import save_plan, saved_from_reply
+    from dataclasses import replace
+
+    from client.planfile import save_plan
 
     if reply.scene_mesh is None:
         print(
@@ -71,7 +73,7 @@ def _save(args, reply) -> bool:
             file=sys.stderr,
         )
     try:
-        save_plan(args.out, saved_from_reply(reply, meta={"source": "plan"}))
+        save_plan(args.out, replace(reply, meta={**reply.meta, "source": "plan"}))
     except (ValueError, OSError) as e:
         print(f"graspsearch plan: {e}", file=sys.stderr)
         return False
@@ -94,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         from pathlib import Path
 
-        from service.planfile import SUFFIXES
+        from client.planfile import SUFFIXES
 
         if Path(args.out).suffix.lower() not in SUFFIXES:
             print(f"graspsearch plan: --out must end in .json or .msgpack, got {args.out!r}", file=sys.stderr)
