@@ -420,3 +420,51 @@ def test_bridge_refuses_what_it_cannot_use_and_keeps_running(cell):
     assert any("/camera0/depth/image_rect: image.encoding 'rgb8' is not a depth encoding" in e for e in errs)
     assert any("the image is not rectified: camera_info.d has non-zero plumb_bob" in e for e in errs)
     assert bridge.views_published == before
+
+
+def test_bridge_command_refuses_bad_flags_and_a_missing_router(capsys):
+    from graspsearch.bench.cell import free_port
+    from graspsearch.cli import main
+
+    base = ["bridge", "--scene", "s", "--camera", "/cam/depth", "/cam/info"]
+    assert main([*base[:4], "/cam/depth", "/cam//info"]) == 2
+    assert "--camera INFO '/cam//info' is not a valid ROS name" in capsys.readouterr().err
+    assert main([*base, "--world-M-sensor", "0", "0", "0", "0", "0", "0", "0"]) == 2
+    assert "quaternion must be 4 finite numbers" in capsys.readouterr().err
+    assert main([*base, "--connect", f"tcp/127.0.0.1:{free_port()}"]) == 3
+    assert "cannot open a zenoh session" in capsys.readouterr().err
+
+
+def test_bridge_command_once_publishes_and_exits(cell, capsys):
+    from graspsearch.cli import main
+
+    svc, ros, _, views = cell
+    argv = ["bridge", "--scene", "ros-cli", "--connect", svc.endpoint, "--prefix", PREFIX, "--once",
+            "--duration", "60", "--node-name", "cli_bridge", "--grasps-topic", "/cli/grasps"]  # fmt: skip
+    for i in range(len(views)):
+        argv += ["--camera", "/" + DEPTH_TOPIC.format(i=i), "/" + INFO_TOPIC.format(i=i), "--sensor", f"c{i}"]
+    rc = []
+    thread = threading.Thread(target=lambda: rc.append(main(argv)))
+    thread.start()
+    cli_key = _ros_key("cli/grasps", "geometry_msgs/msg/PoseArray")
+    got = []
+    sub = ros.session.declare_subscriber(cli_key, lambda s: got.append(s.payload.to_bytes()))
+    tokens = []
+    assert _wait(lambda: tokens.extend(
+        str(r.ok.key_expr) for r in ros.session.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok
+    ) or any("/NN/%/%/cli_bridge" in t for t in tokens), 30.0)  # fmt: skip
+    ros.put("tf_static", "tf2_msgs/msg/TFMessage", _tf(views))
+    stamp = (int(time.time()), 500_000_000)
+    for i, v in enumerate(views):
+        mm = np.round(v.depth * 1000).astype(np.uint16)
+        h, w = mm.shape
+        ros.put(INFO_TOPIC.format(i=i), "sensor_msgs/msg/CameraInfo",
+                _info(w, h, v.fx, v.fy, v.cx, v.cy, stamp=stamp, frame=f"cam{i}_optical"))  # fmt: skip
+        ros.put(DEPTH_TOPIC.format(i=i), "sensor_msgs/msg/Image",
+                _image(mm, "16UC1", stamp=stamp, frame=f"cam{i}_optical"))  # fmt: skip
+    thread.join(90)
+    sub.undeclare()
+    assert not thread.is_alive() and rc == [0]
+    out = capsys.readouterr().out
+    poses = TS.deserialize_cdr(got[-1], "geometry_msgs/msg/PoseArray")
+    assert f"published {len(poses.poses)} grasp(s) in frame 'world'" in out and len(poses.poses) >= 1

@@ -165,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
 
     from client import keys
     from client.client import zenoh_config
+    from graspsearch.commands.exit import BAD_INPUT, NOT_GRASPABLE, OK, SERVICE_ERROR
     from graspsearch.gripper import load_gripper
     from service.ros2.bridge import Bridge
 
@@ -178,23 +179,24 @@ def run(args: argparse.Namespace) -> int:
         prefix = keys.check_prefix(args.prefix or keys.DEFAULT_PREFIX)
     except ValueError as e:
         print(f"graspsearch bridge: {e}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s bridge %(message)s")
     log = logging.getLogger("graspsearch.bridge")
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as e:
         print(f"graspsearch bridge: cannot open a zenoh session: {e}", file=sys.stderr)
-        return 3
+        return SERVICE_ERROR
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if threading.current_thread() is threading.main_thread():  # signals reach the main thread only
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         try:
             bridge = Bridge(session, params, gripper, prefix=prefix, log=log)
         except ValueError as e:
             print(f"graspsearch bridge: {e}", file=sys.stderr)
-            return 2
+            return BAD_INPUT
         try:
             print(
                 f"bridge up: {len(params.cameras)} camera(s) -> scene {params.scene!r}; grasps on "
@@ -216,10 +218,10 @@ def run(args: argparse.Namespace) -> int:
     if args.once:
         if not bridge.published:
             print("graspsearch bridge: no plan was published", file=sys.stderr)
-            return 3
+            return SERVICE_ERROR
         last = bridge.published[-1]
         if last.reply is None:
             print(f"not graspable: {last.reason}")
-            return 1
+            return NOT_GRASPABLE
         print(f"published {len(last.reply.grasps)} grasp(s) in frame {last.frame_id!r}")
-    return 0
+    return OK
