@@ -38,6 +38,7 @@ from .errors import (
     error_from_reply,
 )
 from .protocol import (
+    ENCODING,
     MAX_DEADLINE_S,
     MAX_K,
     ErrorReply,
@@ -56,6 +57,8 @@ __all__ = ["GraspClient", "ViewPublisher", "PlanResult", "SceneStatus", "zenoh_c
 PlanResult = PlanReply
 #: What :meth:`GraspClient.scene_status` returns.
 SceneStatus = StatusReply
+#: The encoding of every payload this client sends (msgpack), declared on each put and query.
+MSGPACK = zenoh.Encoding(ENCODING)
 
 
 def zenoh_config(
@@ -200,10 +203,7 @@ class GraspClient:
         payload = encode(StatusRequest(scene=scene))
         load: dict[str, float] = {}
         try:
-            pending = [
-                (i, self.session.get(keys.status_key(self.prefix, i, scene), payload=payload, timeout=t))
-                for i in order
-            ]
+            pending = [(i, self._get(keys.status_key(self.prefix, i, scene), payload, t)) for i in order]
             for inst, replies in pending:
                 for reply in replies:
                     if reply.ok is not None:
@@ -221,10 +221,18 @@ class GraspClient:
             first = least[next(self._turn) % len(least)]  # the least loaded take turns
         return [first, *(i for i in ranked if i != first)]
 
+    def _get(self, key: str, payload: bytes | None, timeout_s: float, *, every: bool = False):
+        """A get whose payload declares the msgpack encoding; ``every``: one reply from each queryable
+        that matches (query target ALL, no consolidation), as wildcard keys need."""
+        kw = {"target": zenoh.QueryTarget.ALL, "consolidation": zenoh.ConsolidationMode.NONE} if every else {}
+        if payload is not None:
+            kw.update(payload=payload, encoding=MSGPACK)
+        return self.session.get(key, timeout=max(timeout_s, 0.001), **kw)
+
     def _query(self, key: str, payload: bytes, timeout_s: float) -> bytes | ErrorReply | None:
         """One get; the first reply's bytes, an ErrorReply for an error reply, None for no reply."""
         try:
-            replies = self.session.get(key, payload=payload, timeout=max(timeout_s, 0.001))
+            replies = self._get(key, payload, timeout_s)
             for reply in replies:
                 if reply.ok is not None:
                     return reply.ok.payload.to_bytes()
@@ -395,6 +403,70 @@ class GraspClient:
             "status", scene, encode(StatusRequest(scene=scene)), float(timeout_s), StatusReply, only=instance
         )
 
+    def status(self, scene: str, *, timeout_s: float = 2.0) -> list[SceneStatus]:
+        """What every live instance holds of ``scene``: one status reply per instance that answers within
+        ``timeout_s``, sorted by instance name.
+
+        One query on the wildcard key ``{prefix}/svc/*/status/{scene}``, which every instance answers
+        (each holds its own copy of the views).  An instance that holds no view of the scene answers with
+        revision 0 and no views.  Raises :class:`NoServiceError` when no instance is alive,
+        :class:`InvalidRequestError` for a bad scene name, :class:`ServiceError` for another refusal.
+        """
+        try:
+            keys.check_name("scene", scene)
+        except ValueError as e:
+            raise InvalidRequestError("invalid_field", str(e), "scene") from None
+        if not self.instances(wait_s=min(float(timeout_s), 0.5)):
+            raise NoServiceError(f"no grasp service instance is alive under {self.prefix!r}")
+        key = f"{self.prefix}/svc/*/status/{scene}"
+        got: dict[str, StatusReply] = {}
+        try:
+            for reply in self._get(key, encode(StatusRequest(scene=scene)), float(timeout_s), every=True):
+                if reply.ok is not None:
+                    try:
+                        st = decode(reply.ok.payload.to_bytes(), expect=StatusReply)
+                    except ProtocolError:
+                        continue  # a malformed answer: that instance's problem, not the others'
+                    got[st.instance] = st
+                    continue
+                try:
+                    err = decode(reply.err.payload.to_bytes(), expect=ErrorReply)
+                except ProtocolError:
+                    continue  # zenoh's own (a timeout), not an instance's
+                if err.code != "unknown_scene":
+                    raise error_from_reply(err.code, err.message, err.field, err.instance)
+                got[err.instance] = StatusReply(scene=scene, instance=err.instance)
+        except zenoh.ZError as e:
+            raise NoServiceError(f"status of {scene!r} failed: {e}") from None
+        return [got[i] for i in sorted(got)]
+
+    def delete(self, scene: str, sensor: str | None = None, *, timeout_s: float = 5.0) -> list[SceneStatus]:
+        """Make every live instance forget the views of ``scene`` (only ``sensor``'s when given), and the
+        copies in their stores; each instance's status of the scene afterwards (ACLs may restrict who can).
+
+        Raises :class:`InvalidRequestError` for a bad name, :class:`ServiceError` for an instance's refusal.
+        """
+        for name, value in (("scene", scene), ("sensor", sensor)):
+            if value is not None or name == "scene":
+                try:
+                    keys.check_name(name, value)
+                except ValueError as e:
+                    raise InvalidRequestError("invalid_field", str(e), name) from None
+        out = []
+        try:
+            key = keys.delete_key(self.prefix, "*", scene, sensor)
+            for reply in self._get(key, None, float(timeout_s), every=True):
+                if reply.ok is None:
+                    try:
+                        err = decode(reply.err.payload.to_bytes(), expect=ErrorReply)
+                    except ProtocolError:
+                        continue  # zenoh's own (a timeout), not an instance's
+                    raise error_from_reply(err.code, err.message, err.field, err.instance)
+                out.append(decode(reply.ok.payload.to_bytes(), expect=StatusReply))
+        except zenoh.ZError as e:
+            raise NoServiceError(f"delete of {scene!r} failed: {e}") from None
+        return out
+
     def close(self) -> None:
         """Undeclare everything and close the session (if this client opened it)."""
         try:
@@ -459,6 +531,7 @@ class ViewPublisher:
                     keys.view_key(self.prefix, self.scene, sensor),
                     congestion_control=zenoh.CongestionControl.BLOCK,
                     reliability=zenoh.Reliability.RELIABLE,
+                    encoding=MSGPACK,
                 )
                 self._pubs[sensor] = pub
             return pub

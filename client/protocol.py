@@ -50,6 +50,7 @@ from .rotations import quaternion_xyzw
 
 __all__ = [
     "PROTOCOL_VERSION",
+    "ENCODING",
     "MAX_MESSAGE_BYTES",
     "MAX_PIXELS",
     "MAX_K",
@@ -94,6 +95,9 @@ MAX_DEADLINE_S: float = 600.0
 MAX_SCENE_VERTICES: int = 2_000_000
 #: Upper bound of the faces of a scene mesh in a plan reply.
 MAX_SCENE_FACES: int = 4_000_000
+#: The zenoh encoding every payload of this protocol declares (``zenoh.Encoding(ENCODING)``), so that
+#: zenoh's own tools show what they carry.
+ENCODING: str = "application/msgpack"
 #: What a plan reply's ``status`` may say.
 PLAN_STATUSES: tuple[str, ...] = ("ok", "not_graspable", "no_objects")
 

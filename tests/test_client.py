@@ -45,11 +45,16 @@ PREFIX = "test/fake"
 class Instance:
     """A scripted instance: ``behaviour(request) -> bytes | ErrorReply | None`` (None: finalise silently)."""
 
-    def __init__(self, session: zenoh.Session, name: str, behaviour, jobs: int | None = None) -> None:
+    def __init__(
+        self, session: zenoh.Session, name: str, behaviour, jobs: int | None = None, holds: bool = True
+    ) -> None:
         self.name = name
         self.calls: list[PlanRequest] = []
+        self.encodings: list[str] = []  # of the queries' payloads
         self.behaviour = behaviour
         self.jobs = jobs  # the load its status replies report (None: no status queryable)
+        self.holds = holds  # False: it holds no view of any scene (status answers unknown_scene)
+        self.status_asked: list[tuple[str, str]] = []  # (key, encoding) of each status query
         self._q = session.declare_queryable(keys.plan_all(PREFIX, name), self._on_query)
         self._status = None
         if jobs is not None:
@@ -58,12 +63,20 @@ class Instance:
 
     def _on_status(self, query: zenoh.Query) -> None:
         req = decode(query.payload.to_bytes(), expect=StatusRequest)
+        self.status_asked.append((str(query.key_expr), str(query.encoding)))
         with query:
-            st = StatusReply(scene=req.scene, instance=self.name, jobs=self.jobs, workers=2)
-            query.reply(query.key_expr, encode(st))
+            if not self.holds:
+                err = ErrorReply(
+                    "unknown_scene", f"no view of {req.scene}", "scene", req.scene, instance=self.name
+                )
+                query.reply_err(encode(err))
+                return
+            st = StatusReply(scene=req.scene, revision=4, instance=self.name, jobs=self.jobs, workers=2)
+            query.reply(keys.status_key(PREFIX, self.name, req.scene), encode(st))
 
     def _on_query(self, query: zenoh.Query) -> None:
         req = decode(query.payload.to_bytes(), expect=PlanRequest)
+        self.encodings.append(str(query.encoding))
         self.calls.append(req)
         out = self.behaviour(req)
         with query:
@@ -94,8 +107,8 @@ def cell():
     host = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
     made: list[Instance] = []
 
-    def add(name, behaviour, jobs=None):
-        made.append(Instance(host, name, behaviour, jobs))
+    def add(name, behaviour, jobs=None, holds=True):
+        made.append(Instance(host, name, behaviour, jobs, holds))
         return made[-1]
 
     c = GraspClient(endpoints=[f"tcp/127.0.0.1:{port}"], prefix=PREFIX)
@@ -272,7 +285,13 @@ def test_each_publisher_draws_its_own_session_and_numbers_seq_from_zero():
     host = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
     got: list = []
     key = keys.view_key(PREFIX, "s", "cam")
-    sub = host.declare_subscriber(key, lambda s: got.append(s.payload.to_bytes()))
+    encodings: list[str] = []
+
+    def on_view(sample: zenoh.Sample) -> None:
+        got.append(sample.payload.to_bytes())
+        encodings.append(str(sample.encoding))
+
+    sub = host.declare_subscriber(key, on_view)
     try:
         depth, pose = np.full((4, 4), 0.5, np.float32), np.eye(4)
         sessions = []
@@ -286,7 +305,36 @@ def test_each_publisher_draws_its_own_session_and_numbers_seq_from_zero():
                     time.sleep(0.01)
         views = [decode(b, expect=ViewMsg) for b in got]
         assert [(v.session, v.seq) for v in views] == [(s, i) for s in sessions for i in range(3)]
+        assert set(encodings) == {"application/msgpack"}
         assert all(len(s) == 16 and int(s, 16) >= 0 for s in sessions) and sessions[0] != sessions[1]
     finally:
         sub.undeclare()
         host.close()
+
+
+def test_status_of_every_instance_with_one_wildcard_query(cell):
+    """status() asks svc/*/status/SCENE once; each instance answers on its own key (one that holds no
+    view of the scene with unknown_scene), and every answer comes back, typed, sorted by instance."""
+    c, add = cell
+    made = [
+        add("b", ok_reply("b"), jobs=2),
+        add("a", ok_reply("a"), jobs=1),
+        add("c", None, jobs=0, holds=False),
+    ]
+    assert wait_instances(c, 3) == ["a", "b", "c"]
+    got = c.status("heap-1", timeout_s=5)
+    assert [(s.instance, s.revision, s.jobs) for s in got] == [("a", 4, 1), ("b", 4, 2), ("c", 0, 0)]
+    assert all(isinstance(s, StatusReply) and s.scene == "heap-1" for s in got)
+    assert got[2].views == () and got[2].workers == 0  # holds no view: revision 0, nothing held
+    # one wildcard query reached each instance, with the msgpack encoding
+    assert [i.status_asked for i in made] == [[(f"{PREFIX}/svc/*/status/heap-1", "application/msgpack")]] * 3
+    with pytest.raises(InvalidRequestError):
+        c.status("a/b")
+
+
+def test_queries_declare_the_msgpack_encoding(cell):
+    c, add = cell
+    inst = add("a", ok_reply("a"))
+    wait_instances(c, 1)
+    c.plan("heap-1", deadline_s=5)
+    assert inst.encodings == ["application/msgpack"]
