@@ -1101,7 +1101,8 @@ class Service:
                 query,
                 "invalid_field",
                 f"delete query key {key[:300]!r} is refused: it names one scene, and one sensor or none: "
-                f"{p}/svc/{{instance or *}}/delete/{{scene}}[/{{sensor}}]",
+                f"{p}/svc/{{instance or *}}/delete/{{scene}}[/{{sensor}}] (names [A-Za-z0-9_.-]+, at most "
+                f"{keys.MAX_NAME_LEN} characters)",
                 "key",
             )
             return
