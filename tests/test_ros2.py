@@ -230,7 +230,12 @@ class RosSide:
     """What a ROS 2 camera driver and rviz would do through rmw_zenoh, written out by hand."""
 
     def __init__(self, endpoint: str) -> None:
-        self.session = zenoh.open(zenoh_config(endpoints=[endpoint]))
+        conf = zenoh_config(endpoints=[endpoint])
+        conf.insert_json5(
+            "timestamping/enabled", "true"
+        )  # as rmw_zenoh's config: its advanced publishers need it
+        self.session = zenoh.open(conf)
+        self._latched = []
         self.gid = bytes(range(100, 116))
         self.seq = 0
         self.got: dict[str, list] = {GRASPS_KEY: [], MARKERS_KEY: []}
@@ -246,7 +251,22 @@ class RosSide:
         att = struct.pack("<qqB", self.seq, time.time_ns(), 16) + self.gid
         self.session.put(_ros_key(topic, msgtype), bytes(TS.serialize_cdr(msg, msgtype)), attachment=att)
 
+    def latch(self, topic, msgtype, msg):
+        """Publish as a transient-local rmw_zenoh publisher does (/tf_static): cached for late joiners."""
+        import zenoh.ext
+
+        pub = zenoh.ext.declare_advanced_publisher(
+            self.session, _ros_key(topic, msgtype), cache=zenoh.ext.CacheConfig(max_samples=1),
+            publisher_detection=True,
+        )  # fmt: skip
+        self.seq += 1
+        att = struct.pack("<qqB", self.seq, time.time_ns(), 16) + self.gid
+        pub.put(bytes(TS.serialize_cdr(msg, msgtype)), attachment=att)
+        self._latched.append(pub)
+
     def close(self):
+        for p in self._latched:
+            p.undeclare()
         for s in self._subs:
             s.undeclare()
         self.session.close()
@@ -258,6 +278,7 @@ def cell(heap_views):
     ros = RosSide(svc.endpoint)
     session = zenoh.open(zenoh_config(endpoints=[svc.endpoint]))
     views = heap_views[1][1]
+    ros.latch("tf_static", "tf2_msgs/msg/TFMessage", _tf(views))  # before the bridge: it joins late
     params = BridgeParams(
         scene="ros-heap",
         cameras=tuple(
@@ -340,7 +361,6 @@ def test_bridge_views_in_grasps_out(cell):
         in t
         for t in tokens
     )
-    ros.put("tf_static", "tf2_msgs/msg/TFMessage", _tf(views))
     stamp = (int(time.time()), 250_000_000)
     for i, v in enumerate(views):  # 16UC1 millimetres, as depth cameras publish
         mm = np.round(v.depth * 1000).astype(np.uint16)
@@ -404,7 +424,6 @@ def test_bridge_views_in_grasps_out(cell):
 
 def test_bridge_refuses_what_it_cannot_use_and_keeps_running(cell):
     svc, ros, bridge, views = cell
-    ros.put("tf_static", "tf2_msgs/msg/TFMessage", _tf(views))
     before = bridge.views_published
     h, w = 6, 8
     for enc, info in (
@@ -453,7 +472,6 @@ def test_bridge_command_once_publishes_and_exits(cell, capsys):
     assert _wait(lambda: tokens.extend(
         str(r.ok.key_expr) for r in ros.session.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok
     ) or any("/NN/%/%/cli_bridge" in t for t in tokens), 30.0)  # fmt: skip
-    ros.put("tf_static", "tf2_msgs/msg/TFMessage", _tf(views))
     stamp = (int(time.time()), 500_000_000)
     for i, v in enumerate(views):
         mm = np.round(v.depth * 1000).astype(np.uint16)
