@@ -1,4 +1,4 @@
-"""Client of the grasp service: wire protocol, key expressions, GraspClient, ViewPublisher.
+"""Client of the grasp service: wire protocol, key expressions, GraspClient, ViewPublisher, plan files.
 
 Needs only eclipse-zenoh, msgpack and numpy; it never imports the planning library or the service.
 """
@@ -14,7 +14,17 @@ from .errors import (
     ServiceError,
     UnknownSceneError,
 )
-from .protocol import GraspMsg, ObjectMsg, PlanReply, PlanRequest, SceneMeshMsg, StatusReply, ViewMsg
+from .planfile import load_plan, save_plan
+from .protocol import (
+    GraspMsg,
+    GripperMsg,
+    ObjectMsg,
+    PlanReply,
+    PlanRequest,
+    SceneMeshMsg,
+    StatusReply,
+    ViewMsg,
+)
 
 __all__ = [
     "GraspClient",
@@ -31,6 +41,9 @@ __all__ = [
     "NotGraspableError",
     "ServiceError",
     "GraspMsg",
+    "GripperMsg",
+    "load_plan",
+    "save_plan",
     "ObjectMsg",
     "PlanReply",
     "PlanRequest",

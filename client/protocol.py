@@ -58,6 +58,7 @@ __all__ = [
     "MAX_SCENE_VERTICES",
     "MAX_SCENE_FACES",
     "PLAN_STATUSES",
+    "FRAME_ID_RE",
     "ViewMsg",
     "PlanRequest",
     "GraspMsg",
@@ -103,7 +104,8 @@ PLAN_STATUSES: tuple[str, ...] = ("ok", "not_graspable", "no_objects")
 
 _NAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,128}")
 _NAME_RULE = "[A-Za-z0-9_.-]+ (1-128 characters)"
-_FRAME_RE = re.compile(r"[A-Za-z0-9_./-]{1,256}")
+#: What a frame id may be (``PlanReply.frame_id``): ROS-style names, ``/`` allowed, 1-256 characters.
+FRAME_ID_RE = re.compile(r"[A-Za-z0-9_./-]{1,256}")
 _MAX_LIST = 10_000  # entries of any list inside a message (objects, grasps, views)
 _DTYPES = {"<f4": np.float32, "<f8": np.float64, "<i8": np.int64, "<i4": np.int32}
 
@@ -271,10 +273,10 @@ class Array(Spec):
         if not isinstance(raw, dict):
             raise _bad(path, f"must be a map, got {_type_name(raw)}", "bad_message")
         allowed = (self.dtype, *self.accept)
-        dt = Str(max_len=8).decode(_get(raw, "dtype", path), f"{path}.dtype", False)
+        dt = _DTYPE_NAME.decode(_get(raw, "dtype", path), f"{path}.dtype", False)
         if dt not in allowed:
             raise _bad(f"{path}.dtype", f"must be one of {list(allowed)}, got {dt!r}")
-        shp = List(Int()).decode(_get(raw, "shape", path), f"{path}.shape", False)
+        shp = _SHAPE.decode(_get(raw, "shape", path), f"{path}.shape", False)
         self._check_shape(list(shp), f"{path}.shape")
         data = _get(raw, "data", path)
         if not isinstance(data, bytes):
@@ -306,6 +308,10 @@ class Array(Spec):
         return np.array(a, dtype=np.dtype(self.dtype))
 
 
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
+
+
 @dataclass(frozen=True)
 class Pose(Array):
     """A rigid transform: (4, 4) float64, last row [0, 0, 0, 1], a proper orthonormal rotation."""
@@ -315,10 +321,12 @@ class Pose(Array):
 
     def decode(self, raw: Any, path: str, js: bool) -> np.ndarray:
         m = super().decode(raw, path, js)
-        if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
+        if np.abs(m[3] - _LAST_ROW).max() > 1e-6:
             raise _bad(path, "is not rigid: last row must be [0, 0, 0, 1]")
         rot = m[:3, :3]
-        if np.abs(rot).max() > 1.01 or np.abs(rot.T @ rot - np.eye(3)).max() > 1e-2 or np.linalg.det(rot) < 0:
+        (a, b, c), (d, e, f), (g, h, i) = rot.tolist()
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        if np.abs(rot).max() > 1.01 or np.abs(rot.T @ rot - _EYE3).max() > 1e-2 or det < 0:
             raise _bad(path, "is not rigid: rotation part is not a proper orthonormal matrix")
         return m
 
@@ -392,6 +400,8 @@ class Map(Spec):
 
 
 _SCALAR = (str, bool, int, float)
+_DTYPE_NAME = Str(max_len=8)  # an array map's dtype
+_SHAPE = List(Int())  # an array map's shape
 
 
 @dataclass(frozen=True)
@@ -688,12 +698,11 @@ class GraspMsg(_Message):
         if np.abs(self.position - self.pose[:3, 3]).max() > 1e-9:
             raise _bad(_at(path, "position"), "must equal the translation of pose")
         q = self.quaternion_xyzw
-        if abs(np.linalg.norm(q) - 1.0) > 1e-6:
+        if abs(float(np.sqrt(q @ q)) - 1.0) > 1e-6:
             raise _bad(
                 _at(path, "quaternion_xyzw"), f"must be a unit quaternion, has length {np.linalg.norm(q)}"
             )
-        if 1.0 - abs(float(q @ quaternion_xyzw(self.pose[:3, :3]))) > 1e-6:
-            raise _bad(_at(path, "quaternion_xyzw"), "must be the rotation of pose")
+        # that it is the pose's rotation is checked for all grasps at once, by the plan reply
 
 
 @_message()
@@ -845,7 +854,7 @@ class PlanReply(_Message):
     scene_mesh: SceneMeshMsg | None = wire(Optional(Msg(SceneMeshMsg)), None, since=(1, 1))
     #: the frame of every pose and point of the reply (the service's configured world frame)
     frame_id: str = wire(
-        Str(pattern=_FRAME_RE, rule="[A-Za-z0-9_./-]+ (1-256 characters)"), "world", since=(1, 2)
+        Str(pattern=FRAME_ID_RE, rule="[A-Za-z0-9_./-]+ (1-256 characters)"), "world", since=(1, 2)
     )
     #: when the plan was made, seconds since the Unix epoch (a cached reply keeps its plan's); 0 = unknown
     stamp: float = wire(Float(lo=0.0), 0.0, since=(1, 2))
@@ -854,6 +863,16 @@ class PlanReply(_Message):
     #: free metadata of a saved plan (the command that made it, its input files, units, notes); the
     #: service sends none
     meta: dict[str, Any] = wire(Meta(), factory=dict, since=(1, 2))
+
+    def check(self, path: str) -> None:
+        if not self.grasps:
+            return
+        q = np.stack([g.quaternion_xyzw for g in self.grasps])
+        of_pose = quaternion_xyzw(np.stack([g.pose[:3, :3] for g in self.grasps]))
+        bad = np.flatnonzero(1.0 - np.abs((q * of_pose).sum(axis=1)) > 1e-6)
+        if bad.size:
+            where = _at(path, f"grasps[{bad[0]}].quaternion_xyzw")
+            raise _bad(where, "must be the rotation of the grasp's pose")
 
 
 @_message("status_request")
