@@ -252,3 +252,36 @@ def test_glb_refuses_bad_input(tmp_path):
         write_glb(tmp_path / "a.glb", mesh, labels, [_grasp()], None)
     with pytest.raises(ValueError, match="axes_length"):
         write_glb(tmp_path / "a.glb", mesh, labels, [], None, axes_length=0.0)
+
+
+def test_grasp_and_render_commands_write_the_same_glb(tmp_path, capsys):
+    import json
+
+    import trimesh
+
+    from graspsearch.cli import main
+
+    part = trimesh.creation.box((0.04, 0.05, 0.06))
+    stl = tmp_path / "box.stl"
+    part.export(stl)
+    g1, plan, g2 = tmp_path / "a.glb", tmp_path / "plan.json", tmp_path / "b.glb"
+    assert (
+        main(["grasp", str(stl), "--units", "m", "--no-arm", "--json", "--glb", str(g1), "--out", str(plan)])
+        == 0
+    )
+    grasps = json.loads(capsys.readouterr().out)["grasps"]
+    assert main(["render", str(plan), "--glb", str(g2)]) == 0
+    assert f"wrote {g2}: {len(grasps)} grasps" in capsys.readouterr().out
+    assert main(["render", str(plan)]) == 2
+    assert "give --png FILE, --glb FILE or both" in capsys.readouterr().err
+    grip = Gripper()
+    a, b = read_glb(g1, grip), read_glb(g2, grip)
+    assert len(a.poses) == len(grasps) >= 1
+    np.testing.assert_allclose(a.poses, [g["pose"] for g in grasps], atol=1e-6)
+    np.testing.assert_allclose(a.widths, [g["width"] for g in grasps], atol=1e-6)
+    np.testing.assert_allclose(b.poses, a.poses, atol=1e-9)
+    np.testing.assert_allclose(b.vertices, a.vertices, atol=1e-9)
+    assert set(a.nodes) == set(b.nodes) and "scene/segment_1" in a.nodes and "axes/z" in a.nodes
+    # the part rests on z = 0: its surface spans the box's height above the plane
+    assert a.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-6)
+    assert a.vertices[:, 2].max() == pytest.approx(0.06, abs=1e-4)

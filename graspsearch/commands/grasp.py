@@ -63,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
             from graspsearch.render import render_plan
 
             render_plan(mesh, labels, plan.grasps, planner.gripper, args.png)
+        if args.glb:
+            from graspsearch.render import write_glb
+
+            write_glb(args.glb, mesh, labels, plan.grasps, planner.gripper)
     except (ValueError, OSError) as e:
         print(f"graspsearch grasp: {e}", file=sys.stderr)
         return 2

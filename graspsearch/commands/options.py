@@ -10,6 +10,7 @@ def add_local_plan_arguments(parser, drawn: str) -> None:
     parser.add_argument("--gripper", metavar="FILE", help="gripper JSON file (default: 85 mm hand)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     parser.add_argument("--png", metavar="FILE", help=f"draw {drawn} and the grasps to a PNG")
+    parser.add_argument("--glb", metavar="FILE", help=f"write {drawn}, grippers and axes as glTF")
     parser.add_argument("--out", metavar="FILE", help="save the plan (.json or .msgpack)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the search's random start (default 0)")
     parser.add_argument("--no-arm", action="store_true", help="skip the arm reachability check")

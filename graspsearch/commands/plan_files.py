@@ -69,6 +69,11 @@ def run(args: argparse.Namespace) -> int:
 
             labels = np.asarray(seg.labels, dtype=np.int32)
             render_plan(seg.scene, labels, plan.grasps, planner.gripper, args.png, target=plan.target)
+        if args.glb:
+            from graspsearch.render import write_glb
+
+            labels = np.asarray(seg.labels, dtype=np.int32)
+            write_glb(args.glb, seg.scene, labels, plan.grasps, planner.gripper)
     except (ValueError, OSError) as e:
         return fail(str(e))
     if args.json:

@@ -1,4 +1,5 @@
-"""`graspsearch render PLAN --png FILE`: draw a saved plan (``.json`` or ``.msgpack``) to a PNG.
+"""`graspsearch render PLAN --png FILE [--glb FILE]`: draw a saved plan (``.json`` or ``.msgpack``) to a PNG
+and/or write it as glTF binary (``--glb``: the segments, the grippers at the grasps, the world axes).
 
 The plan file must carry its surface (the merged scene or the part), which every command that writes a
 plan (``--out``) stores; the picture shows it coloured by segment, the selected object highlighted and
@@ -14,7 +15,8 @@ import sys
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("plan", metavar="PLAN", help="a plan file written with --out (.json or .msgpack)")
-    parser.add_argument("--png", metavar="FILE", required=True, help="the picture to write")
+    parser.add_argument("--png", metavar="FILE", help="the picture to write")
+    parser.add_argument("--glb", metavar="FILE", help="the glTF binary file to write")
     parser.add_argument("--width", type=int, default=960, help="picture width in pixels (default 960)")
     parser.add_argument("--height", type=int, default=720, help="picture height in pixels (default 720)")
 
@@ -23,9 +25,12 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from client.planfile import load_plan
     from graspsearch.gripper import load_gripper
-    from graspsearch.render import render_plan
+    from graspsearch.render import render_plan, write_glb
     from service.convert import gripper_from_msg, plan_from_reply, surface_from_reply
 
+    if not (args.png or args.glb):
+        print("graspsearch render: give --png FILE, --glb FILE or both", file=sys.stderr)
+        return 2
     try:
         reply = load_plan(args.plan)
         surface = surface_from_reply(reply)
@@ -34,18 +39,22 @@ def run(args: argparse.Namespace) -> int:
         vertices, faces, labels = surface
         gripper = gripper_from_msg(reply.gripper) if reply.gripper is not None else load_gripper(None)
         plan = plan_from_reply(reply)
-        render_plan(
-            (vertices, faces),
-            labels,
-            plan.grasps,
-            gripper,
-            args.png,
-            target=plan.target,
-            width=args.width,
-            height=args.height,
-        )
+        if args.glb:
+            write_glb(args.glb, (vertices, faces), labels, plan.grasps, gripper)
+        if args.png:
+            render_plan(
+                (vertices, faces),
+                labels,
+                plan.grasps,
+                gripper,
+                args.png,
+                target=plan.target,
+                width=args.width,
+                height=args.height,
+            )
     except (ValueError, OSError) as e:
         print(f"graspsearch render: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {args.png}: {len(plan.grasps)} grasps on {len(vertices)} vertices")
+    written = " and ".join(f for f in (args.png, args.glb) if f)
+    print(f"wrote {written}: {len(plan.grasps)} grasps on {len(vertices)} vertices")
     return 0
