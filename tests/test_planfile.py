@@ -16,6 +16,7 @@ import pytest
 
 from client.planfile import load_plan, plan_json, save_plan, scene_name
 from client.protocol import PlanReply, as_json, decode, encode
+from client.rotations import matrix_from_quaternion
 from graspsearch.gripper import Gripper
 from graspsearch.result import Grasp, ObjectInfo, Plan, SearchStats
 from service import convert
@@ -85,11 +86,9 @@ LEGACY_MSGPACK = (
 
 
 def _pose(rng: np.random.Generator) -> np.ndarray:
-    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    if np.linalg.det(q) < 0:
-        q[:, 0] *= -1
+    """A random rigid (4, 4) pose: a rotation of a random quaternion, a translation within 1 m."""
     m = np.eye(4)
-    m[:3, :3] = q
+    m[:3, :3] = matrix_from_quaternion(rng.normal(size=4))
     m[:3, 3] = rng.uniform(-1, 1, 3)
     return m
 
