@@ -151,3 +151,33 @@ def test_demo_out_saves_the_plan_with_its_scene_and_render_draws_it(tmp_path, ca
     _shows_the_plan(io.read_png(png), saved, RenderParams(width=320, height=240))
     assert main(["demo", "--out", str(tmp_path / "x.yaml")]) == 2
     assert "--out must end in .json or .msgpack" in capsys.readouterr().err
+
+
+def test_grasp_json_and_its_saved_plan_carry_the_frame_and_the_hand(tmp_path, capsys):
+    """`grasp --json` prints the plan reply's JSON form (plus the part's counts) and `--out` saves that
+    reply with the part's surface, the hand and where it came from; render draws it."""
+    import trimesh
+
+    from client.protocol import from_json
+    from service.convert import gripper_from_msg
+
+    part = tmp_path / "my box.stl"
+    box = trimesh.creation.box([0.06, 0.05, 0.07])
+    box.apply_translation([0.0, 0.0, 0.2])
+    box.export(part)
+    out = tmp_path / "box.json"
+    assert main(["grasp", str(part), "--json", "--k", "2", "--no-arm", "--out", str(out)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    _in_ros_terms(d)
+    assert d["scene"] == "my_box" and d["scene_mesh"] is None and d["vertices"] >= 250
+    printed = from_json(d)  # the printed JSON reads as the reply itself (the extra counts are ignored)
+    saved = load_plan(out)
+    assert (saved.scene, saved.status, saved.stamp) == (printed.scene, "ok", printed.stamp)
+    assert saved.meta["source"] == "grasp" and saved.meta["part"] == str(part)
+    assert gripper_from_msg(saved.gripper) == load_gripper(None)
+    assert len(saved.scene_mesh.vertices) == d["vertices"] and set(saved.scene_mesh.labels.tolist()) == {1}
+    for g, gd in zip(saved.grasps, d["grasps"], strict=True):
+        assert g.quaternion_xyzw.tolist() == gd["quaternion_xyzw"] and g.position.tolist() == gd["position"]
+    small = ["--width", "160", "--height", "120"]
+    assert main(["render", str(out), "--png", str(tmp_path / "b.png"), *small]) == 0
+    assert io.read_png(tmp_path / "b.png").shape == (120, 160, 3)
