@@ -419,7 +419,13 @@ class Meta(Spec):
         return v
 
     def encode(self, value: Any) -> dict:
-        return {str(k): list(v) if isinstance(v, list | tuple) else v for k, v in value.items()}
+        def plain(x: Any) -> Any:  # numpy scalars (a seed, a count) as Python numbers
+            return x.item() if isinstance(x, np.generic) else x
+
+        return {
+            str(k): [plain(x) for x in v] if isinstance(v, list | tuple) else plain(v)
+            for k, v in value.items()
+        }
 
     to_json = encode
 

@@ -496,6 +496,8 @@ def test_plan_reply_frame_stamp_gripper_and_meta_round_trip():
     )
     back = decode(encode(msg))
     assert (back.frame_id, back.stamp, back.meta) == ("base_link", 1.7e9, {"source": "grasp", "notes": ["a"]})
+    numpy_meta = decode(encode(replace(msg, meta={"seed": np.int64(3), "xs": (np.float32(0.5), 1)}))).meta
+    assert numpy_meta == {"seed": 3, "xs": [0.5, 1]} and type(numpy_meta["seed"]) is int
     assert as_json(back.gripper) == as_json(hand) and back.gripper.palm_size == (0.065, 0.135, 0.1)
     for change, field in (
         ({"frame_id": "a b"}, "plan_reply.frame_id"),
