@@ -305,6 +305,10 @@ class Array(Spec):
         if a.size and a.dtype.kind not in ("iu" if want_int else "iuf"):
             raise _bad(path, f"must hold {'integers' if want_int else 'numbers'}, got {a.dtype}")
         self._check_shape(list(a.shape), path)
+        if want_int and a.size:
+            info = np.iinfo(np.dtype(self.dtype))
+            if a.min() < info.min or a.max() > info.max:
+                raise _bad(path, f"has integers outside the range of {self.dtype} [{info.min}, {info.max}]")
         return np.array(a, dtype=np.dtype(self.dtype))
 
 

@@ -566,6 +566,11 @@ def test_the_json_reader_validates_as_the_wire_reader_does():
         ),
         (lambda x: x["grasps"][0].update(contacts="near"), "bad_message", "plan_reply.grasps[0].contacts"),
         (lambda x: x.update(status="maybe"), "invalid_field", "plan_reply.status"),
+        (
+            lambda x: x["scene_mesh"].update(faces=[[0, 1, 2**40]]),
+            "invalid_field",
+            "plan_reply.scene_mesh.faces",
+        ),
         (lambda x: x.update(v=[2, 0]), "unsupported_version", "v"),
     ):
         bad = json.loads(json.dumps(d))
