@@ -9,6 +9,11 @@ instance sent at once), the least loaded taking turns, else round-robin.  An ins
 (it died mid-query: zenoh ends the get within milliseconds after a kill, at lease expiry after a hang),
 or an error that belongs to the instance (a crashed worker, a shutdown), is skipped and another is tried
 while the caller's deadline lasts; each such move is recorded in :attr:`GraspClient.failovers`.
+:meth:`GraspClient.status` asks every instance at once, on the wildcard key ``{prefix}/svc/*/status/{scene}``.
+
+Every payload sent (views, queries) declares the encoding ``application/msgpack``
+(:data:`client.protocol.ENCODING`).  A :class:`ViewPublisher` is one publisher session: a random id
+(:attr:`ViewPublisher.session_id`) that every view carries, and sequence numbers 0, 1, 2, ... within it.
 """
 
 from __future__ import annotations
@@ -563,7 +568,7 @@ class ViewPublisher:
         Either pass a view object as ``depth`` (anything with ``depth, fx, fy, cx, cy, world_M_sensor,
         sensor_id, seq, stamp`` and ``noise.sigma0, noise.k``, e.g. the library's range view), or the
         fields: ``depth`` (H, W) float32 metres (0 or NaN = no return), pinhole intrinsics in pixels,
-        ``world_M_sensor`` (4, 4) float64.  ``seq`` defaults to an increasing counter.
+        ``world_M_sensor`` (4, 4) float64.  ``seq`` defaults to this publisher session's counter (0, 1, ...).
         """
         if hasattr(depth, "depth") and hasattr(depth, "world_M_sensor"):
             v = depth
