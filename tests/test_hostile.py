@@ -24,7 +24,7 @@ def bench_args(*argv: str) -> argparse.Namespace:
     return cli.build_parser(["bench", "hostile", *argv]).parse_args(["bench", "hostile", *argv])
 
 
-SMALL = ("--sensors", "60", "--scenes", "300", "--burst", "20", "--big-puts", "2", "--big-mb", "100",
+SMALL = ("--sensors", "60", "--scenes", "300", "--burst", "20", "--big-puts", "4", "--big-mb", "150",
          "--ordinary", "1")
 
 

@@ -333,6 +333,13 @@ def test_the_real_service_sensors_and_client_work_through_the_secure_router(cell
         with GraspClient(str(files["controller"])) as client:
             assert client.instances(wait_s=5.0) == ["real-a"]
             again = client.plan(SCENE, k=2, deadline_s=120.0)
-        assert again.status == "ok" and sorted(again.views) == sorted(plan.views)
+            assert again.status == "ok" and sorted(again.views) == sorted(plan.views)
+            with GraspClient(str(files["sensor"])) as wrong:  # the ACL keeps deletes from a sensor
+                assert wrong.delete(SCENE, timeout_s=WAIT_S) == []
+            assert len(client.scene_status(SCENE).views) == 3
+            one = sorted(again.views)[0][0]
+            (after,) = client.delete(SCENE, one)  # through the secure router, as a controller
+            assert sorted(v.sensor for v in after.views) == sorted(s for s, _ in again.views if s != one)
+            assert settle(lambda: len(list(store.glob("*.view"))) == 2)  # and from the store
     finally:
         serve.stop()

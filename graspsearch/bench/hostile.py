@@ -443,7 +443,13 @@ def many_scenes(h: Harness, r: AttackResult) -> None:
     for i in range(h.args.scenes):
         h.put(h.view_key(f"flood-{i}", "cam"), tiny_view("cam", 0))
     _drain(h, start, 120.0)
-    h.settle(lambda: h.inst.proc.poll() is not None or store_files(h) <= h.budget.max_views, 10.0)
+    counts = [store_files(h)]  # the store thread writes behind the loop: wait until it is quiet
+
+    def quiet() -> bool:
+        counts.append(store_files(h))
+        return len(counts) > 10 and len(set(counts[-10:])) == 1
+
+    h.settle(quiet, 60.0)
     r.info.update(sent=h.args.scenes, refused=dict(h.refusals(start)), store_files=store_files(h),
                   max_views=h.budget.max_views)
     r.passed = store_files(h) <= h.budget.max_views
