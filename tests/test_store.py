@@ -356,3 +356,34 @@ def test_longest_names_fit_in_a_file_name_and_stay_apart(tmp_path):
     assert len(names) == 2 and max(map(len, names)) <= 255
     assert rows(make(tmp_path, clock)) == [(s, n, 2**64 - 1 - i, b"x%d" % i)
                                            for i, (s, n) in enumerate(long_pairs)]
+
+
+def test_a_service_quarantines_a_stored_view_it_refuses_and_reloads_a_scene_named_like_a_temporary(tmp_path):
+    """Through a real service (in-process, loopback): a checksum-valid frame with a payload that is no view
+    is moved into quarantine/ with JSON warnings at start-up, not left in place; a scene named ``.tmp-x``
+    is reloaded with its capture stamp, not deleted as an interrupted write (issue 13, item 8)."""
+    from conftest import start_service
+
+    from client import GraspClient
+    from graspsearch.bench.hostile import tiny_view
+
+    directory = tmp_path / "views"
+    stamp = 1.7e9 + 0.25  # capture stamps are kept to the bit
+    seed = ViewStore(directory, max_age_s=1e12, max_per_scene=3)
+    seed.put(".tmp-x", "cam", 4, tiny_view("cam", 4, session="s1", stamp=stamp), session="s1", stamp=stamp)
+    seed.put("junk", "cam", 1, b"a checksum-valid frame, but no view message")
+    rs = start_service(prefix="test/storeq", store=str(directory), store_max_age_s=1e12, view_max_age_s=1e12)
+    try:
+        lines = rs.log_lines()
+        (skipped,) = [r for r in lines if r["event"] == "stored_view_skipped"]
+        (moved,) = [r for r in lines if r["event"] == "store_quarantined"]
+        assert (skipped["scene"], moved["scene"], moved["sensor"]) == ("junk", "junk", "cam")
+        assert moved["level"] == "warning" and moved["reason"] == skipped["error"]  # the decoder's words
+        assert sorted(p.name for p in (directory / "quarantine").iterdir()) == ["junk~cam.view"]
+        assert entries(tmp_path) == [".tmp-x~cam.view"]
+        with GraspClient(endpoints=[rs.endpoint], prefix="test/storeq") as c:
+            c.instances(wait_s=5)
+            (view,) = c.scene_status(".tmp-x").views
+            assert (view.sensor, view.seq, view.stamp) == ("cam", 4, stamp)
+    finally:
+        rs.svc.stop()
