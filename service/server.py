@@ -901,6 +901,7 @@ class Service:
                 job.running = False
                 self._on_result(job, value)
         elif kind == "died":
+            value = self._pool.reap(s)  # its exit code
             spec = s.job
             job = self._running.pop(spec.job_id, None) if spec is not None else None
             if s.killed:

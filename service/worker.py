@@ -368,19 +368,12 @@ class _WorkerState:
     """Everything one worker process keeps: its planners and the views it has loaded."""
 
     def __init__(self, config: WorkerConfig) -> None:
-        import inspect
-
         from graspsearch.pipeline import Planner
-
-        from .convert import plan_to_reply
 
         self.config = config
         self.base = Planner.from_config(config.planner, **dict(config.stages))
         self.planners: OrderedDict[tuple, Any] = OrderedDict()
         self.views: OrderedDict[str, Any] = OrderedDict()
-        self.reply_fields = {}
-        if "frame_id" in inspect.signature(plan_to_reply).parameters:
-            self.reply_fields["frame_id"] = config.frame_id
 
     def planner(self, gripper: tuple, constraints: tuple):
         """The base planner, or one with the overrides that shares the base planner's arm model."""
@@ -506,7 +499,15 @@ def run_job(job: PlanJob) -> PlanDone | JobFailed:
         return JobFailed(job.job_id, "invalid_view", str(e), "view")
     ms = (time.perf_counter() - t0) * 1e3
     seg = planned.segmentation if job.with_scene else None
-    body = plan_to_reply(planned.plan, job.scene, segmentation=seg, **state.reply_fields).body()
+    reply = plan_to_reply(
+        planned.plan,
+        job.scene,
+        segmentation=seg,
+        gripper=planner.gripper,  # the hand the grasps are for, per-request overrides included
+        frame_id=state.config.frame_id,
+        stamp=time.time(),
+    )
+    body = reply.body()
     # a plan that left free objects untried for want of time is an answer for this request only
     complete = UNTRIED not in planned.plan.reason
     return PlanDone(job.job_id, body, ms, (time.perf_counter() - t_job) * 1e3, complete)
@@ -563,11 +564,12 @@ class _Slot:
 class WorkerPool:
     """``n`` worker processes, each running ``run(job)`` one job at a time after ``init(config)``.
 
-    Events go to ``on_event(kind, slot, generation, value)`` from reader threads: ``("ready", i, g, pid)``
-    when a replacement worker is up, ``("result", i, g, result)`` for a finished job, ``("died", i, g,
-    job)`` when a worker's process ended (``job`` is what it was running, or None; the slot is replaced
-    by a new process unless the pool is closing).  Every other method is for one thread (the service's
-    loop) only.  ``init``, ``run`` and ``config`` must be picklable (module-level functions).
+    Events go to ``on_event(kind, slot, generation, value)`` from reader threads: ``("ready", i, g,
+    Ready)`` when a replacement worker is up (``"start_failed"`` when it could not build its planner),
+    ``("result", i, g, result)`` for a finished job, ``("died", i, g, None)`` when a worker's process
+    ended (its pipe closed: :meth:`reap` it, :meth:`replace` it).  Every other method is for one
+    thread (the service's loop) only.  ``init``, ``run`` and ``config`` must be picklable (module-level
+    functions).
     """
 
     def __init__(
@@ -643,8 +645,8 @@ class WorkerPool:
                 self._on_event("ready" if not msg.error else "start_failed", s.index, s.generation, msg)
             else:
                 self._on_event("result", s.index, s.generation, msg)
-        s.process.join(5.0)
-        self._on_event("died", s.index, s.generation, s.process.exitcode)
+        # the process is reaped by the loop thread (reap): two threads joining one process race
+        self._on_event("died", s.index, s.generation, None)
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Ask every worker to stop, wait at most ``timeout_s`` for running jobs, then kill what is left."""
@@ -700,8 +702,14 @@ class WorkerPool:
         s.killed = True
         s.process.kill()
 
+    def reap(self, s: _Slot, timeout_s: float = 2.0) -> int | None:
+        """Wait (at most ``timeout_s``) for the ended process of ``s``; its exit code (None if not yet)."""
+        s.process.join(timeout_s)
+        return s.process.exitcode
+
     def replace(self, s: _Slot) -> _Slot | None:
         """Start a new process in the place of the dead ``s`` (none while closing): its job is dropped."""
+        self.reap(s)
         s.conn.close()
         if self._closing:
             return None

@@ -52,6 +52,16 @@ def wait_for(pred, timeout_s: float = 10.0, what: str = "condition"):
         time.sleep(0.02)
 
 
+def joined(session: zenoh.Session, prefix: str) -> None:
+    """Wait until ``session`` sees a service's liveliness token: the service declares its subscriber and
+    queryables before the token, so from then on a put from this session reaches it."""
+    wait_for(
+        lambda: any(True for _ in session.liveliness().get(keys.alive_all(prefix), timeout=2.0)),
+        20.0,
+        "the service's liveliness token",
+    )
+
+
 class Cell:
     """A running service with a plain zenoh session (the 'attacker'), a client and the errors it publishes."""
 
@@ -67,7 +77,7 @@ class Cell:
         )
         self.c = GraspClient(endpoints=[self.rs.endpoint], prefix=prefix)
         assert self.c.instances(wait_s=5) == [self.svc.instance]
-        time.sleep(0.2)
+        joined(self.z, prefix)
 
     def put(self, scene: str, msg: ViewMsg) -> None:
         self.z.put(keys.view_key(self.prefix, scene, msg.sensor_id), encode(msg))
@@ -79,7 +89,8 @@ class Cell:
                 c["views"] >= n_views and c["views_refused"] >= n_refused and len(self.errors) >= n_refused
             ),
             timeout_s,
-            f"{n_views} views accepted and {n_refused} refused (now {c['views']}, {c['views_refused']})",
+            f"{n_views} views accepted and {n_refused} refused (now {c['views']}, {c['views_refused']}; "
+            f"the service's last events: {[r['event'] for r in self.rs.log_lines()[-8:]]})",
         )
 
     def refusal(self, before: int = 0) -> ErrorReply:
@@ -107,6 +118,7 @@ class Cell:
 def publish_views(cell: Cell, scene: str, views) -> None:
     before = cell.svc.counters["views"]
     with ViewPublisher(scene, endpoints=[cell.rs.endpoint], prefix=cell.prefix) as pub:
+        joined(pub.session, cell.prefix)
         for v in views:
             pub.publish(v)
         cell.accepted_or_refused(before + len(views), 0)
@@ -158,12 +170,13 @@ def test_a_fourth_sensor_is_refused_and_the_scene_stays_plannable_until_deleted(
 
 # -- issue 13 item 2: sequence numbers ordered within a publisher session ------------------------------
 def test_a_huge_seq_from_another_session_cannot_lock_the_real_sensor_out(cell):
+    v0 = cell.svc.counters["views"]
     cell.put("seq", tiny("cam", seq=2**63 - 1, session="attacker"))
-    cell.accepted_or_refused(cell.svc.counters["views"] + 1, 0)
+    cell.accepted_or_refused(v0 + 1, 0)
     n, v0 = len(cell.errors), cell.svc.counters["views"]
     depth = np.full((8, 8), 0.8, np.float32)
     with ViewPublisher("seq", "cam", endpoints=[cell.rs.endpoint], prefix=PREFIX) as pub:
-        time.sleep(0.2)
+        joined(pub.session, PREFIX)
         assert pub.publish(depth, 50.0, 50.0, 3.5, 3.5, np.eye(4)) == 0  # a new session starts at 0
         assert pub.publish(depth, 50.0, 50.0, 3.5, 3.5, np.eye(4)) == 1
         cell.accepted_or_refused(v0 + 2, 0)
@@ -172,7 +185,7 @@ def test_a_huge_seq_from_another_session_cannot_lock_the_real_sensor_out(cell):
         err = cell.refusal(n)
         assert (err.code, err.field) == ("stale_view", "view.seq") and pub.session_id in err.message
     with ViewPublisher("seq", "cam", endpoints=[cell.rs.endpoint], prefix=PREFIX) as again:  # a restart
-        time.sleep(0.2)
+        joined(again.session, PREFIX)
         again.publish(depth, 50.0, 50.0, 3.5, 3.5, np.eye(4))
         cell.accepted_or_refused(v0 + 3, 1)
     assert [(v.sensor, v.seq) for v in cell.status("seq").views] == [("cam", 0)]
@@ -235,13 +248,16 @@ def test_abandoned_requests_are_dropped_and_the_next_plan_runs_at_once(cell):
     t0 = time.monotonic()
     assert cell.c.plan("keep", seed=11, deadline_s=120).status == "ok"
     ordinary = time.monotonic() - t0
+    job_s = [r for r in cell.rs.log_lines() if r["event"] == "plan"][-1]["job_ms"] / 1e3
     c = cell.svc.counters
     dropped, plans, killed = c["jobs_dropped"], c["plans"], c["workers_killed"]
     key = keys.plan_key(PREFIX, cell.svc.instance, "keep")
+    t_send = time.monotonic()
     gets = [
         cell.z.get(key, payload=encode(PlanRequest("keep", seed=1000 + i, deadline_s=0.5)), timeout=10.0)
         for i in range(20)
     ]
+    spread = time.monotonic() - t_send
     codes = []
     for replies in gets:
         for r in replies:
@@ -251,10 +267,11 @@ def test_abandoned_requests_are_dropped_and_the_next_plan_runs_at_once(cell):
     assert cell.c.plan("keep", seed=12, deadline_s=120).status == "ok"
     after = time.monotonic() - t1
     # each abandoned job was dropped before it ran, or ran (to its end or killed) as it had started in time:
-    # with one worker at most 1 + 0.5 s / (one plan's time) of them can have started
+    # with one worker, only the jobs started within their 0.5 s ran: one after the other, each taking
+    # about a plan's time in the worker
     ran = c["plans"] - plans - 1 + c["workers_killed"] - killed
     assert c["jobs_dropped"] - dropped + ran == 20
-    assert ran <= 1 + int(0.5 / ordinary), (ran, ordinary)
+    assert ran <= 1 + int((0.5 + spread) / (0.8 * job_s)), (ran, job_s, spread)
     # the next plan waits at most for the jobs that had started (old code: for all 20)
     assert after < (1 + ran) * ordinary + cell.svc.cfg.job_grace_s + 1.0, (after, ordinary)
 
@@ -329,12 +346,14 @@ def test_after_a_restart_the_scene_is_plannable_and_a_new_session_accepted(heap_
         time.sleep(0.5)  # the store thread writes
     finally:
         c.close()
-    c = Cell(prefix="test/lrestart", store=store)
+    c = Cell(prefix="test/lrestart", store=store, frame_id="cell_base")
     try:
         assert sorted(v.sensor for v in c.status("p").views) == real_sensors(heap_views)
-        assert c.c.plan("p", deadline_s=120).status == "ok"
+        reply = c.c.plan("p", deadline_s=120)
+        assert reply.status == "ok" and reply.frame_id == "cell_base"  # the service's configured frame
+        assert abs(reply.stamp - time.time()) < 60
         with ViewPublisher("q", "cam", endpoints=[c.rs.endpoint], prefix="test/lrestart") as pub:
-            time.sleep(0.2)
+            joined(pub.session, "test/lrestart")
             pub.publish(np.full((8, 8), 0.8, np.float32), 50.0, 50.0, 3.5, 3.5, np.eye(4))
             c.accepted_or_refused(5, 0)
         assert [(v.sensor, v.seq) for v in c.status("q").views] == [("cam", 0)]
