@@ -22,12 +22,13 @@ of issue 13 runs, and after each an ordinary uncached plan of ``heap-real`` is a
 7. ``long_names``: views on keys whose scene or sensor name is longer than the protocol allows: every error
    message published about them must decode.
 
-Printed and written (``--json``): ``attacks``, ``survived`` (attacks after which the service process lives
-and answers), ``plannable_after_each`` (attack -> the ordinary plan after it was answered with a plan),
-``max_rss_mb`` and ``max_fds`` (of the service process, sampled every 20 ms), ``lost_valid_views`` (real
-views published but not held), ``ms_plan_after_burst``, ``ms_plan_ordinary`` (median of ``--ordinary``
-uncached plans before the attacks) and ``detail`` (per attack: its own check, what it sent, what came
-back).
+Printed and written (``--json``): ``attacks``; ``survived`` (attacks after which the service process
+lives, a new session connects to it and it answers); ``plannable_after_each`` (attack -> the ordinary
+plan after it was answered with a plan); ``max_rss_mb`` and ``max_fds`` (of the service process, sampled
+every 20 ms); ``lost_valid_views`` (real views published but not held); ``ms_plan_after_burst``;
+``ms_plan_ordinary`` (median of ``--ordinary`` uncached plans before the attacks); ``detail`` (per
+attack: its own check, what it sent, what came back).
+
 Goals: ``survived == attacks``, every ``plannable_after_each`` true, ``lost_valid_views == 0``,
 ``ms_plan_after_burst <= 2 * ms_plan_ordinary``.  Exit status 0 when every goal is met, else 1.
 """
@@ -262,13 +263,18 @@ class Harness:
                 raise RuntimeError("a client session did not reconnect to the restarted service")
 
     def alive(self) -> bool:
-        """The service process lives and answers a status query."""
+        """The service process lives, a new zenoh session can connect to it (a flood of held views once
+        exhausted its descriptors and new sessions could not) and it answers a status query."""
+        from client import GraspClient
         from client.errors import GraspSearchError
 
         if self.inst.proc.poll() is not None:
             return False
         try:
-            self.client.scene_status(SCENE, timeout_s=5.0)
+            with GraspClient(endpoints=[self.endpoint], prefix=PREFIX) as fresh:
+                if not fresh.instances(wait_s=5.0):
+                    return False
+                fresh.scene_status(SCENE, timeout_s=5.0)
         except GraspSearchError:
             return False
         return True
