@@ -21,6 +21,7 @@ All work happens in the thread that calls :meth:`Bridge.step` (zenoh callbacks o
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -144,19 +145,24 @@ class Bridge:
             session, params.node, namespace=params.namespace, domain=params.domain, distro=params.distro
         )
         self.typestore = self.node.typestore
+        self._wake = threading.Event()  # set by every subscription when a sample arrives
         try:
             self.cameras = [
                 _Camera(
                     c,
-                    self.node.subscription(c.image_topic, IMAGE, params.image_qos),
-                    self.node.subscription(c.info_topic, INFO, params.image_qos, maxlen=16),
+                    self.node.subscription(c.image_topic, IMAGE, params.image_qos, wake=self._wake),
+                    self.node.subscription(c.info_topic, INFO, params.image_qos, maxlen=16, wake=self._wake),
                 )
                 for c in params.cameras
             ]
             self.tf = rm.TfBuffer()
             self.tf_sub = (
                 self.node.subscription(
-                    "/tf_static", TF, Qos(durability="transient_local", depth=100), maxlen=256
+                    "/tf_static",
+                    TF,
+                    Qos(durability="transient_local", depth=100),
+                    maxlen=256,
+                    wake=self._wake,
                 )
                 if params.world_M_sensor is None
                 else None
@@ -199,6 +205,7 @@ class Bridge:
     # -- one turn ----------------------------------------------------------------------------------
     def step(self, timeout_s: float = 0.05) -> None:
         """Take what arrived, publish the views that pair up, plan when a view set is complete."""
+        self._wake.clear()  # a sample arriving from here on ends the wait below
         if self.tf_sub is not None:
             for raw in self.tf_sub.take():
                 msg = self._decode(self.tf_sub, raw)
@@ -218,7 +225,7 @@ class Bridge:
             self._pair(cam)
         self._maybe_plan()
         if not got_any:
-            self.cameras[0].image.wait(timeout_s)
+            self._wake.wait(timeout_s)
 
     def _pair(self, cam: _Camera) -> None:
         now = time.monotonic()
@@ -321,7 +328,7 @@ class Bridge:
                 pass
             except GraspSearchError as e:
                 self.log.warning("status query failed", extra={"error": str(e)})
-            time.sleep(0.02)
+            time.sleep(0.005)
         return False
 
     def plan(self, views: tuple[tuple[str, int], ...]) -> PublishedPlan | None:

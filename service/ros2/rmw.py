@@ -302,13 +302,21 @@ class Ros2Node:
         return pub
 
     def subscription(
-        self, topic: str, msgtype: str, qos: Qos | None = None, *, maxlen: int = 4
+        self,
+        topic: str,
+        msgtype: str,
+        qos: Qos | None = None,
+        *,
+        maxlen: int = 4,
+        wake: threading.Event | None = None,
     ) -> Ros2Subscription:
-        """Subscribe to ``msgtype`` on ``topic``; the newest ``maxlen`` samples wait in the subscription."""
+        """Subscribe to ``msgtype`` on ``topic``; the newest ``maxlen`` samples wait in the subscription.
+        ``wake`` (shared by several subscriptions) is set whenever a sample arrives."""
         full = resolve_topic(topic, self.namespace)
         q = qos or Qos()
         eid = next(self._ids)
-        sub = Ros2Subscription(self, full, msgtype, q, self._token_for("MS", eid, full, msgtype, q), maxlen)
+        token = self._token_for("MS", eid, full, msgtype, q)
+        sub = Ros2Subscription(self, full, msgtype, q, token, maxlen, wake)
         self._entities.append(sub)
         return sub
 
@@ -385,7 +393,14 @@ class Ros2Subscription:
     """
 
     def __init__(
-        self, node: Ros2Node, topic: str, msgtype: str, qos: Qos, token_key: str, maxlen: int
+        self,
+        node: Ros2Node,
+        topic: str,
+        msgtype: str,
+        qos: Qos,
+        token_key: str,
+        maxlen: int,
+        wake: threading.Event | None = None,
     ) -> None:
         self.node, self.topic, self.msgtype, self.qos = node, topic, msgtype, qos
         self.key = topic_key(node.domain, topic, msgtype, "*")
@@ -393,6 +408,7 @@ class Ros2Subscription:
         self._queue: deque[RawSample] = deque(maxlen=maxlen)
         self._lock = threading.Lock()
         self._event = threading.Event()
+        self._wake = wake
         self.bad_attachments = 0
         if qos.durability == "transient_local":
             self._sub = zenoh.ext.declare_advanced_subscriber(
@@ -420,6 +436,8 @@ class Ros2Subscription:
         with self._lock:
             self._queue.append(raw)
         self._event.set()
+        if self._wake is not None:
+            self._wake.set()
 
     def take(self) -> list[RawSample]:
         """The samples received since the last call, oldest first."""
