@@ -24,9 +24,11 @@ replaced by the time of receipt); the stamp is stored with the view, so ages sur
 all scenes the service holds at most ``max_scenes`` scenes, ``max_views`` views (and no more than the file
 descriptors allow: each held view costs 2 and a shared-memory block) and ``max_view_bytes`` bytes; a view
 beyond any of these is refused (``over_budget``, its field naming the limit) and every held scene goes on
-being served.  Every accepted view raises the scene's revision and empties its plan cache.  An authorised
-client deletes a scene, or one sensor's view, with a query on ``svc/{instance}/delete/{scene}[/{sensor}]``
-(``*`` for the instance reaches every instance); the reply is the scene's status after it.
+being served; views received but not yet looked at are bounded too (4 x ``max_message_bytes``: beyond, a
+view is dropped unread and refused with field ``receive_queue``).  Every accepted view raises the
+scene's revision and empties its plan cache.  An authorised client deletes a scene, or one sensor's
+view, with a query on ``svc/{instance}/delete/{scene}[/{sensor}]`` (``*`` for the instance reaches every
+instance); the reply is the scene's status after it.
 
 Plans.  The cache and the jobs are keyed by the request (k, target, seed, overrides, with_scene): a plan
 made with the scene mesh also answers, or joins, the same request without it.  Overrides are checked
@@ -308,6 +310,9 @@ class Service:
         self._shm = _SharedViews(self._warn)
         self._n_views = 0
         self._n_bytes = 0
+        self._rx_lock = threading.Lock()
+        self._rx_bytes = 0  # views received by zenoh's callbacks and not yet looked at by the loop
+        self._rx_limit = 4 * config.max_message_bytes
         self._next_expiry = 0.0
         self.counters = {
             "views": 0,
@@ -462,7 +467,15 @@ class Service:
 
     # -- callbacks: copy and hand off, nothing else ---------------------------------------------------
     def _on_view(self, sample: zenoh.Sample) -> None:
-        self._events.put(("view", str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+        payload = sample.payload.to_bytes()
+        with self._rx_lock:  # views received and not yet looked at are bounded in bytes
+            full = self._rx_bytes + len(payload) > self._rx_limit
+            if not full:
+                self._rx_bytes += len(payload)
+        if full:
+            self._events.put(("view_dropped", str(sample.key_expr), len(payload)))
+        else:
+            self._events.put(("view", str(sample.key_expr), payload, time.monotonic()))
 
     def _on_query(self, kind: str, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -508,6 +521,8 @@ class Service:
         match ev[0]:
             case "view":
                 _, key, payload, _t = ev
+                with self._rx_lock:
+                    self._rx_bytes -= len(payload)
                 parsed = keys.parse_view_key(self.cfg.prefix, key)
                 if parsed is None:
                     err = ProtocolError(
@@ -519,6 +534,16 @@ class Service:
                     self._refuse_view("", "", err)
                     return
                 self._accept_view(parsed[0], parsed[1], payload)
+            case "view_dropped":
+                _, key, n = ev
+                parsed = keys.parse_view_key(self.cfg.prefix, key) or ("", "")
+                err = ProtocolError(
+                    "over_budget",
+                    f"a view of {n} bytes arrived while {self._rx_limit} bytes of views waited to be looked "
+                    "at (4 x max_message_bytes): it is dropped unread; publish more slowly",
+                    "receive_queue",
+                )
+                self._refuse_view(parsed[0], parsed[1], err)
             case "query":
                 _, kind, query, key, payload, t = ev
                 if self._stopping:

@@ -126,8 +126,9 @@ def publish_views(cell: Cell, scene: str, views) -> None:
 
 @pytest.fixture(scope="module")
 def cell(heap_views):
-    """A service with small budgets (6 scenes, 10 views, 12 MB) holding the real heap "keep" (3 views)."""
-    c = Cell(max_scenes=6, max_views=10, max_view_bytes=12 << 20, view_max_age_s=3600.0)
+    """A service with small budgets (6 scenes, 10 views, 12 MB; a stuck worker killed 0.5 s after the
+    deadline) holding the real heap "keep" (3 views)."""
+    c = Cell(max_scenes=6, max_views=10, max_view_bytes=12 << 20, view_max_age_s=3600.0, job_grace_s=0.5)
     publish_views(c, "keep", heap_views[1][1])
     yield c
     c.close()
@@ -274,6 +275,37 @@ def test_abandoned_requests_are_dropped_and_the_next_plan_runs_at_once(cell):
     assert ran <= 1 + int((0.5 + spread) / (0.8 * job_s)), (ran, job_s, spread)
     # the next plan waits at most for the jobs that had started (old code: for all 20)
     assert after < (1 + ran) * ordinary + cell.svc.cfg.job_grace_s + 1.0, (after, ordinary)
+
+
+def test_a_worker_still_busy_past_the_deadline_is_killed_and_replaced(cell):
+    c = cell.svc.counters
+    pids, killed = cell.svc.worker_pids(), c["workers_killed"]
+    # q_min 1 is reached by no pair: the search runs its 5000 iterations, seconds past the 0.3 s deadline
+    slow = PlanRequest("keep", seed=77, deadline_s=0.3, constraints={"q_min": 1.0, "max_iter": 5000.0})
+    (r,) = list(
+        cell.z.get(keys.plan_key(PREFIX, cell.svc.instance, "keep"), payload=encode(slow), timeout=10)
+    )
+    assert decode(r.err.payload.to_bytes(), expect=ErrorReply).code == "deadline_exceeded"
+    wait_for(lambda: c["workers_killed"] > killed, 10.0, "the stuck worker to be killed")
+    assert any(e["event"] == "worker_killed" for e in cell.rs.log_lines())
+    wait_for(lambda: cell.svc._pool.idle(), 60.0, "its replacement to be ready")
+    assert cell.svc.worker_pids() and not set(pids) & set(cell.svc.worker_pids())
+    assert cell.c.plan("keep", seed=78, deadline_s=120).status == "ok"
+
+
+def test_views_waiting_for_the_loop_are_bounded_in_bytes():
+    from types import SimpleNamespace
+
+    from service.config import ServiceConfig
+    from service.server import Service
+
+    svc = Service(ServiceConfig(instance="rx", listen=("tcp/127.0.0.1:1",), max_message_bytes=4096))
+    key = keys.view_key(PREFIX, "s", "cam")
+    for _ in range(8):  # nothing takes them off the queue: 5 x 3000 bytes fit in 4 x 4096
+        svc._on_view(SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda: b"x" * 3000)))
+    events = [svc._events.get_nowait() for _ in range(8)]
+    assert [e[0] for e in events] == ["view"] * 5 + ["view_dropped"] * 3
+    assert svc._rx_bytes == 5 * 3000 and all(e[1:] == (key, 3000) for e in events[5:])
 
 
 def test_overrides_beyond_their_bounds_are_refused_by_field_before_any_job(cell):
