@@ -285,3 +285,35 @@ def test_grasp_and_render_commands_write_the_same_glb(tmp_path, capsys):
     # the part rests on z = 0: its surface spans the box's height above the plane
     assert a.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-6)
     assert a.vertices[:, 2].max() == pytest.approx(0.06, abs=1e-4)
+
+
+def test_plan_files_writes_the_scene_it_planned_on_as_glb(heap_views, tmp_path, capsys):
+    import json
+
+    from client.planfile import load_plan
+    from graspsearch.cli import main
+
+    glb = tmp_path / "scene.glb"
+    argv = ["plan-files", "--json", "--no-arm", "--glb", str(glb), "--out", str(tmp_path / "plan.msgpack")]
+    for view in heap_views[1][1]:
+        d, c = io.record_view(view, tmp_path, fmt="npy")
+        argv += ["--depth", str(d), "--camera", str(c)]
+    code = main(argv)
+    out = json.loads(capsys.readouterr().out)
+    assert code == (0 if out["status"] == "ok" else 1)
+    back = read_glb(glb, Gripper())
+    # every face of the merged scene once, on the same vertices, each labelled by its first vertex
+    mesh = load_plan(tmp_path / "plan.msgpack").scene_mesh
+    v, f, lab = (np.asarray(a) for a in (mesh.vertices, mesh.faces, mesh.labels))
+    assert len(back.faces) == len(f) and len(v) == out["vertices"]
+    np.testing.assert_allclose(
+        np.unique(back.vertices, axis=0), np.unique(v[np.unique(f)], axis=0), atol=1e-6
+    )
+    for label in np.unique(lab[f[:, 0]]):
+        assert np.sum(back.labels[back.faces[:, 0]] == label) == np.sum(lab[f[:, 0]] == label)
+    np.testing.assert_allclose(
+        back.poses, np.array([g["pose"] for g in out["grasps"]]).reshape(-1, 4, 4), atol=1e-6
+    )
+    # one node per object the segmentation found (the base plane apart)
+    assert {f"scene/segment_{o['id']}" for o in out["objects"]} <= set(back.nodes)
+    assert "scene/base" in back.nodes
