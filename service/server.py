@@ -367,14 +367,18 @@ class Service:
             fd_limit=self._fd_limit,
             view_max_age_s=self.cfg.view_max_age_s,
         )
-        if self.cfg.store:
-            self._open_store()
-        self._own_session = session is None
-        mode = self.cfg.mode
-        if session is None:
-            zc = session_config(self.cfg)
-            mode = json.loads(zc.get_json("mode"))
-            session = zenoh.open(zc)
+        try:
+            if self.cfg.store:
+                self._open_store()
+            self._own_session = session is None
+            mode = self.cfg.mode
+            if session is None:
+                zc = session_config(self.cfg)
+                mode = json.loads(zc.get_json("mode"))
+                session = zenoh.open(zc)
+        except BaseException:  # the workers are ours: end them before the failure goes up
+            self._pool.close(0.0)
+            raise
         self.session = session
         p, inst = self.cfg.prefix, self.instance
         self._errors_pub = session.declare_publisher(

@@ -98,9 +98,7 @@ def test_overrides_share_the_base_planners_arm_model_and_are_cached_with_a_bound
 
 
 def _pool(n, config, events):
-    return worker.WorkerPool(
-        n, config, lambda *e: events.put(e), init=sleepy_init, run=sleepy_run
-    )
+    return worker.WorkerPool(n, config, lambda *e: events.put(e), init=sleepy_init, run=sleepy_run)
 
 
 def test_a_worker_that_cannot_start_is_reported_in_its_own_words():
@@ -138,3 +136,29 @@ def test_a_stuck_worker_is_killed_and_replaced_alone_and_the_others_go_on():
     finally:
         pool.close(5.0)
     assert pool.pids() == []
+
+
+def test_serve_refuses_a_bad_planner_setting_by_name_without_starting_workers(tmp_path):
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "svc.toml"
+    cfg.write_text('instance = "bad"\n[planner]\ntabu = { max_iter = 0 }\n')
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "graspsearch.cli",
+            "serve",
+            "--config",
+            str(cfg),
+            "--listen",
+            "tcp/127.0.0.1:1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert "planner.tabu.max_iter must be an integer >= 1, got 0" in out.stderr
+    assert "workers_ready" not in out.stderr and "worker processes failed" not in out.stderr
