@@ -38,6 +38,7 @@ Frames and units: world frame z up, metres; ``world = file * scale + offset``.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,7 +52,10 @@ __all__ = [
     "MeshFileParams",
     "LoadedMesh",
     "UNITS",
+    "AUTO_UNIT_LIMIT",
     "MESH_SUFFIXES",
+    "file_units",
+    "guess_units",
     "load_part",
     "resample",
     "split_long_edges",
@@ -63,6 +67,17 @@ UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 #: file types this loader accepts (what trimesh reads for triangle meshes)
 MESH_SUFFIXES: tuple[str, ...] = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf", ".3mf", ".dae")
 _PER_METRE: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0, "in": 1.0 / 0.0254}
+#: ``units="auto"`` on a file without unit metadata: a part at most this many file units across is in
+#: metres, a larger one in millimetres (the usual unit of STL files).  A part for a two-finger hand is
+#: 5-500 mm: 0.005-0.5 in metres, 5-500 in millimetres; centimetres are not guessed (give the unit).
+AUTO_UNIT_LIMIT = 1.0
+#: words naming a unit in a file's header or comments (an STL header, PLY comments), ours on the right
+_UNIT_WORDS = (
+    (re.compile(r"\b(millimet(?:er|re)s?|mm)\b", re.I), "mm"),
+    (re.compile(r"\b(centimet(?:er|re)s?|cm)\b", re.I), "cm"),
+    (re.compile(r"\b(inch(?:es)?)\b", re.I), "in"),
+    (re.compile(r"\b(met(?:er|re)s?)\b", re.I), "m"),
+)
 
 
 @dataclass(frozen=True)
@@ -663,13 +678,61 @@ def _orient_outward(v: np.ndarray, f: np.ndarray, notes: list[str]) -> np.ndarra
     return f
 
 
+def file_units(tm, *, name_is_content: bool = False) -> tuple[str, str] | None:
+    """The unit a loaded file declares, as ``(unit, where)`` with ``unit`` a key of :data:`UNITS`, or
+    None when it declares none we know.
+
+    ``tm.units`` when the format carries one (glTF's metres or its stated unit, 3MF, COLLADA), else a unit
+    word in the file's header or comments (a binary STL's header, PLY comments) or, with
+    ``name_is_content`` (an ASCII STL: trimesh's ``name`` is its ``solid NAME`` line), in its name.
+    The file's name on disk is never read.
+    """
+    name = getattr(tm, "units", None)
+    if name:
+        import trimesh.units
+
+        try:
+            per_unit = float(trimesh.units.unit_conversion(str(name), "meters"))
+        except (ValueError, KeyError, TypeError):
+            return None
+        for ours, scale in UNITS.items():
+            if math.isclose(per_unit, scale, rel_tol=1e-6):
+                return ours, f"the file's unit metadata ({name})"
+        return None
+    meta = getattr(tm, "metadata", {}) or {}
+    for key in ("units", "unit", "header", "comment", "comments", *(("name",) if name_is_content else ())):
+        text = meta.get(key)
+        if isinstance(text, list | tuple):
+            text = " ".join(str(x) for x in text)
+        if isinstance(text, bytes):
+            text = text.decode("ascii", "replace")
+        if not isinstance(text, str):
+            continue
+        for pattern, ours in _UNIT_WORDS:
+            m = pattern.search(text)
+            if m:
+                return ours, f"the file's {'solid name' if key == 'name' else key} says {m.group(1)!r}"
+    return None
+
+
+def guess_units(extent: float) -> tuple[str, str]:
+    """``(unit, why)`` for a file without unit metadata whose part is ``extent`` file units across (its
+    largest bounding-box side): metres up to :data:`AUTO_UNIT_LIMIT`, millimetres above."""
+    size = f"guessed from the size: {extent:.4g} units across"
+    if extent <= AUTO_UNIT_LIMIT:
+        return "m", f"{size}, at most {AUTO_UNIT_LIMIT:g}, so metres"
+    return "mm", f"{size}, over {AUTO_UNIT_LIMIT:g}, so millimetres"
+
+
 def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = MeshFileParams()) -> LoadedMesh:
     """Load a mesh file as a part for the grasp search (see the module doc for every step).
 
     Parameters
     ----------
     path : a mesh file (``.obj .stl .ply .off .glb .gltf .3mf .dae``)
-    units : the file's length unit, one of :data:`UNITS`
+    units : the file's length unit, one of :data:`UNITS`, or "auto": the unit the file declares
+        (:func:`file_units`), else a guess by its size (:func:`guess_units`); the unit used and why is the
+        first of ``notes`` (``LoadedMesh.units`` is the unit used)
     params : limits and target density
 
     Raises
@@ -679,8 +742,8 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
         non-finite coordinates, unknown unit.
     """
     p = Path(path)
-    if units not in UNITS:
-        raise ValueError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
+    if units not in UNITS and units != "auto":
+        raise ValueError(f"units must be one of auto, {', '.join(UNITS)}, got {units!r}")
     if not p.is_file():
         raise ValueError(f"mesh file not found: {str(p)!r}")
     if p.suffix.lower() not in MESH_SUFFIXES:
@@ -706,6 +769,11 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
     if not np.isfinite(v).all():
         bad = int((~np.isfinite(v).all(axis=1)).sum())
         raise ValueError(f"{p}: {bad} vertices have non-finite coordinates (NaN or inf)")
+    if units == "auto":
+        ascii_stl = p.suffix.lower() == ".stl" and "header" not in (tm.metadata or {})
+        found = file_units(tm, name_is_content=ascii_stl)
+        units, why = found if found is not None else guess_units(float((v.max(axis=0) - v.min(axis=0)).max()))
+        notes.append(f"units: {units} ({why}; give the unit to override)")
     scale = UNITS[units]
     v = np.round(v / _PER_METRE[units] / params.snap) * params.snap  # division: exact for decimal files
     bodies = _file_bodies(f, len(v))

@@ -14,6 +14,7 @@ Frames and units: world frame z up, metres; poses ``world_M_tool`` (4, 4).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -35,7 +36,7 @@ from .constraints import ConstraintParams, Constraints
 from .features import QualityParams, quality
 from .gripper import Gripper, load_gripper
 from .kinematics import Arm, IKParams
-from .mesh import Mesh, estimate_cog, face_normals, simplify_clustered
+from .mesh import Mesh, edge_counts, estimate_cog, face_normals, simplify_clustered
 from .result import REJECT_REASONS, Grasp, ObjectInfo, Plan, SearchStats
 from .search import TabuParams, tabu_search
 
@@ -48,6 +49,8 @@ __all__ = [
     "ScenePlan",
     "SearchOutcome",
     "ResampleParams",
+    "HandFit",
+    "hand_fit",
     "object_info",
     "search_mesh",
     "fitted_normals",
@@ -60,6 +63,113 @@ STAGES: tuple[str, ...] = ("triangulate", "merge", "segment", "search", "constra
 #: The words a plan's reason carries when free objects were left untried for want of time (such a plan
 #: answers its own request; with more time another object might have been grasped).
 UNTRIED = "not tried within the time budget"
+
+
+@dataclass(frozen=True)
+class HandFit:
+    """Whether a part can fit between the fingers at all, measured before any search.
+
+    width : metres, the part's smallest width found over the directions measured (the extent of up to
+        :data:`FIT_VERTICES` of its hull's vertices: at most the true width along each)
+    width_bound : metres, a lower bound of its smallest width over every direction (``width`` less what
+        the sampling may have missed)
+    max_contact_distance : metres, the widest contact distance the hand takes (``max_opening - clearance``)
+    solidity : the part's volume over its convex hull's (1 for a convex part; NaN when the surface is not
+        closed)
+    fits : False only when the part is convex (solidity >= :data:`CONVEX_SOLIDITY`) and ``width_bound``
+        exceeds ``max_contact_distance``: flat pads on a convex part touch it where they are tangent, so its
+        whole width along the closing axis lies between them and no grasp exists.  A non-convex part may
+        have a narrower handle, rim or knob to take: it is left to the search.
+    """
+
+    width: float
+    width_bound: float
+    max_contact_distance: float
+    solidity: float
+    fits: bool
+
+
+#: The solidity (volume / convex hull volume) from which a part counts as convex for :func:`hand_fit`.
+CONVEX_SOLIDITY = 0.97
+#: The most hull-vertex x direction products :func:`hand_fit` spends on refining its bound.
+FIT_BUDGET = 6_000_000
+#: The most hull vertices :func:`hand_fit` measures (evenly chosen from the hull's)
+FIT_VERTICES = 512
+
+
+def _fibonacci_cap(axis: np.ndarray, n: int, angle: float) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly by area over the spherical cap of ``angle`` radians around the
+    unit vector ``axis`` (the half sphere around z for ``angle = pi / 2``)."""
+    k = np.arange(n) + 0.5
+    cz = 1.0 - (1.0 - math.cos(angle)) * k / n
+    r = np.sqrt(np.maximum(1.0 - cz * cz, 0.0))
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    local = np.column_stack([r * np.cos(phi), r * np.sin(phi), cz])
+    e1 = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return local @ np.vstack([e1, np.cross(axis, e1), axis])
+
+
+def hand_fit(mesh: Mesh, gripper: Gripper, *, n_coarse: int = 1000, n_fine: int = 300) -> HandFit:
+    """Whether ``mesh`` (world frame, metres) can fit the hand's opening: see :class:`HandFit`.
+
+    The width along a unit vector u is the extent of the convex hull's vertices along it; it changes by at
+    most ``2 R |u - v|`` between u and v (R: the hull's radius about its centroid).  It is measured along
+    up to 2000 of the hull's face normals and ``n_coarse`` directions over the half sphere (every direction
+    lies within ``2 sqrt(2 / n_coarse)`` radians of one: about 1.4 times the covering angle measured), and
+    around each direction whose bound could still reach the hand's limit, ``n_fine`` more over a cap of
+    that angle (while the work stays under :data:`FIT_BUDGET` vertex-direction products; beyond it the
+    part is left to the search).
+    Vectorised: 1-15 ms for hulls of a few hundred to a few thousand vertices.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    limit = float(gripper.max_contact_distance)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    try:
+        hull = ConvexHull(v)
+    except (QhullError, ValueError):  # flat or degenerate: thin in some direction
+        return HandFit(0.0, 0.0, limit, float("nan"), True)
+    hv = v[hull.vertices]
+    if len(hv) > FIT_VERTICES:  # a subset's width is at most the whole's: the bound stays a lower bound
+        hv = hv[np.linspace(0, len(hv) - 1, FIT_VERTICES).astype(np.int64)]
+    lip = 2.0 * float(np.linalg.norm(hv - hv.mean(axis=0), axis=1).max())  # metres per radian
+
+    def widths(dirs: np.ndarray) -> np.ndarray:
+        proj = hv @ dirs.T
+        return proj.max(axis=0) - proj.min(axis=0)
+
+    coarse = _fibonacci_cap(np.array([0.0, 0.0, 1.0]), n_coarse, 0.5 * math.pi)
+    angle = 2.0 * math.sqrt(2.0 / n_coarse)
+    w_coarse = widths(coarse)
+    normals = hull.equations[:, :3]  # exact at a face-vertex minimum (a box's faces, say)
+    normals = normals[np.linspace(0, len(normals) - 1, min(len(normals), 2000)).astype(np.int64)]
+    width = float(min(w_coarse.min(), widths(normals).min()))
+    low = w_coarse - lip * angle
+    near = np.flatnonzero(low <= limit)
+    if width <= limit or len(near) * n_fine * len(hv) > FIT_BUDGET:
+        # narrow enough along a direction measured (it fits), or close to the limit in many directions:
+        # the coarse bound is all that is needed, or all that is affordable (the part is left to the search)
+        bound = float(low.min())
+    else:
+        bound = float(low.min()) if len(near) == 0 else float("inf")
+        fine_angle = 2.0 * angle / math.sqrt(n_fine)
+        for j in near:
+            w_fine = widths(_fibonacci_cap(coarse[j], n_fine, angle))
+            width = min(width, float(w_fine.min()))
+            bound = min(bound, float(w_fine.min()) - lip * fine_angle)
+        rest = np.setdiff1d(np.arange(n_coarse), near)
+        if len(rest):
+            bound = min(bound, float(low[rest].min()))
+    bound = max(min(bound, width), 0.0)
+    closed = bool(np.all(edge_counts(mesh.faces, mesh.n_vertices) == 2))
+    solidity = float("nan")
+    if closed and hull.volume > 0:
+        tri = v[mesh.faces]
+        volume = float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6.0
+        solidity = abs(volume) / float(hull.volume)
+    fits = not (bound > limit and solidity >= CONVEX_SOLIDITY)
+    return HandFit(width, bound, limit, solidity, fits)
 
 
 @dataclass(frozen=True)
@@ -590,6 +700,25 @@ class Planner:
         rng = rng if rng is not None else np.random.default_rng(0)
         t_start = time.perf_counter()
         timings = dict.fromkeys(STAGES, 0.0)
+        fit = hand_fit(mesh, self.gripper)
+        if not fit.fits:  # refused before the search: no grasp can exist (see HandFit)
+            timings["total"] = _ms(t_start)
+            return Plan(
+                status="not_graspable",
+                grasps=(),
+                objects=(object_info(mesh),),
+                target=0,
+                rejected={**dict.fromkeys(REJECT_REASONS, 0), "too_wide": 1},
+                reason=(
+                    f"the part is too wide for the hand: about {fit.width:.4f} m across at its narrowest (at "
+                    f"least {fit.width_bound:.4f} m in every direction), and the hand takes at most "
+                    f"{fit.max_contact_distance:.4f} m between its "
+                    f"contacts ({self.gripper.max_opening:.4f} m opening less {self.gripper.clearance:.4f} m "
+                    "clearance); the part is convex, so no grasp exists"
+                ),
+                search=SearchStats(),
+                timings_ms=timings,
+            )
         obs = list(obstacles or ())
         crop = self._crop(mesh)
         # a part's mesh is its true surface (not range data to thin out): collide with it as it is

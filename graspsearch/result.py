@@ -19,8 +19,9 @@ __all__ = ["FEATURE_NAMES", "REJECT_REASONS", "Grasp", "ObjectInfo", "SearchStat
 #: The paper's six local features, in order (section 5.1).
 FEATURE_NAMES: tuple[str, ...] = ("opposite", "opening", "friction", "torque", "concavity", "height")
 
-#: Why a prominent optimum was not accepted (counts per reason are returned with every plan).
-REJECT_REASONS: tuple[str, ...] = ("below_q_min", "outside_opening", "collision", "unreachable")
+#: Why a prominent optimum was not accepted (counts per reason are returned with every plan); "too_wide":
+#: the part was refused before any search, wider in every direction than the hand opens (count 1).
+REJECT_REASONS: tuple[str, ...] = ("below_q_min", "outside_opening", "collision", "unreachable", "too_wide")
 
 
 @dataclass(frozen=True, eq=False)

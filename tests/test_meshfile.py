@@ -222,3 +222,43 @@ def test_a_failing_union_is_our_failure_and_the_part_still_loads(tmp_path, monke
     note = next(n for n in part.notes if "could not unite" in n)
     assert "graspsearch" in note and "RuntimeError: no solid" in note and "2 bodies" in note
     assert part.mesh.n_vertices > 0
+
+
+def test_units_auto_reads_the_unit_the_file_declares(tmp_path):
+    from graspsearch.meshfile import file_units
+
+    b = _box()
+    mm = b.copy()
+    mm.apply_scale(1000.0)
+    mm.units = "mm"
+    mm.export(tmp_path / "part.glb")  # glTF carries its unit
+    ascii_stl = mm.export(file_type="stl_ascii").replace("solid", "solid bracket units millimetres", 1)
+    (tmp_path / "hdr.stl").write_text(ascii_stl)
+    want = load_part(_write(b, tmp_path / "m.obj"), units="m")
+    for name, how in (("part.glb", "unit metadata (mm)"), ("hdr.stl", "solid name says 'millimetres'")):
+        part = load_part(tmp_path / name, units="auto")
+        assert part.units == "mm" and part.scale == 0.001
+        assert part.notes[0].startswith("units: mm (the file's") and how in part.notes[0]
+        np.testing.assert_allclose(np.ptp(part.mesh.vertices, axis=0), np.ptp(want.mesh.vertices, axis=0))
+    # the file's name on disk is no metadata: a binary STL named *_mm in metres stays metres by its size
+    b.export(tmp_path / "plate_mm.stl")
+    assert file_units(trimesh.load(tmp_path / "plate_mm.stl", force="mesh", process=False)) is None
+    assert load_part(tmp_path / "plate_mm.stl", units="auto").units == "m"
+
+
+def _write(mesh: trimesh.Trimesh, path):
+    mesh.export(path)
+    return path
+
+
+@pytest.mark.parametrize(("extent", "unit"), [(0.06, "m"), (1.0, "m"), (1.5, "mm"), (70.0, "mm")])
+def test_units_auto_without_metadata_guesses_by_size_and_says_so(tmp_path, extent, unit):
+    from graspsearch.meshfile import AUTO_UNIT_LIMIT, guess_units
+
+    b = trimesh.creation.box((extent, 0.8 * extent, 0.6 * extent))
+    part = load_part(_write(b, tmp_path / "p.stl"), units="auto")
+    assert part.units == unit == guess_units(extent)[0] and (extent <= AUTO_UNIT_LIMIT) == (unit == "m")
+    assert part.notes[0] == f"units: {unit} ({guess_units(extent)[1]}; give the unit to override)"
+    assert np.isclose(np.ptp(part.mesh.vertices[:, 0]), extent * part.scale, rtol=1e-6)
+    with pytest.raises(ValueError, match="units must be one of auto, m, cm, mm, in"):
+        load_part(tmp_path / "p.stl", units="feet")

@@ -342,3 +342,72 @@ def test_ring_cones_are_half_the_widest_angle_to_a_neighbour():
     nrm = np.column_stack([np.sin(a), np.zeros(3), np.cos(a)])
     indptr, indices = np.array([0, 1, 3, 4]), np.array([1, 0, 2, 1])
     np.testing.assert_allclose(np.degrees(ring_cones(nrm, indptr, indices)), [15.0, 30.0, 30.0])
+
+
+def _part_mesh(tm: trimesh.Trimesh) -> Mesh:
+    """A trimesh as a search mesh resting on z = 0."""
+    tm = tm.copy()
+    tm.apply_translation([0.0, 0.0, -tm.vertices[:, 2].min()])
+    return Mesh.from_arrays(tm.vertices, tm.faces, tm.vertex_normals, base_z=0.0)
+
+
+def _true_min_width(v: np.ndarray, n: int = 200_000, seed: int = 0) -> float:
+    """The smallest width of points ``v`` over ``n`` random directions (an upper bound of the true one)."""
+    d = np.random.default_rng(seed).normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    p = v @ d.T
+    return float((p.max(axis=0) - p.min(axis=0)).min())
+
+
+def test_hand_fit_bound_is_below_the_true_width_of_random_convex_parts():
+    from scipy.spatial.transform import Rotation
+
+    from graspsearch.pipeline import hand_fit
+
+    rng = np.random.default_rng(3)
+    g = Gripper()
+    for _ in range(12):
+        pts = rng.normal(size=(40, 3)) * rng.uniform(0.02, 0.08, size=3)
+        hull = trimesh.convex.convex_hull(Rotation.random(random_state=rng).apply(pts))
+        fit = hand_fit(_part_mesh(hull), g)
+        true = _true_min_width(np.asarray(hull.vertices))
+        # bound <= the true smallest width <= this estimate; a measured width is never below the truth
+        assert fit.width_bound <= true + 1e-12 and fit.width_bound <= fit.width
+        assert fit.width >= true - 5e-4
+        assert fit.solidity == pytest.approx(1.0)
+        assert fit.fits == (fit.width_bound <= g.max_contact_distance)
+
+
+def test_a_convex_part_wider_than_the_hand_is_refused_before_the_search():
+    from graspsearch.pipeline import hand_fit
+
+    g = Gripper()
+    cube = _part_mesh(trimesh.creation.box((0.1, 0.1, 0.1)).subdivide().subdivide())
+    plan = Planner(arm=None).plan_mesh(cube, k=3)
+    assert plan.status == "not_graspable" and plan.grasps == ()
+    assert plan.rejected == {**dict.fromkeys(REJECT_REASONS, 0), "too_wide": 1}
+    assert plan.search.n_iter == 0 and plan.timings_ms["total"] < 200
+    fit = hand_fit(cube, g)
+    assert 0.0750 < fit.width_bound <= 0.1 and fit.width == pytest.approx(0.1, abs=1e-9)
+    assert f"{fit.width:.4f} m across" in plan.reason and f"{g.max_contact_distance:.4f} m" in plan.reason
+    # just narrower than the hand takes: searched, and grasped across its narrow side
+    slab = _part_mesh(trimesh.creation.box((0.07, 0.12, 0.1)).subdivide().subdivide())
+    assert hand_fit(slab, g).fits
+    assert Planner(arm=None).plan_mesh(slab, k=1).status == "ok"
+
+
+def test_a_wide_part_that_is_not_convex_is_left_to_the_search():
+    from graspsearch.pipeline import CONVEX_SOLIDITY, hand_fit
+
+    # a 0.12 m ring (torus) lying flat: wider than the hand everywhere but through its tube
+    ring = _part_mesh(trimesh.creation.torus(0.05, 0.012))
+    fit = hand_fit(ring, Gripper())
+    assert fit.fits and fit.solidity < CONVEX_SOLIDITY
+    # an L of two 0.1 m bars: the hull is wider than the hand in every direction, the part is not convex
+    bar = trimesh.creation.box((0.1, 0.03, 0.1))
+    other = bar.copy()
+    other.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 0, 1]))
+    other.apply_translation([0.035, 0.035, 0.0])
+    ell = trimesh.util.concatenate([bar, other])
+    fit = hand_fit(_part_mesh(ell), Gripper())
+    assert fit.fits

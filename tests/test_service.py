@@ -333,7 +333,7 @@ def test_plan_command_prints_json_and_a_table(service, two_scenes):
     table = subprocess.run(base, capture_output=True, text=True, timeout=120)
     assert table.returncode == 0 and "quality" in table.stdout and "heap-a" in table.stdout
     gone = subprocess.run([*base[:5], "nowhere", *base[6:]], capture_output=True, text=True, timeout=120)
-    assert gone.returncode == 1 and "nowhere" in gone.stderr
+    assert gone.returncode == 3 and "nowhere" in gone.stderr  # exit 3: the service holds no such scene
 
 
 def test_networked_demo_prints_the_plan_reply_and_draws_it(tmp_path):

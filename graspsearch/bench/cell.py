@@ -67,9 +67,6 @@ def command_argv(*argv: str) -> list[str]:
     return [sys.executable, "-m", "graspsearch.cli", *argv]
 
 
-_ROUTER_READY = "graspsearch router ready:"
-
-
 def spawn_router(
     argv: Sequence[str], *, timeout_s: float = 20.0, env: dict[str, str] | None = None
 ) -> tuple[subprocess.Popen, list[str]]:
@@ -79,6 +76,8 @@ def spawn_router(
     when it exits or prints no ready line within ``timeout_s`` seconds (the child is then killed).
     Stop it with ``process.terminate(); process.wait()``.
     """
+    from service.commands.router import READY
+
     err_file = tempfile.TemporaryFile(mode="w+")
     proc = subprocess.Popen(
         command_argv("router", *argv), stdout=subprocess.PIPE, stderr=err_file, text=True, env=env
@@ -87,7 +86,7 @@ def spawn_router(
 
     def read_ready() -> None:
         line = proc.stdout.readline()
-        if line.startswith(_ROUTER_READY):
+        if line.startswith(READY):
             ready.append(line)
 
     reader = threading.Thread(target=read_ready, daemon=True)

@@ -4,7 +4,8 @@ on up to three recorded range views, locally, without a service.
 Each ``--depth`` (16-bit PNG in units of the camera file's ``depth_scale``, or ``.npy`` metres) pairs with
 the ``--camera`` file given in the same position. Prints the plan (text or ``--json``), and can save it
 (``--out``, with the merged surface and its segment labels so ``graspsearch render`` can draw it later)
-and draw it (``--png``).
+and draw it (``--png``).  Exit status (:mod:`graspsearch.commands.exit`): 0 grasps, 1 not graspable (or
+no object found), 2 bad input (one line on stderr naming the file or flag).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import json
 import os
 import sys
 
+from graspsearch.commands.exit import BAD_INPUT, for_plan_status
 from graspsearch.commands.options import add_local_plan_arguments
 
 
@@ -28,14 +30,15 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import numpy as np
 
-    from client.planfile import format_plan, plan_json, save_plan
+    from client.planfile import plan_json, save_plan
+    from graspsearch.commands.text import format_reply
     from graspsearch.io import read_view
     from graspsearch.pipeline import Planner
     from service.convert import plan_to_reply
 
     def fail(msg: str) -> int:
         print(f"graspsearch plan-files: {msg}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
 
     if len(args.depth) != len(args.camera):
         return fail(f"give one --camera per --depth (got {len(args.depth)} depth, {len(args.camera)} camera)")
@@ -81,5 +84,5 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"{len(views)} views, {seg.scene.n_vertices} merged vertices, {len(plan.objects)} objects; "
               f"target object {plan.target}")
-        print(format_plan(plan))
-    return 0 if plan.status == "ok" else 1
+        print(format_reply(reply))
+    return for_plan_status(plan.status)

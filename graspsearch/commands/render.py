@@ -3,7 +3,8 @@ and/or write it as glTF binary (``--glb``: the segments, the grippers at the gra
 
 The plan file must carry its surface (the merged scene or the part), which every command that writes a
 plan (``--out``) stores; the picture shows it coloured by segment, the selected object highlighted and
-the grasps as gripper outlines.
+the grasps as gripper outlines.  Exit status (:mod:`graspsearch.commands.exit`): 0 written, 2 a plan file
+that cannot be read or drawn, or a picture that cannot be written.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+
+from graspsearch.commands.exit import BAD_INPUT, OK
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -54,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
             )
     except (ValueError, OSError) as e:
         print(f"graspsearch render: {e}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
     written = " and ".join(f for f in (args.png, args.glb) if f)
     print(f"wrote {written}: {len(plan.grasps)} grasps on {len(vertices)} vertices")
-    return 0
+    return OK

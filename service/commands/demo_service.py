@@ -13,6 +13,9 @@
 
 ``--json`` prints the plan reply as JSON instead (without the scene mesh): ``status, scene, grasps``
 (each with ``quality, contacts, pose, width, joints``), ``objects``, ``timings_ms`` and the rest.
+
+Exit status (:mod:`graspsearch.commands.exit`): 0 with grasps; 1 not graspable; 2 a bad option or a
+picture/plan file that cannot be written; 3 the service failed (it could not start, or no reply came).
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+
+from graspsearch.commands.exit import BAD_INPUT, SERVICE_ERROR, for_plan_status
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -55,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out and os.path.splitext(args.out)[1].lower() not in SUFFIXES:
         print(f"graspsearch demo: --out must end in .json or .msgpack, got {args.out!r}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     prefix = "graspsearch/demo"
@@ -98,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                     _say(args, f"view refused: [{err.code}] {err.message}")
     except (GraspSearchError, RuntimeError, ValueError) as e:
         print(f"graspsearch demo: {type(e).__name__}: {e}", file=sys.stderr)
-        return 1
+        return SERVICE_ERROR
     finally:
         svc.stop()
     if args.json:
@@ -111,8 +116,8 @@ def run(args: argparse.Namespace) -> int:
             _draw_and_save(args, reply)
         except (ValueError, OSError) as e:
             print(f"graspsearch demo: {e}", file=sys.stderr)
-            return 2
-    return 0 if reply is not None and reply.status == "ok" else 3
+            return BAD_INPUT
+    return for_plan_status(reply.status)
 
 
 def _draw_and_save(args, reply) -> None:

@@ -1,13 +1,16 @@
 """`graspsearch plan --scene NAME [--json]`: ask the service for grasps and print them.
 
 The table shows, per grasp: rank, quality, finger opening, the two contacts and the approach direction
-(tool z), world frame, metres.  ``--json`` prints the whole plan reply (without the scene mesh).
+(tool z), world frame, metres (:func:`graspsearch.commands.text.format_reply`).  ``--json`` prints the
+whole plan reply (without the scene mesh).  Without ``--connect`` or ``--zenoh-config`` it asks the service
+at the default endpoint (``tcp/127.0.0.1:7447``, where ``graspsearch serve`` listens by default).
 ``--out FILE`` (``.json`` or ``.msgpack``) asks the service for the segmented scene too and saves the plan
 with it (also a not-graspable one, with its reasons) and the service's fields (scene, revision, views,
 instance), so ``graspsearch render FILE --png PIC`` draws it later; a service too old to send the scene
 (protocol 1.0) gives a file with the plan alone, and the command says so.
-Exit status: 0 with grasps, 3 when not graspable (the reason and the rejection counts are printed),
-1 on any other error, 2 when the plan file cannot be written.
+Exit status (:mod:`graspsearch.commands.exit`): 0 with grasps; 1 when not graspable (the reason and the
+rejection counts are printed); 2 for bad input (``--target``, ``--k``, ``--out``, a request the service
+refuses, a plan file that cannot be written); 3 when no service answers or the service fails.
 """
 
 from __future__ import annotations
@@ -15,6 +18,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+
+from graspsearch.commands.exit import BAD_INPUT, NOT_GRASPABLE, OK
+from graspsearch.commands.text import format_reply
+from service.commands._net import add_connection_arguments, endpoints, exit_code
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -26,36 +33,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--deadline", type=float, default=30.0, help="seconds (default 30)")
     parser.add_argument("--json", action="store_true", help="print the plan reply as JSON")
     parser.add_argument("--out", metavar="FILE", help="also save the plan (.json or .msgpack)")
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint (repeatable)")
-    parser.add_argument("--zenoh-config", metavar="FILE", help="zenoh config file")
-    parser.add_argument("--prefix", default=None, help="key prefix of the robot cell")
+    add_connection_arguments(parser)
 
 
 def parse_target(text: str | None):
     if text is None:
         return None
     parts = text.split(",")
-    if len(parts) == 1:
-        return int(parts[0])
-    if len(parts) == 3:
-        return [float(p) for p in parts]
-    raise ValueError(f"--target must be a rank or x,y,z, got {text!r}")
+    try:
+        if len(parts) == 1:
+            return int(parts[0])
+        if len(parts) == 3:
+            return [float(p) for p in parts]
+    except ValueError:
+        pass
+    raise ValueError(f"--target must be a rank (an integer) or x,y,z in metres, got {text!r}")
 
 
 def format_table(reply) -> str:
-    """The grasps of a plan reply as a text table."""
-    lines = [
-        f"scene {reply.scene!r} revision {reply.revision}, object {reply.target}, {len(reply.grasps)} grasps"
-        f" ({'cached' if reply.cached else 'computed'} by {reply.instance} in {reply.service_ms:.0f} ms)",
-        f"{'#':>2} {'quality':>7} {'width_mm':>8}  {'contact 1 (m)':<26}{'contact 2 (m)':<26}approach",
-    ]
-    for i, g in enumerate(reply.grasps):
-        c1, c2 = (", ".join(f"{x:+.3f}" for x in c) for c in g.contacts)
-        a = ", ".join(f"{x:+.2f}" for x in g.pose[:3, 2])
-        lines.append(f"{i:>2} {g.quality:7.3f} {g.width * 1e3:8.1f}  ({c1}) ({c2}) ({a})")
-    t = reply.timings_ms
-    lines.append("library ms: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()))
-    return "\n".join(lines)
+    """The grasps of a plan reply as a text table (one format for every command: metres)."""
+    return format_reply(reply)
 
 
 def _save(args, reply) -> bool:
@@ -100,12 +97,11 @@ def run(args: argparse.Namespace) -> int:
 
         if Path(args.out).suffix.lower() not in SUFFIXES:
             print(f"graspsearch plan: --out must end in .json or .msgpack, got {args.out!r}", file=sys.stderr)
-            return 2
+            return BAD_INPUT
     try:
         target = parse_target(args.target)
-        with GraspClient(
-            args.zenoh_config, endpoints=args.connect, prefix=args.prefix or DEFAULT_PREFIX
-        ) as c:
+        prefix = args.prefix or DEFAULT_PREFIX
+        with GraspClient(args.zenoh_config, endpoints=endpoints(args), prefix=prefix) as c:
             reply = c.plan(
                 args.scene, k=args.k, target=target, deadline_s=args.deadline, with_scene=bool(args.out)
             )
@@ -116,9 +112,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"not graspable: {e.reason}", file=sys.stderr)
             for k, v in e.rejected.items():
                 print(f"  rejected {k}: {v}", file=sys.stderr)
-        return 3 if _save(args, e.reply) else 2
+        return NOT_GRASPABLE if _save(args, e.reply) else BAD_INPUT
     except (GraspSearchError, ValueError) as e:
         print(f"graspsearch plan: {type(e).__name__}: {e}", file=sys.stderr)
-        return 1
+        return exit_code(e)
     print(reply_json(reply) if args.json else format_table(reply))
-    return 0 if _save(args, reply) else 2
+    return OK if _save(args, reply) else BAD_INPUT

@@ -2,7 +2,12 @@
 to a running service, through the client library's ``ViewPublisher`` (congestion control BLOCK).
 
 The files are read and validated first (:func:`graspsearch.io.read_view`), so a bad file is refused here
-with a message naming it, before anything goes on the network.
+with a message naming it, before anything goes on the network.  It connects where ``--connect`` (repeatable)
+or ``--zenoh-config`` (e.g. the secure cell's sensor config of ``deploy/zenoh``) says, else to the default
+endpoint ``tcp/127.0.0.1:7447``.
+
+Exit status (:mod:`graspsearch.commands.exit`): 0 published; 2 a bad file or flag, or a view the service
+refused (its code and message are printed); 3 no service or router reachable.
 """
 
 from __future__ import annotations
@@ -11,6 +16,9 @@ import argparse
 import sys
 import time
 
+from graspsearch.commands.exit import BAD_INPUT, OK
+from service.commands._net import add_connection_arguments, endpoints, exit_code
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", required=True, help="scene name the view belongs to")
@@ -18,8 +26,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera", required=True, metavar="FILE", help="camera JSON file")
     parser.add_argument("--sensor", default=None, help="sensor id (default: the camera file's sensor_id)")
     parser.add_argument("--seq", type=int, default=None, help="sequence number (default: the camera file's)")
-    parser.add_argument("--connect", default=None, metavar="ENDPOINT", help="zenoh endpoint (tcp/HOST:PORT)")
-    parser.add_argument("--prefix", default=None, help="key prefix of the robot cell (default: the client's)")
+    add_connection_arguments(parser)
     parser.add_argument("--wait", type=float, default=0.3, help="seconds to wait for a refusal (default 0.3)")
 
 
@@ -28,30 +35,27 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         view = read_view(args.depth, args.camera, sensor_id=args.sensor, seq=args.seq)
-    except ValueError as e:
+    except (ValueError, OSError) as e:
         print(f"graspsearch publish: {e}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
+    from client import ViewPublisher
+    from client.errors import GraspSearchError
+
+    kw = {"prefix": args.prefix} if args.prefix is not None else {}
     try:
-        from client import ViewPublisher
-        from client.errors import GraspSearchError
-    except ImportError as e:
-        print(f"graspsearch publish: the client library is not available ({e})", file=sys.stderr)
-        return 2
-    kw = {k: v for k, v in (("connect", args.connect), ("prefix", args.prefix)) if v is not None}
-    try:
-        with ViewPublisher(args.scene, **kw) as pub:
+        with ViewPublisher(args.scene, None, args.zenoh_config, endpoints=endpoints(args), **kw) as pub:
             seq = pub.publish(view)
             # a service that refuses the view publishes why; give it a moment to say so
             deadline = time.monotonic() + max(args.wait, 0.0)
             while not pub.errors and time.monotonic() < deadline:
                 time.sleep(0.02)
             refusals = list(pub.errors)
-    except (GraspSearchError, ValueError, OSError, RuntimeError) as e:
+    except (GraspSearchError, ValueError) as e:
         print(f"graspsearch publish: {e}", file=sys.stderr)
-        return 2
+        return exit_code(e)
     for err in refusals:
         print(f"graspsearch publish: refused by the service: {err.code}: {err.message}", file=sys.stderr)
     if refusals:
-        return 1
+        return BAD_INPUT
     print(f"published {args.depth} as scene {args.scene!r}, sensor {view.sensor_id!r}, seq {seq}")
-    return 0
+    return OK

@@ -15,9 +15,11 @@ import signal
 import sys
 import threading
 
-EXIT_CONFIG = 2  #: the config file or an override is invalid
-EXIT_OPEN = 3  #: zenoh could not open the session (e.g. the port is taken, a certificate is missing)
-_READY = "graspsearch router ready:"
+from graspsearch.commands.exit import BAD_INPUT, SERVICE_ERROR
+
+EXIT_CONFIG = BAD_INPUT  #: the config file or an override is invalid
+EXIT_OPEN = SERVICE_ERROR  #: zenoh could not open the session (the port is taken, a certificate is missing)
+READY = "graspsearch router ready:"  #: the first line on stdout once the router routes
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -90,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_OPEN
     try:
         endpoints = json.loads(config.get_json("listen/endpoints"))
-        print(f"{_READY} zid {session.zid()} listening on {json.dumps(endpoints)}", flush=True)
+        print(f"{READY} zid {session.zid()} listening on {json.dumps(endpoints)}", flush=True)
         while not stop.wait(1.0):
             pass
     finally:

@@ -7,6 +7,10 @@ sensors and published through the client's ``ViewPublisher`` (congestion control
 ``graspsearch plan-files`` (``<sensor>_<seq>.png`` 16-bit millimetres, or ``.npy`` float32 metres with
 ``--record-format npy``, plus ``<sensor>_<seq>.json`` with the camera, pose, noise, seq and stamp), so
 recorded and simulated views take the same path.
+
+It connects where ``--connect`` (repeatable) or ``--zenoh-config`` says, else to the default endpoint
+``tcp/127.0.0.1:7447``.  Exit status (:mod:`graspsearch.commands.exit`): 0 published; 2 a bad flag or a
+record directory that cannot be written (before anything is published); 3 no service or router reachable.
 """
 
 from __future__ import annotations
@@ -16,14 +20,15 @@ import sys
 import time
 from pathlib import Path
 
+from graspsearch.commands.exit import BAD_INPUT, OK
+from service.commands._net import add_connection_arguments, endpoints, exit_code
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", required=True, help="scene name")
     parser.add_argument("--seed", type=int, default=0, help="seed of the heap and the sensor noise")
     parser.add_argument("--objects", type=int, default=5, help="objects in the heap (default 5)")
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint (repeatable)")
-    parser.add_argument("--zenoh-config", metavar="FILE", help="zenoh config file")
-    parser.add_argument("--prefix", default=None, help="key prefix of the robot cell")
+    add_connection_arguments(parser)
     parser.add_argument("--repeat", type=int, default=1, help="publish the views this many times")
     parser.add_argument("--period", type=float, default=1.0, help="seconds between repeats")
     parser.add_argument("--record", metavar="DIR", help="also write each published view here (depth, camera)")
@@ -54,11 +59,10 @@ def run(args: argparse.Namespace) -> int:
         _, views = simulated_views(args.seed, args.objects)
     except (ValueError, OSError) as e:
         print(f"graspsearch sensors: {e}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
     try:
-        with ViewPublisher(
-            args.scene, None, args.zenoh_config, endpoints=args.connect, prefix=args.prefix or DEFAULT_PREFIX
-        ) as pub:
+        where = {"endpoints": endpoints(args), "prefix": args.prefix or DEFAULT_PREFIX}
+        with ViewPublisher(args.scene, None, args.zenoh_config, **where) as pub:
             for i in range(max(args.repeat, 1)):
                 for v in views:
                     v = stamped(v, time.time_ns() // 1000, time.time())
@@ -74,7 +78,10 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)  # let the last puts leave before the session closes
             for err in pub.errors:
                 print(f"refused by {err.instance}: [{err.code}] {err.message}", file=sys.stderr)
-    except (GraspSearchError, ValueError, OSError) as e:
+    except (GraspSearchError, ValueError) as e:
         print(f"graspsearch sensors: {e}", file=sys.stderr)
-        return 1
-    return 0
+        return exit_code(e)
+    except OSError as e:  # --record: the disk filled up or the directory went away mid-run
+        print(f"graspsearch sensors: {e}", file=sys.stderr)
+        return BAD_INPUT
+    return OK

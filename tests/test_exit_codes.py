@@ -1,0 +1,180 @@
+"""One set of exit codes for every command (graspsearch.commands.exit): each command's failure paths.
+
+0 ok, 1 not graspable, 2 bad input, 3 service or network error.  The commands run in this process through
+``graspsearch.cli.main`` (as the console script does); a service, where one is needed, runs here on a
+free loopback port with scouting off.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from graspsearch import io
+from graspsearch.bench.cell import free_port
+from graspsearch.cli import main
+from graspsearch.commands import exit as codes
+from graspsearch.rangeview import RangeView
+
+
+def test_the_codes_are_the_documented_ones():
+    assert (codes.OK, codes.NOT_GRASPABLE, codes.BAD_INPUT, codes.SERVICE_ERROR) == (0, 1, 2, 3)
+    assert codes.for_plan_status("ok") == 0
+    assert codes.for_plan_status("not_graspable") == codes.for_plan_status("no_objects") == 1
+    from service.commands import router
+
+    assert (router.EXIT_CONFIG, router.EXIT_OPEN) == (codes.BAD_INPUT, codes.SERVICE_ERROR)
+
+
+def _closed() -> str:
+    """A loopback endpoint nothing listens on."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture(scope="module")
+def view_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("view")
+    depth = np.full((48, 64), 0.8, np.float32)
+    pose = np.eye(4)
+    pose[:3, 3] = [0.0, 0.0, 0.9]
+    view = RangeView.create(depth, 60.0, 60.0, 31.5, 23.5, pose, "cam0", seq=1)
+    return io.write_view(view, d / "d.png", d / "c.json")
+
+
+# -- local commands --------------------------------------------------------------------------------------
+def test_grasp_bad_input_is_2_and_a_part_too_wide_is_1(tmp_path, capsys):
+    assert main(["grasp", str(tmp_path / "missing.stl")]) == codes.BAD_INPUT
+    assert "not found" in capsys.readouterr().err
+    box = tmp_path / "cube.stl"
+    trimesh.creation.box((100.0, 100.0, 100.0)).export(box)  # millimetres: 0.1 m, wider than 85 mm opens
+    assert main(["grasp", str(box), "--k", "0"]) == codes.BAD_INPUT
+    with pytest.raises(SystemExit) as e:
+        main(["grasp", str(box), "--units", "furlong"])
+    assert e.value.code == codes.BAD_INPUT
+    capsys.readouterr()
+    assert main(["grasp", str(box), "--no-arm"]) == codes.NOT_GRASPABLE
+    out = capsys.readouterr().out
+    assert "units: mm (guessed from the size: 100 units across" in out
+    assert "too wide for the hand" in out and "0.0750 m" in out and "refused optima: too wide 1" in out
+
+
+def test_plan_files_and_render_and_objects_refuse_bad_input_with_2(tmp_path, capsys, view_files):
+    d, c = view_files
+    assert main(["plan-files", "--depth", str(d), "--camera", str(c), "--depth", str(d)]) == 2
+    assert main(["plan-files", "--depth", str(tmp_path / "none.png"), "--camera", str(c)]) == 2
+    assert main(["render", str(tmp_path / "none.json"), "--png", str(tmp_path / "p.png")]) == 2
+    assert main(["objects", "--k", "0"]) == 2
+    assert main(["bench", "table1", "--samples", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "graspsearch plan-files:" in err and "graspsearch render:" in err and "Traceback" not in err
+
+
+def test_an_unknown_command_or_flag_is_2():
+    for argv in (["nosuch"], ["plan"], ["grasp"], ["plan", "--scene", "x", "--k", "three"]):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == codes.BAD_INPUT, argv
+
+
+# -- networked commands without a service -----------------------------------------------------------------
+def test_networked_commands_without_a_service_are_3_and_bad_flags_2(tmp_path, capsys, view_files):
+    d, c = view_files
+    assert main(["plan", "--scene", "s", "--connect", _closed()]) == codes.SERVICE_ERROR
+    assert "NoServiceError" in capsys.readouterr().err
+    assert main(["plan", "--scene", "s", "--target", "left", "--connect", _closed()]) == codes.BAD_INPUT
+    assert "--target must be a rank" in capsys.readouterr().err
+    assert main(["plan", "--scene", "s", "--out", str(tmp_path / "p.txt")]) == codes.BAD_INPUT
+    assert main(["plan", "--scene", "s", "--zenoh-config", str(tmp_path / "none.json5")]) == codes.BAD_INPUT
+    argv = ["publish", "--scene", "s", "--depth", str(d), "--camera", str(c)]
+    assert main([*argv, "--connect", _closed(), "--wait", "0"]) == codes.SERVICE_ERROR
+    assert main([*argv[:4], str(tmp_path / "none.png"), *argv[5:]]) == codes.BAD_INPUT
+    assert main(["sensors", "--scene", "s", "--connect", _closed()]) == codes.SERVICE_ERROR
+    assert main(["serve", "--workers", "0"]) == codes.BAD_INPUT
+    assert main(["demo", "--out", str(tmp_path / "plan.txt")]) == codes.BAD_INPUT
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "graspsearch publish:" in err and "graspsearch sensors:" in err
+
+
+def test_the_default_endpoint_is_where_serve_listens_by_default():
+    import argparse
+
+    from service.commands import _net
+    from service.config import ServiceConfig
+
+    assert _net.DEFAULT_ENDPOINT == ServiceConfig().listen[0] == "tcp/127.0.0.1:7447"
+    ns = argparse.Namespace
+    assert _net.endpoints(ns(connect=None, zenoh_config=None)) == [_net.DEFAULT_ENDPOINT]
+    assert _net.endpoints(ns(connect=None, zenoh_config="cell.json5")) is None  # the file's endpoints
+    assert _net.endpoints(ns(connect=["tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"], zenoh_config=None)) == [
+        "tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"
+    ]
+
+
+# -- with a service ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def wide_box_service():
+    """A service holding the views of one convex box wider than the hand opens (scene ``wide``) and of
+    the simulated heap of seed 1 (scene ``heap``); ``(running service, prefix)``."""
+    import time
+
+    from conftest import start_service
+
+    from client import ViewPublisher
+    from graspsearch.heap import Heap, HeapObject
+    from graspsearch.sensors import simulate_views, simulated_views
+
+    prefix = "test/exitcodes"
+    rs = start_service(prefix, view_max_age_s=3600.0)
+    try:
+        box = trimesh.creation.box((0.14, 0.12, 0.1))
+        box.apply_translation([0.0, 0.0, 0.05])
+        wide = Heap((HeapObject(1, box, "box"),))
+        scenes = {
+            "wide": [v for v, _ in simulate_views(wide, np.random.default_rng(0))],
+            "heap": simulated_views(1)[1],
+        }
+        for scene, views in scenes.items():
+            with ViewPublisher(scene, endpoints=[rs.endpoint], prefix=prefix) as pub:
+                for v in views:
+                    pub.publish(v)
+                time.sleep(0.2)  # let the puts leave before the session closes
+        _wait_views(rs.endpoint, prefix, {s: len(v) for s, v in scenes.items()})
+        yield rs, prefix
+    finally:
+        rs.svc.stop()
+
+
+def _wait_views(endpoint: str, prefix: str, want: dict[str, int], timeout_s: float = 30.0) -> None:
+    import time
+
+    from client import GraspClient, UnknownSceneError
+
+    with GraspClient(endpoints=[endpoint], prefix=prefix) as c:
+        end = time.monotonic() + timeout_s
+        for scene, n in want.items():
+            while True:
+                try:
+                    if len(c.scene_status(scene).views) >= n:
+                        break
+                except UnknownSceneError:
+                    pass
+                assert time.monotonic() < end, f"the service never held the {n} views of {scene!r}"
+                time.sleep(0.05)
+
+
+def test_plan_exit_codes_against_a_service(wide_box_service, capsys, monkeypatch):
+    rs, prefix = wide_box_service
+    base = ["plan", "--prefix", prefix, "--connect", rs.endpoint, "--deadline", "120"]
+    assert main([*base, "--scene", "wide"]) == codes.NOT_GRASPABLE
+    assert "not graspable:" in capsys.readouterr().err
+    assert main([*base, "--scene", "never-published"]) == codes.SERVICE_ERROR
+    assert "UnknownSceneError" in capsys.readouterr().err
+    assert main([*base, "--scene", "heap", "--k", "0"]) == codes.BAD_INPUT
+    # without --connect the command asks the default endpoint (here: this service's)
+    from service.commands import _net
+
+    monkeypatch.setattr(_net, "DEFAULT_ENDPOINT", rs.endpoint)
+    assert main(["plan", "--prefix", prefix, "--scene", "heap", "--deadline", "120"]) == codes.OK
+    out = capsys.readouterr().out
+    assert "width_m" in out and "contact 1 (m)" in out and f"by {rs.instance}" in out
