@@ -34,7 +34,7 @@ from .protocol import (
     from_json,
 )
 
-__all__ = ["SUFFIXES", "check_plan_path", "save_plan", "load_plan", "format_plan", "plan_json", "scene_name"]
+__all__ = ["SUFFIXES", "check_plan_path", "save_plan", "load_plan", "plan_json", "scene_name"]
 
 #: The suffixes of plan files, each naming its encoding.
 SUFFIXES: tuple[str, ...] = (".json", ".msgpack")
@@ -137,34 +137,6 @@ def _old_array(x: Any, js: bool, name: str) -> np.ndarray | None:
         return a.astype(np.float64) if a.dtype.kind == "f" else a.astype(np.int64)
     except (KeyError, TypeError, ValueError) as e:
         raise ProtocolError("invalid_field", f"scene.{name} is not an array: {e}", f"scene.{name}") from None
-
-
-# -- text -------------------------------------------------------------------------------------------------
-def format_plan(plan: Any, *, unit: str = "mm", scale: float = 1000.0) -> str:
-    """A plan as text: a block per grasp (quality and its features, contacts, width, pose) or the reasons.
-
-    ``plan`` is a :class:`PlanReply` or anything with its ``status, reason, rejected, grasps,
-    timings_ms`` (the library's ``Plan``); lengths are printed in ``unit`` (metres times ``scale``).
-    """
-    lines = []
-    if plan.status != "ok":
-        lines.append(f"not graspable: {plan.reason}" if plan.status == "not_graspable" else plan.reason)
-        rej = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in plan.rejected.items() if v)
-        if rej:
-            lines.append(f"  refused optima: {rej}")
-    for r, g in enumerate(plan.grasps):
-        feats = " ".join(f"{k}={v:.3f}" for k, v in g.features.items())
-        lines.append(f"grasp {r + 1}: quality {g.quality:.4f}  width {g.width * scale:.1f} {unit}  ({feats})")
-        for i, c in enumerate(np.asarray(g.contacts)):
-            lines.append(f"  contact {i + 1}: " + " ".join(f"{x * scale:9.2f}" for x in c) + f" {unit}")
-        pose = np.asarray(g.pose)
-        pos = " ".join(f"{x * scale:.2f}" for x in pose[:3, 3])
-        approach = " ".join(f"{x:+.3f}" for x in pose[:3, 2])
-        closing = " ".join(f"{x:+.3f}" for x in pose[:3, 1])
-        lines.append(f"  pose: position {pos} {unit}, approach {approach}, closing {closing}")
-    t = plan.timings_ms
-    lines.append("timings: " + ", ".join(f"{k} {v:.1f} ms" for k, v in t.items() if v))
-    return "\n".join(lines)
 
 
 def plan_json(reply: PlanReply, **extra: Any) -> dict:
