@@ -163,6 +163,12 @@ def test_newer_minor_version_and_unknown_fields_are_accepted():
     d["colour"] = {"dtype": "<f4", "shape": [1], "data": b"\0\0\0\0"}
     back = decode(pack(d))
     assert same(back, view())
+    # in nested messages too: a grasp, an object and the search statistics of a newer peer
+    d = raw(plan_reply())
+    d["v"] = [1, 9]
+    for nested in (d["grasps"][0], d["objects"][0], d["search"]):
+        nested["colour"] = [1, 2, 3]
+    assert same(decode(pack(d)), plan_reply())
 
 
 def test_a_version_1_0_request_and_reply_without_the_scene_fields_still_decode():
