@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..commands.exit import BAD_INPUT, OK
 from ..features import QualityParams, primary_features
 from ..meshfile import load_part
 from ..pipeline import Planner
@@ -191,16 +192,16 @@ def run(args: argparse.Namespace) -> int:
 
     if args.every < 1 or args.pairs < 1:
         print("bench calibrate: need --every >= 1 and --pairs >= 1")
-        return 2
+        return BAD_INPUT
     d = args.objects or default_objects_dir()
     if d is None:
         print("bench calibrate: no object directory (give --objects DIR)")
-        return 2
+        return BAD_INPUT
     try:
         parts = load_shared_parts(d)[:: args.every]
     except ValueError as e:
         print(f"bench calibrate: {e}")
-        return 2
+        return BAD_INPUT
     quality = PAPER_QUALITY if args.spreads == "paper" else QualityParams()
     res = measure(
         parts, quality=quality, seed=args.seed, n_pairs=args.pairs, progress=lambda it: tqdm(it, unit="part")
@@ -216,4 +217,4 @@ def run(args: argparse.Namespace) -> int:
             p = "-" if t["precision"] is None else f"{t['precision']:.3f}"
             print(f"  {t['q']:6.2f} {t['pairs']:7d} {p:>10s} {t['recall']:7.3f}")
     write_json(args.json, {k: res[k] for k in KEYS})
-    return 0
+    return OK

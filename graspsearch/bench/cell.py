@@ -33,6 +33,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from ..commands.exit import BAD_INPUT, CHECK_FAILED, OK
 from ._report import write_json
 
 __all__ = [
@@ -527,10 +528,10 @@ def run(args: argparse.Namespace) -> int:
     for name in ("clients", "plans", "workers", "objects"):
         if getattr(args, name) < 1:
             print(f"graspsearch bench cell: --{name} must be >= 1", file=sys.stderr)
-            return 2
+            return BAD_INPUT
     if not args.deadline > 0:
         print("graspsearch bench cell: --deadline must be > 0", file=sys.stderr)
-        return 2
+        return BAD_INPUT
     from graspsearch.sensors import simulated_views
 
     from ._report import progress as tqdm
@@ -603,4 +604,4 @@ def run(args: argparse.Namespace) -> int:
     write_json(args.json, out)
     if args.json:
         print(f"wrote {args.json}")
-    return 0 if all(r["lost"] == 0 for _, r in runs) else 1
+    return OK if all(r["lost"] == 0 for _, r in runs) else CHECK_FAILED

@@ -18,6 +18,7 @@ from collections.abc import Callable
 import numpy as np
 import trimesh
 
+from ..commands.exit import BAD_INPUT, OK
 from ..gripper import Gripper
 from ..heap import Heap, make_heap
 from ..pipeline import Planner
@@ -153,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.heaps < 1 or args.fallback < 0 or not 1 <= args.min_objects <= args.max_objects:
         print("bench grasps: need --heaps >= 1, --fallback >= 0, 1 <= --min-objects <= --max-objects")
-        return 2
+        return BAD_INPUT
     tabu = TabuParams() if args.q_min is None else replace(TabuParams(), q_min=args.q_min)
     res = measure(
         args.heaps,
@@ -165,4 +166,4 @@ def run(args: argparse.Namespace) -> int:
     )
     print_values(res, KEYS)
     write_json(args.json, {k: res[k] for k in KEYS})
-    return 0
+    return OK

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..commands.exit import BAD_INPUT, OK
 from ..heap import Heap, make_heap_of, settle_report, support_pairs
 from ..merge import merge_views
 from ..pipeline import Planner
@@ -264,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.heaps < 1 or not 1 <= args.min_objects <= args.max_objects:
         print("bench heaps: need --heaps >= 1 and 1 <= --min-objects <= --max-objects")
-        return 2
+        return BAD_INPUT
     params = HeapsBenchParams(n_min=args.min_objects, n_max=args.max_objects, seed=args.seed)
     try:
         res = measure(
@@ -275,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
         )
     except ValueError as e:
         print(f"bench heaps: {e}")
-        return 2
+        return BAD_INPUT
     print_values(res, KEYS)
     write_json(args.json, res)
-    return 0
+    return OK

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from ..commands.exit import BAD_INPUT, OK
 from ._report import print_values, write_json
 from .objectset import Part, builtin_parts, default_objects_dir, load_shared_parts, rest_stable
 
@@ -421,16 +422,16 @@ def run(args: argparse.Namespace) -> int:
 
     if args.limit is not None and args.limit < 1:
         print("bench parts: --limit must be >= 1")
-        return 2
+        return BAD_INPUT
     try:
         parts = default_parts(args.objects, builtin=not args.no_builtin)
     except ValueError as e:
         print(f"bench parts: {e}")
-        return 2
+        return BAD_INPUT
     if args.limit is not None:
         parts = parts[: args.limit]
     res = measure(parts, progress=lambda it: tqdm(it, total=len(parts), desc="parts", unit="part"))
     print_values(res, KEYS)
     _print_extras(res)
     write_json(args.json, res)
-    return 0
+    return OK

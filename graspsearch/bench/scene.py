@@ -33,6 +33,7 @@ from graspsearch.merge import MergeParams, MergeResult
 from graspsearch.segment import Segmentation, SegmentParams, scene_objects
 from graspsearch.sensors import default_rig, simulate_views
 
+from ..commands.exit import BAD_INPUT, OK
 from ._report import add_heap_arguments, print_values, write_json
 
 __all__ = [
@@ -264,10 +265,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.heaps < 1 or not 1 <= args.min_objects <= args.max_objects:
         print("graspsearch bench scene: need --heaps >= 1 and 1 <= --min-objects <= --max-objects")
-        return 2
+        return BAD_INPUT
     if args.stride is not None and args.stride < 1:
         print("graspsearch bench scene: need --stride >= 1")
-        return 2
+        return BAD_INPUT
     merge = MergeParams(triangulate=TriangulateParams(stride=args.stride)) if args.stride else None
     bp = SceneBenchParams(
         n_min=args.min_objects,
@@ -280,4 +281,4 @@ def run(args: argparse.Namespace) -> int:
         res = run_scene_bench(args.heaps, bp, progress=lambda i: bar.update(1))
     print_values(res, KEYS)
     write_json(args.json, {k: res[k] for k in KEYS})
-    return 0
+    return OK

@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..commands.exit import BAD_INPUT, OK
 from ..features import QualityParams, pair_energy, prepare
 from ..objects import PAPER_VERTICES, TEST_OBJECTS
 from ..search import TabuParams, exhaustive_search, jump_points, tabu_search
@@ -133,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.repeats < 1 or any(s < 0 for s in args.sizes):
         print("graspsearch bench search: need --repeats >= 1 and sizes >= 0")
-        return 2
+        return BAD_INPUT
     with tqdm(total=len(args.sizes) * len(TEST_OBJECTS), desc="objects x sizes", unit="row") as bar:
         rows = measure(args.sizes, repeats=args.repeats, seed=args.seed, progress=bar.update)
     head = (
@@ -152,4 +153,4 @@ def run(args: argparse.Namespace) -> int:
     print("median wall times of one search (cog: centre-of-gravity start, rand: random starts);")
     print("goal: < 5 ms at ~700 vertices, < 100 ms at 50 000. Shared machine: timings are noisy.")
     write_json(args.json, [{k: r[k] for k in KEYS} for r in rows])
-    return 0
+    return OK

@@ -22,6 +22,7 @@ import statistics
 import threading
 import time
 
+from ..commands.exit import OK
 from ._report import write_json
 from .cell import free_port, start_service
 
@@ -201,4 +202,4 @@ def run(args: argparse.Namespace) -> int:
         f"({out['cached_plan_ms_median']:.2f}); timings are noisy on a shared machine"
     )
     write_json(args.json, out)
-    return 0
+    return OK

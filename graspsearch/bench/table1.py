@@ -14,6 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..commands.exit import BAD_INPUT, CHECK_FAILED, OK
 from ..features import QualityParams
 from ..objects import TEST_OBJECTS
 from ..search import TabuParams, exhaustive_search, jump_points, tabu_search
@@ -161,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.samples is not None and args.samples < 1:
         print("graspsearch bench table1: --samples must be >= 1")
-        return 2
+        return BAD_INPUT
     per_object = [int(p["samples"]) if args.samples is None else args.samples for p in PAPER.values()]
     total = sum(per_object) + len(PAPER)
     with tqdm(total=total, desc="searches", unit="search") as bar:
@@ -195,4 +196,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"{'ok  ' if ok else 'FAIL'} {text}")
     print("(times are wall clock on a shared machine: noisy)")
     write_json(args.json, [{k: r[k] for k in KEYS} for r in rows])
-    return 1 if failed else 0
+    return CHECK_FAILED if failed else OK

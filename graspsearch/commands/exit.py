@@ -16,10 +16,13 @@ code    name                 meaning
 
 from __future__ import annotations
 
-__all__ = ["OK", "NOT_GRASPABLE", "BAD_INPUT", "SERVICE_ERROR", "INTERRUPTED", "for_plan_status"]
+__all__ = [
+    "OK", "NOT_GRASPABLE", "CHECK_FAILED", "BAD_INPUT", "SERVICE_ERROR", "INTERRUPTED", "for_plan_status"
+]
 
 OK = 0
 NOT_GRASPABLE = 1
+CHECK_FAILED = NOT_GRASPABLE  #: a benchmark whose printed checks do not all hold (or that lost plans)
 BAD_INPUT = 2
 SERVICE_ERROR = 3
 INTERRUPTED = 130
