@@ -29,6 +29,7 @@ from client.protocol import (
     SearchStatsMsg,
     ViewMsg,
 )
+from client.rotations import quaternion_xyzw
 from graspsearch.gripper import Gripper
 from graspsearch.rangeview import NoiseModel, RangeView
 from graspsearch.result import Grasp, ObjectInfo, Plan, SearchStats
@@ -155,7 +156,7 @@ def plan_to_reply(
     return PlanReply(
         scene=scene,
         status=plan.status,
-        grasps=tuple(_copy(g, GraspMsg) for g in plan.grasps),
+        grasps=_grasps_to_msgs(plan.grasps),
         objects=tuple(_copy(o, ObjectMsg) for o in plan.objects),
         target=None if plan.target is None else int(plan.target),
         rejected=dict(plan.rejected),
@@ -168,6 +169,18 @@ def plan_to_reply(
         gripper=None if gripper is None else gripper_to_msg(gripper),
         meta=dict(meta or {}),
         **service_fields,
+    )
+
+
+def _grasps_to_msgs(grasps: tuple[Grasp, ...]) -> tuple[GraspMsg, ...]:
+    """The grasps' messages, the quaternions of all their poses computed in one batch."""
+    if not grasps:
+        return ()
+    poses = np.stack([np.asarray(g.pose, dtype=np.float64) for g in grasps])  # (k, 4, 4)
+    quats = quaternion_xyzw(poses[:, :3, :3])
+    return tuple(
+        _copy(g, GraspMsg, position=p[:3, 3].copy(), quaternion_xyzw=q)
+        for g, p, q in zip(grasps, poses, quats, strict=True)
     )
 
 

@@ -224,3 +224,17 @@ def test_plan_json_is_the_reply_without_its_mesh_and_scene_names_are_names():
     assert scene_name("my part (v2)") == "my_part__v2_" and scene_name("") == "part"
     assert len(scene_name("x" * 300)) == 128
     assert replace(_reply(), scene=scene_name("a b")).scene == "a_b"
+
+
+def test_plan_to_reply_gives_every_grasp_its_position_and_quaternion():
+    from client.rotations import quaternion_xyzw
+
+    rng = np.random.default_rng(9)
+    g = _plan().grasps[0]
+    grasps = tuple(replace(g, pose=_pose(rng)) for _ in range(20))
+    reply = convert.plan_to_reply(replace(_plan(), grasps=grasps), "s", stamp=5.0)
+    back = decode(encode(reply))  # the decoder checks each against its pose
+    for lib, msg in zip(grasps, back.grasps, strict=True):
+        assert msg.position.tolist() == lib.pose[:3, 3].tolist()
+        np.testing.assert_array_equal(msg.quaternion_xyzw, quaternion_xyzw(lib.pose[:3, :3]))
+    assert convert.plan_to_reply(replace(_plan(), grasps=()), "s").grasps == ()
