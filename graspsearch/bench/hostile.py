@@ -465,6 +465,7 @@ def abandoned_burst(h: Harness, r: AttackResult) -> None:
     from client import keys
     from client.protocol import PlanRequest, encode
 
+    _, before_ms, _ = h.ordinary_plan()  # the same plan in the same state of the service, for reference
     h.publish_real()  # a new revision: nothing cached
     inst = h.client.instances()[0]
     key = keys.plan_key(PREFIX, inst, SCENE)
@@ -476,7 +477,8 @@ def abandoned_burst(h: Harness, r: AttackResult) -> None:
     time.sleep(0.6)  # every caller has given up
     del pending
     ok, ms, outcome = h.ordinary_plan(deadline_s=15.0, republish=False)
-    r.info.update(sent=h.args.burst, ms_plan_after_burst=round(ms, 1), plan_after_burst=outcome)
+    r.info.update(sent=h.args.burst, ms_plan_before_burst=round(before_ms, 1),
+                  ms_plan_after_burst=round(ms, 1), plan_after_burst=outcome)
     r.passed = ok
 
 
