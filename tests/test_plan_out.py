@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 
 from client import GraspClient, UnknownSceneError, ViewPublisher
 from client.planfile import load_plan
+from client.protocol import as_json, from_json
 from client.rotations import matrix_from_quaternion
 from graspsearch import io
 from graspsearch.cli import main
@@ -109,6 +110,9 @@ def test_plan_out_saves_the_plan_with_its_scene_and_render_draws_it(
         assert g.quality == gd["quality"] and g.width == gd["width"] and g.features == gd["features"]
     assert plan.rejected == d["rejected"] and plan.timings_ms == d["timings_ms"]
     assert saved.scene == "plan-out" and saved.revision == d["revision"] == 3
+    # what --json printed is the same reply, without its mesh and the file's metadata
+    printed = as_json(from_json(d))
+    assert printed == as_json(replace(saved, scene_mesh=None, meta={}))
     assert saved.meta == {"source": "plan"} and saved.instance == service.instance
     # the scene is the one the service planned on, and render draws the plan on it
     _on_the_target(saved)
@@ -158,7 +162,6 @@ def test_grasp_json_and_its_saved_plan_carry_the_frame_and_the_hand(tmp_path, ca
     reply with the part's surface, the hand and where it came from; render draws it."""
     import trimesh
 
-    from client.protocol import from_json
     from service.convert import gripper_from_msg
 
     part = tmp_path / "my box.stl"
