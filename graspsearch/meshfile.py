@@ -402,8 +402,8 @@ def resample(
         why = f"coarser than the search needs ({n} vertices < {params.min_vertices})"
     elif longest > params.max_edge_factor * spacing:
         why = (
-            f"unevenly sampled for the search (an edge of {longest * 1e3:.1f} mm, more than "
-            f"{params.max_edge_factor:g} x the target spacing {spacing * 1e3:.1f} mm)"
+            f"unevenly sampled for the search (an edge of {longest:.4f} m, more than "
+            f"{params.max_edge_factor:g} x the target spacing {spacing:.4f} m)"
         )
     else:
         return vertices, faces, None
@@ -421,7 +421,7 @@ def resample(
             if len(vs) <= params.max_exact_vertices:
                 msg = (
                     f"resampled from {n} to {len(vs)} vertices (edges split to at most "
-                    f"{factor * spacing * 1e3:.1f} mm, every vertex on the file's surface): "
+                    f"{factor * spacing:.4f} m, every vertex on the file's surface): "
                     f"the file was {why}"
                 )
                 return vs, fs, msg
@@ -440,7 +440,7 @@ def resample(
             break
         ell *= math.sqrt(ratio)
     vs, fs, ell = best
-    msg = f"resampled from {n} to {len(vs)} vertices (edges of about {ell * 1e3:.1f} mm): the file was {why}"
+    msg = f"resampled from {n} to {len(vs)} vertices (edges of about {ell:.4f} m): the file was {why}"
     return vs, fs, msg
 
 
@@ -798,7 +798,7 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
     extent = float((v.max(axis=0) - v.min(axis=0)).max())
     if extent < params.min_size:
         notes.append(
-            f"warning: the part is only {extent * 1e3:.2f} mm across in {units}; is the unit right (--units)?"
+            f"warning: the part is only {extent:.5f} m across in {units}; is the unit right (--units)?"
         )
     elif extent > params.max_size:
         notes.append(
