@@ -327,11 +327,13 @@ def _tf(views):
 
 
 def _wait(pred, timeout_s=60.0, bridge=None):
+    """Wait for ``pred``; give up at once when the bridge refuses something new."""
     end = time.monotonic() + timeout_s
+    errors0 = len(bridge.errors) if bridge is not None else 0
     while time.monotonic() < end:
         if pred():
             return True
-        if bridge is not None and bridge.errors:
+        if bridge is not None and len(bridge.errors) > errors0:
             return False
         time.sleep(0.02)
     return False
@@ -441,6 +443,32 @@ def test_bridge_refuses_what_it_cannot_use_and_keeps_running(cell):
     assert bridge.views_published == before
 
 
+def test_a_burst_of_images_becomes_the_newest_view(cell):
+    _, ros, bridge, views = cell
+    got: list[ViewMsg] = []
+    tap = ros.session.declare_subscriber(
+        f"{PREFIX}/scenes/ros-heap/views/cam0",
+        lambda s: got.append(decode(s.payload.to_bytes(), expect=ViewMsg)),
+    )
+    v = views[0]
+    h, w = v.depth.shape
+    base = int(time.time())
+    for n in range(6):  # a camera streaming faster than the bridge's view interval
+        stamp = (base, 100_000_000 * (n + 1))
+        ros.put(INFO_TOPIC.format(i=0), "sensor_msgs/msg/CameraInfo",
+                _info(w, h, v.fx, v.fy, v.cx, v.cy, stamp=stamp, frame="cam0_optical"))  # fmt: skip
+        depth = np.full((h, w), 600 + n, np.uint16)
+        ros.put(DEPTH_TOPIC.format(i=0), "sensor_msgs/msg/Image",
+                _image(depth, "16UC1", stamp=stamp, frame="cam0_optical"))  # fmt: skip
+    assert _wait(lambda: got and got[-1].depth[0, 0] == np.float32(0.605), 10.0, bridge=bridge), [
+        float(m.depth[0, 0]) for m in got
+    ]
+    time.sleep(2 * bridge.params.view_interval_s)
+    tap.undeclare()
+    assert 1 <= len(got) <= 2 and got[-1].depth[0, 0] == np.float32(0.605)  # the newest, nothing after it
+    assert np.all(np.diff([m.stamp for m in got]) > 0)
+
+
 def test_bridge_command_refuses_bad_flags_and_a_missing_router(capsys):
     from graspsearch.bench.cell import free_port
     from graspsearch.cli import main
@@ -459,7 +487,8 @@ def test_bridge_command_once_publishes_and_exits(cell, capsys):
 
     svc, ros, _, views = cell
     argv = ["bridge", "--scene", "ros-cli", "--connect", svc.endpoint, "--prefix", PREFIX, "--once",
-            "--duration", "60", "--node-name", "cli_bridge", "--grasps-topic", "/cli/grasps"]  # fmt: skip
+            "--duration", "60", "--plan-period", "30", "--node-name", "cli_bridge",
+            "--grasps-topic", "/cli/grasps"]  # fmt: skip
     for i in range(len(views)):
         argv += ["--camera", "/" + DEPTH_TOPIC.format(i=i), "/" + INFO_TOPIC.format(i=i), "--sensor", f"c{i}"]
     rc = []

@@ -67,6 +67,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="image and camera_info pair when their stamps differ by at most this (default 0.005)",
     )
     parser.add_argument(
+        "--view-interval",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="at most one view per camera per S seconds, the newest image (default 0.5)",
+    )
+    parser.add_argument(
         "--restamp",
         action="store_true",
         help="stamp views with their time of reception (for cameras on simulated time or another clock)",
@@ -146,6 +153,7 @@ def _params(args: argparse.Namespace):
         world_M_sensor=None if m is None else tuple(map(tuple, np.asarray(m).tolist())),
         stamp_tolerance_s=args.stamp_tolerance,
         restamp=args.restamp,
+        view_interval_s=args.view_interval,
         grasps_topic=args.grasps_topic,
         markers_topic=args.markers_topic,
         k=args.k,

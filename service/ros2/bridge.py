@@ -2,8 +2,10 @@
 
 In: for each camera, a depth ``sensor_msgs/msg/Image`` and its ``sensor_msgs/msg/CameraInfo``, paired by
 header stamp (within ``stamp_tolerance_s``), become a range view published into one scene with
-:class:`client.ViewPublisher`. ``world_M_sensor`` is a static transform given by the user, or the chain of
-``/tf_static`` transforms from the world frame to the image's ``header.frame_id``.
+:class:`client.ViewPublisher`: the newest image that pairs, at most one per ``view_interval_s`` (older
+ones are superseded; a camera streams far faster than plans are made). ``world_M_sensor`` is a static
+transform given by the user, or the chain of ``/tf_static`` transforms from the world frame to the
+image's ``header.frame_id``.
 
 Out: when every camera has published a view since the last plan (a new view set), or ``plan_period_s``
 after the first new view when some camera is silent, the bridge waits until the service holds those
@@ -65,6 +67,9 @@ class BridgeParams:
     world_M_sensor: tuple[tuple[float, ...], ...] | None = None
     stamp_tolerance_s: float = 0.005  #: image and camera info pair when their stamps differ by at most this
     pending_s: float = 2.0  #: an image with no camera info or transform is dropped after this long
+    #: a camera publishes at most one view per this many seconds (the newest image that pairs; cameras
+    #: stream at 30 Hz, a plan takes about half a second)
+    view_interval_s: float = 0.5
     grasps_topic: str = "/graspsearch/grasps"
     markers_topic: str = "/graspsearch/grasp_markers"
     k: int = 3  #: grasps asked for
@@ -90,7 +95,7 @@ class BridgeParams:
             m = np.asarray(self.world_M_sensor, dtype=np.float64)
             if m.shape != (4, 4) or not np.isfinite(m).all():
                 raise ValueError("bridge.world_M_sensor must be 4 rows of 4 finite numbers")
-        for name in ("stamp_tolerance_s", "pending_s", "deadline_s", "plan_period_s"):
+        for name in ("stamp_tolerance_s", "pending_s", "view_interval_s", "deadline_s", "plan_period_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"bridge.{name} must be a finite number >= 0 seconds, got {v!r}")
@@ -115,6 +120,7 @@ class _Camera:
         self.infos: deque = deque(maxlen=16)  # decoded CameraInfo messages, newest last
         self.pending: deque[tuple[object, float]] = deque(maxlen=8)  # (Image, received monotonic)
         self.fresh_seq: int | None = None  # seq of the newest view published since the last plan
+        self.last_view: float | None = None  # time.monotonic() of the last view published
 
 
 class Bridge:
@@ -186,7 +192,7 @@ class Bridge:
         self.errors.append(text)
         if text not in self._said:  # once per topic and reason: cameras publish at 30 Hz
             self._said.add(text)
-            self.log.warning("refused", extra={"topic": topic, "reason": message})
+            self.log.warning("refused: %s", text, extra={"topic": topic, "reason": message})
 
     def _decode(self, sub: Ros2Subscription, raw: RawSample):
         if raw.type_hash not in (self.node.type_hash(sub.msgtype), "TypeHashNotSupported"):
@@ -194,7 +200,11 @@ class Bridge:
             if key not in self._said:
                 self._said.add(key)
                 self.log.info(
-                    "type hash differs; decoding anyway", extra={"topic": sub.topic, "theirs": raw.type_hash}
+                    "%s: type hash %s differs from %s's; decoding anyway",
+                    sub.topic,
+                    raw.type_hash,
+                    self.node.distro.name,
+                    extra={"topic": sub.topic, "theirs": raw.type_hash},
                 )
         try:
             return sub.decode(raw)
@@ -228,11 +238,17 @@ class Bridge:
             self._wake.wait(timeout_s)
 
     def _pair(self, cam: _Camera) -> None:
+        """Publish the newest image of ``cam`` that pairs with a camera info and has a transform; older
+        images are superseded by it; at most one view per ``view_interval_s``."""
         now = time.monotonic()
-        keep: deque = deque(maxlen=cam.pending.maxlen)
+        newest_first = list(cam.pending)[::-1]
+        cam.pending.clear()
+        if cam.last_view is not None and now - cam.last_view < self.params.view_interval_s:
+            cam.pending.extend(newest_first[:1])  # wait with the newest only
+            return
+        keep: list = []
         tol = self.params.stamp_tolerance_s
-        while cam.pending:
-            img, received = cam.pending.popleft()
+        for img, received in newest_first:
             t_img = rm.stamp_seconds(img.header.stamp)
             info = min(
                 (i for i in cam.infos if abs(rm.stamp_seconds(i.header.stamp) - t_img) <= tol),
@@ -283,9 +299,11 @@ class Bridge:
                 continue
             self.views_published += 1
             cam.fresh_seq = seq
+            cam.last_view = now
             if self._first_fresh is None:
                 self._first_fresh = now
-        cam.pending = keep
+            break  # the images older than this one are superseded
+        cam.pending.extend(keep[::-1])
 
     def _world_M_sensor(self, frame_id: str) -> np.ndarray | None:
         if self.params.world_M_sensor is not None:
@@ -327,7 +345,7 @@ class Bridge:
             except UnknownSceneError:
                 pass
             except GraspSearchError as e:
-                self.log.warning("status query failed", extra={"error": str(e)})
+                self.log.warning("status query failed: %s", e, extra={"error": str(e)})
             time.sleep(0.005)
         return False
 
@@ -346,7 +364,9 @@ class Bridge:
             stamp = time.time()
             out = PublishedPlan(None, p.world_frame, stamp, views, reason=f"{e.status}: {e.reason}")
             self._publish([], p.world_frame, stamp)
-            self.log.info("not graspable", extra={"scene": p.scene, "reason": e.reason})
+            self.log.info(
+                "%s not graspable: %s", p.scene, e.reason, extra={"scene": p.scene, "reason": e.reason}
+            )
             self.published.append(out)
             return out
         except GraspSearchError as e:
@@ -358,7 +378,10 @@ class Bridge:
         out = PublishedPlan(reply, frame_id, stamp, views)
         self.published.append(out)
         self.log.info(
-            "grasps published",
+            "%s revision %d: %d grasps published",
+            p.scene,
+            reply.revision,
+            len(reply.grasps),
             extra={"scene": p.scene, "grasps": len(reply.grasps), "revision": reply.revision},
         )
         return out
