@@ -10,8 +10,15 @@ Example file (TOML)::
     gripper = "/etc/graspsearch/gripper.json"
     urdf = "/etc/graspsearch/arm.urdf"
     tool_frame = "tool0"
+    frame_id = "world"       # the frame plan replies name for their poses
+    view_max_age_s = 60.0    # a view expires this long after its capture stamp
+    max_views = 768          # views held across all scenes (also bounded by the open-file limit)
+    max_view_bytes = 1073741824
     [planner]            # per-stage parameter overrides: stage -> {field: value}
     tabu = { max_iter = 3000 }
+
+The planner's settings are checked (and refused by name) before any worker starts: see
+:func:`service.worker.build_config`.
 """
 
 from __future__ import annotations
