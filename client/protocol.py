@@ -903,7 +903,7 @@ class SensorStatus(_Message):
     seq: int = wire(Int(lo=0))
     #: the view's own acquisition stamp, seconds since the Unix epoch
     stamp: float = wire(Float())
-    #: seconds since the service received it
+    #: seconds since its capture stamp (the time of receipt when the view had none), across restarts
     age_s: float = wire(Float())
     #: (H, W) of its depth image
     shape: tuple[int, int] = wire(Tuple((Int(lo=0), Int(lo=0)), "[H, W]"))
