@@ -403,17 +403,17 @@ def merge_views(views: Sequence[RangeView | ViewSurface], params: MergeParams | 
     kept_pix = []
     keep = []
     for j, s in enumerate(surfaces):
-        red = np.zeros(s.n_vertices, dtype=bool)
+        covered = np.zeros(s.n_vertices, dtype=bool)
         for i in range(j):
             c = corr[(j, i)]
             kc = kept_pix[i][c.corners]
-            red |= c.ok & kc[:, 0] & kc[:, 1] & kc[:, 2] & kc[:, 3]
-        kj = ~red
+            covered |= c.ok & kc[:, 0] & kc[:, 1] & kc[:, 2] & kc[:, 3]
+        kept = ~covered
         gh, gw = s.grid_shape
         kp = np.zeros(gh * gw, dtype=bool)
-        kp[s.grid[kj]] = True
+        kp[s.grid[kept]] = True
         kept_pix.append(kp)
-        keep.append(kj)
+        keep.append(kept)
     vs, ns, fs, piece, sview, spix, seen = [], [], [], [], [], [], []
     off = 0
     for j, s in enumerate(surfaces):
@@ -430,18 +430,18 @@ def merge_views(views: Sequence[RangeView | ViewSurface], params: MergeParams | 
         spix.append(s.pixel[used])
         seen.append(n_seen[j][used])
         off += int(used.sum())
-    V = np.concatenate(vs)
-    F = np.concatenate(fs)
-    N = np.concatenate(ns)
-    P = np.concatenate(piece)
+    verts = np.concatenate(vs)
+    faces = np.concatenate(fs)
+    normals = np.concatenate(ns)
+    pieces = np.concatenate(piece)
     if p.stitch and k > 1:
         radius = p.stitch_radius * max(s.stride for s in surfaces)
-        F = np.concatenate([F, _stitch(V, N, F, P, radius)])
+        faces = np.concatenate([faces, _stitch(verts, normals, faces, pieces, radius)])
     tm["retriangulate"] = 1e3 * (time.perf_counter() - t3)
     t4 = time.perf_counter()
     # normals: each view's normals smoothed over a small pixel window (outward, much less noisy than
     # the raw faces'); the scene's cog is only its vertex mean (objects get theirs from segmentation)
-    mesh = Mesh.from_arrays(V, F, N, base_z=p.base_z, cog=V.mean(axis=0))
+    mesh = Mesh.from_arrays(verts, faces, normals, base_z=p.base_z, cog=verts.mean(axis=0))
     tm["mesh"] = 1e3 * (time.perf_counter() - t4)
     tm["total"] = 1e3 * (time.perf_counter() - t0)
     return MergeResult(
