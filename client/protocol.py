@@ -309,7 +309,8 @@ class Array(Spec):
             info = np.iinfo(np.dtype(self.dtype))
             if a.min() < info.min or a.max() > info.max:
                 raise _bad(path, f"has integers outside the range of {self.dtype} [{info.min}, {info.max}]")
-        return np.array(a, dtype=np.dtype(self.dtype))
+        with np.errstate(over="ignore"):  # a float beyond float32 becomes inf, refused as not finite
+            return np.array(a, dtype=np.dtype(self.dtype))
 
 
 _LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])

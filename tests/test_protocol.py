@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import msgpack
@@ -532,8 +533,6 @@ def test_plan_reply_frame_stamp_gripper_and_meta_round_trip():
     ids=lambda m: type(m).__name__,
 )
 def test_the_json_form_reads_back_to_the_same_message(msg):
-    import json
-
     from client.protocol import from_json
 
     text = json.dumps(as_json(msg))
@@ -543,8 +542,6 @@ def test_the_json_form_reads_back_to_the_same_message(msg):
 
 
 def test_the_json_reader_validates_as_the_wire_reader_does():
-    import json
-
     from client.protocol import from_json
 
     d = json.loads(json.dumps(as_json(replace(plan_reply(), scene_mesh=scene_mesh()))))
@@ -611,3 +608,49 @@ def test_declarations_refuse_a_field_appended_without_a_default_or_out_of_order(
         @_message()
         class Undeclared(_Message):
             a: int = 0
+
+
+def _leaves(tree, path=()):
+    """Every (path, value) of a JSON tree, containers included."""
+    yield path, tree
+    items = tree.items() if isinstance(tree, dict) else enumerate(tree) if isinstance(tree, list) else ()
+    for k, v in items:
+        yield from _leaves(v, (*path, k))
+
+
+JSON_VALUE = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**70), 2**70)
+    | st.floats(allow_nan=True)
+    | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+    max_leaves=12,
+)
+
+
+REPLY_JSON = json.dumps(as_json(replace(plan_reply(), scene_mesh=scene_mesh())))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_mutated_json_decodes_or_is_refused_with_a_code(data):
+    from client.protocol import from_json
+
+    tree = json.loads(REPLY_JSON)
+    places = [p for p, _ in _leaves(tree) if p]
+    for _ in range(data.draw(st.integers(1, 3))):
+        path = data.draw(st.sampled_from(places))
+        node = tree
+        try:
+            for k in path[:-1]:
+                node = node[k]
+            node[path[-1]] = data.draw(JSON_VALUE)
+        except (KeyError, IndexError, TypeError):
+            continue  # an earlier mutation replaced a container on this path
+    try:
+        msg = from_json(tree)
+    except ProtocolError as e:
+        assert e.code in ERROR_CODES and str(e)
+    else:  # whatever survives is a fully valid message: it encodes and decodes to itself
+        assert same(decode(encode(msg)), msg)
