@@ -227,19 +227,24 @@ def test_scenes_views_and_bytes_are_budgeted_and_held_scenes_keep_serving(cell):
 def test_views_are_refused_before_the_file_descriptors_run_out():
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     limit = min(hard if hard != resource.RLIM_INFINITY else 65536, 65536)
-    fds = len(os.listdir("/proc/self/fd"))
-    c = Cell(prefix="test/fds", fd_reserve=limit - fds - 60)  # room for about 30 more views
+    room = 200  # descriptors left to the service above those this process has open now
+    c = Cell(prefix="test/fds", fd_reserve=limit - len(os.listdir("/proc/self/fd")) - room)
     try:
-        v0 = c.svc.counters["views"]
-        for i in range(40):
+        n = 150  # 300 descriptors: more than the room left once the service and its sessions took theirs
+        v0, r0 = c.svc.counters["views"], c.svc.counters["views_refused"]
+        for i in range(n):
             c.put(f"s{i}", tiny("cam"))
-        c.accepted_or_refused(v0 + 1, 1, timeout_s=30)
-        wait_for(lambda: c.svc.counters["views"] + c.svc.counters["views_refused"] >= v0 + 40, 20, "40 views")
-        codes = {(e.code, e.field) for e, _ in c.errors}
-        assert codes <= {("over_budget", "file_descriptors"), ("over_budget", "views")}
-        assert ("over_budget", "file_descriptors") in codes or c.svc.max_views < 40
-        assert 1 <= c.svc.counters["views"] - v0 < 40
+        wait_for(
+            lambda: c.svc.counters["views"] - v0 + c.svc.counters["views_refused"] - r0 >= n, 30, f"{n} views"
+        )
+        held = c.svc.counters["views"] - v0
+        assert 1 <= held < min(n, c.svc.max_views)  # refused for the descriptors before the view count
+        wait_for(lambda: len(c.errors) >= n - held, 10, "every refusal published")
+        assert {(e.code, e.field) for e, _ in c.errors} == {("over_budget", "file_descriptors")}
         assert c.status("s0") is not None  # held scenes still answer
+        with GraspClient(endpoints=[c.rs.endpoint], prefix="test/fds") as fresh:  # a new session connects
+            assert fresh.instances(wait_s=5) == [c.svc.instance]
+            assert len(fresh.scene_status(f"s{held - 1}").views) == 1
     finally:
         c.close()
 
