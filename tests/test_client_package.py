@@ -111,6 +111,10 @@ def test_the_installed_wheel_imports_and_works_with_only_the_three(wheel, tmp_pa
                 blocked.append(name)
         v = ViewMsg("cam", np.full((2, 2), 0.5, np.float32), 1.0, 1.0, 0.5, 0.5, np.eye(4))
         back = decode(encode(v))
+        reply = PlanReply("s", "not_graspable", reason="nothing", rejected={"collision": 2})
+        for suffix in (".json", ".msgpack"):
+            saved = load_plan(save_plan("plan" + suffix, reply))
+            assert (saved.reason, saved.rejected, saved.frame_id) == ("nothing", {"collision": 2}, "world")
         files = {n.split(".")[0] for n, m in sys.modules.items() if getattr(m, "__file__", None)}
         top = sorted(files - set(sys.stdlib_module_names) - {"__main__"})  # the packages loaded from files
         out = {"file": client.__file__, "blocked": blocked, "depth": back.depth.tolist(), "top": top}
