@@ -162,3 +162,24 @@ def test_serve_refuses_a_bad_planner_setting_by_name_without_starting_workers(tm
     assert out.returncode == 2, out.stderr[-2000:]
     assert "planner.tabu.max_iter must be an integer >= 1, got 0" in out.stderr
     assert "workers_ready" not in out.stderr and "worker processes failed" not in out.stderr
+
+
+def test_service_settings_are_checked_by_name():
+    from service.server import Service
+
+    for kw, name in (
+        ({"frame_id": ""}, "frame_id"),
+        ({"view_max_age_s": 0}, "view_max_age_s"),
+        ({"stamp_skew_s": -1.0}, "stamp_skew_s"),
+        ({"job_grace_s": float("nan")}, "job_grace_s"),
+        ({"max_sensors_per_scene": 0}, "max_sensors_per_scene"),
+        ({"max_views": 0}, "max_views"),
+        ({"max_view_bytes": 10}, "max_view_bytes"),
+    ):
+        with pytest.raises(ValueError, match=name):
+            _config(**kw)
+    # more sensors per scene than the planner merges: every plan of a full scene would fail
+    svc = Service(_config(max_sensors_per_scene=4))
+    with pytest.raises(ValueError, match=r"max_sensors_per_scene = 4 exceeds .*max_views = 3"):
+        svc.start()
+    assert svc.worker_pids() == []
