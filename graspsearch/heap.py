@@ -19,14 +19,12 @@ Frames and units: world frame, z up, metres; the base plane is ``z = base_z``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
-from typing import TypeVar
 
 import numpy as np
 import trimesh
 
-T = TypeVar("T")
+from .mesh import Memo
 
 __all__ = [
     "HeapParams",
@@ -91,26 +89,13 @@ class HeapObject:
 
 
 @dataclass(frozen=True, eq=False)
-class Heap:
+class Heap(Memo):
     """Objects resting on the base plane ``z = base_z`` around ``center`` (x, y)."""
 
     objects: tuple[HeapObject, ...]
     base_z: float = 0.0
     center: tuple[float, float] = (0.0, 0.0)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
-
-    def memo(self, key: Hashable, make: Callable[[], T]) -> T:
-        """``make()``, computed the first time ``key`` is asked for and kept with this heap after that.
-
-        For data other modules derive from the heap and reuse (quality tables, jump points, ray-casting
-        scenes): the heap is immutable, so what is derived from it stays valid.  ``key`` starts with the
-        owning module's name, e.g. ``("search", "jump")``, so modules cannot collide.
-        """
-        try:
-            return self._cache[key]
-        except KeyError:
-            value = self._cache[key] = make()
-            return value
 
     def scene_mesh(self) -> trimesh.Trimesh:
         """All objects as one ``trimesh.Trimesh`` (world frame; the base plane is not included)."""

@@ -19,6 +19,7 @@ import scipy.sparse as sp
 T = TypeVar("T")
 
 __all__ = [
+    "Memo",
     "Mesh",
     "vertex_adjacency",
     "vertex_normals",
@@ -205,8 +206,28 @@ def estimate_cog(vertices: np.ndarray, faces: np.ndarray, base_z: float) -> np.n
     return vertices.mean(axis=0)
 
 
+class Memo:
+    """What an immutable geometry (:class:`Mesh`, :class:`graspsearch.heap.Heap`) offers the modules that
+    derive data from it: ``memo(key, make)``.  The class provides a ``_cache`` dict field."""
+
+    _cache: dict
+
+    def memo(self, key: Hashable, make: Callable[[], T]) -> T:
+        """``make()``, computed the first time ``key`` is asked for and kept with this object after that.
+
+        For data other modules derive from it and reuse (quality tables, jump points, ray-casting
+        scenes): the object is immutable, so what is derived from it stays valid.  ``key`` starts with the
+        owning module's name, e.g. ``("search", "jump")``, so modules cannot collide.
+        """
+        try:
+            return self._cache[key]
+        except KeyError:
+            value = self._cache[key] = make()
+            return value
+
+
 @dataclass(frozen=True, eq=False)
-class Mesh:
+class Mesh(Memo):
     """A triangulated surface with what the grasp search needs per vertex.
 
     Attributes
@@ -359,19 +380,6 @@ class Mesh:
     def degree(self) -> np.ndarray:
         """Number of 1-ring neighbours per vertex, ``(n,) int64``."""
         return np.diff(self.adj_indptr)
-
-    def memo(self, key: Hashable, make: Callable[[], T]) -> T:
-        """``make()``, computed the first time ``key`` is asked for and kept with this mesh after that.
-
-        For data other modules derive from the mesh and reuse (quality tables, jump points, ray-casting
-        scenes): the mesh is immutable, so what is derived from it stays valid.  ``key`` starts with the
-        owning module's name, e.g. ``("search", "jump")``, so modules cannot collide.
-        """
-        try:
-            return self._cache[key]
-        except KeyError:
-            value = self._cache[key] = make()
-            return value
 
     def adjacency(self) -> sp.csr_array:
         """The 1-ring adjacency as a boolean ``scipy.sparse.csr_array`` (n, n), cached."""

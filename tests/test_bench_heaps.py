@@ -1,7 +1,6 @@
 """bench heaps: settled heaps planned and judged on the truth; the service plans them as plan-files does."""
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -71,18 +70,11 @@ def test_free_objects_and_segment_targets():
 
 
 def _wait_for_revision(endpoint: str, scene: str, revision: int) -> None:
-    from client import GraspClient, UnknownSceneError
+    from client import GraspClient
+    from graspsearch.bench.cell import wait_revision
 
     with GraspClient(endpoints=[endpoint], prefix=PREFIX) as c:
-        end = time.monotonic() + 10
-        while time.monotonic() < end:
-            try:
-                if c.scene_status(scene).revision >= revision:
-                    return
-            except UnknownSceneError:
-                pass
-            time.sleep(0.05)
-    raise AssertionError(f"scene {scene} never reached revision {revision}")
+        wait_revision(c, scene, revision, timeout_s=10.0)
 
 
 def test_the_service_plans_a_settled_heap_as_plan_files_does(service, tmp_path, capsys):

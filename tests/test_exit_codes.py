@@ -145,22 +145,14 @@ def wide_box_service():
         rs.svc.stop()
 
 
-def _wait_views(endpoint: str, prefix: str, want: dict[str, int], timeout_s: float = 30.0) -> None:
-    import time
-
-    from client import GraspClient, UnknownSceneError
+def _wait_views(endpoint: str, prefix: str, want: dict[str, int]) -> None:
+    """Wait until the service holds ``want[scene]`` views of each scene (its revision counts them)."""
+    from client import GraspClient
+    from graspsearch.bench.cell import wait_revision
 
     with GraspClient(endpoints=[endpoint], prefix=prefix) as c:
-        end = time.monotonic() + timeout_s
         for scene, n in want.items():
-            while True:
-                try:
-                    if len(c.scene_status(scene).views) >= n:
-                        break
-                except UnknownSceneError:
-                    pass
-                assert time.monotonic() < end, f"the service never held the {n} views of {scene!r}"
-                time.sleep(0.05)
+            wait_revision(c, scene, n)
 
 
 def test_plan_exit_codes_against_a_service(wide_box_service, capsys, monkeypatch):

@@ -25,6 +25,18 @@ def write_json(path: str | None, obj: Any) -> None:
         f.write("\n")
 
 
+def add_spreads_argument(parser) -> None:
+    """``--spreads calibrated|paper``: the quality's spreads, the library's defaults (calibrated on real
+    parts) or those first chosen on the paper's four objects (``features.PAPER_QUALITY``)."""
+    parser.add_argument(
+        "--spreads",
+        choices=["calibrated", "paper"],
+        default="calibrated",
+        help="the quality's spreads: the defaults (calibrated on real parts) or those first chosen on the "
+        "paper's objects",
+    )
+
+
 def add_heap_arguments(parser) -> None:
     """The options of the benchmarks over simulated heaps: how many, which seed, how many objects each."""
     parser.add_argument("--heaps", type=int, default=20, help="number of random heaps (default 20)")

@@ -31,7 +31,7 @@ from ..features import QualityParams, primary_features
 from ..meshfile import load_part
 from ..pipeline import Planner
 from ..result import FEATURE_NAMES
-from ._report import write_json
+from ._report import add_spreads_argument, write_json
 from .judge import Judge
 from .objectset import Part, rest_stable
 
@@ -175,16 +175,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--every", type=int, default=2, help="every N-th part of the set (default 2)")
     parser.add_argument("--pairs", type=int, default=400, help="judged pairs per part (default 400)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pairs and poses (default 0)")
-    parser.add_argument(
-        "--spreads",
-        choices=["calibrated", "paper"],
-        default="calibrated",
-        help="the quality's spreads: the calibrated defaults, or those chosen on the paper's objects",
-    )
+    add_spreads_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from graspsearch.bench.objectset import default_objects_dir, load_shared_parts
     from graspsearch.features import PAPER_QUALITY, QualityParams
 

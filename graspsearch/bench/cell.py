@@ -49,6 +49,7 @@ __all__ = [
     "spawn_router",
     "start_service",
     "summarise",
+    "wait_revision",
     "wait_views",
 ]
 
@@ -298,6 +299,22 @@ def start_service(
     cell's thread-capped environment; wait for it with :meth:`InstanceProcess.wait_serving`."""
     argv = ["--listen", endpoint, "--prefix", prefix, "--workers", str(workers), *extra]
     return InstanceProcess(instance, argv, dict(os.environ, **CHILD_ENV))
+
+
+def wait_revision(client, scene: str, revision: int, timeout_s: float = 30.0) -> None:
+    """Wait until the service behind ``client`` holds ``scene`` at ``revision`` or later (one more per
+    accepted view); ``TimeoutError`` naming the scene otherwise."""
+    from client.errors import UnknownSceneError
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            if client.scene_status(scene).revision >= revision:
+                return
+        except UnknownSceneError:
+            pass
+        time.sleep(0.01)
+    raise TimeoutError(f"scene {scene!r} never reached revision {revision} in {timeout_s} s")
 
 
 def wait_views(client, scene: str, instances: Sequence[str], seqs: Sequence[int], timeout_s: float = 30.0):

@@ -416,7 +416,6 @@ def _print_extras(res: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from ._report import progress as tqdm
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -255,9 +254,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    # before numpy and Open3D load: spinning OpenMP / BLAS threads make the timings noisy and slow
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from graspsearch.merge import MergeParams
     from graspsearch.triangulate import TriangulateParams
 

@@ -24,7 +24,7 @@ import time
 
 from ..commands.exit import OK
 from ._report import write_json
-from .cell import free_port, start_service
+from .cell import free_port, start_service, wait_revision
 
 KEYS = (
     "plan_ms_median",
@@ -74,20 +74,6 @@ def _connect(endpoint: str, prefix: str, inst, timeout_s: float = 120.0):
         time.sleep(0.2)
 
 
-def _wait_revision(c, scene: str, revision: int, timeout_s: float = 30.0) -> None:
-    from client import UnknownSceneError
-
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        try:
-            if c.scene_status(scene).revision >= revision:
-                return
-        except UnknownSceneError:
-            pass
-        time.sleep(0.01)
-    raise RuntimeError(f"scene {scene} never reached revision {revision}")
-
-
 def run(args: argparse.Namespace) -> int:
     from service.worker import THREAD_ENV
 
@@ -117,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                 pub.publish(v, seq=time.time_ns() // 1000)
                 put_ms.append((time.perf_counter() - t0) * 1e3)
             rev += len(views)
-            _wait_revision(c, "bench-0", rev)
+            wait_revision(c, "bench-0", rev)
             t0 = time.perf_counter()
             r = c.plan("bench-0", k=3, deadline_s=120)
             plan_ms.append((time.perf_counter() - t0) * 1e3)
@@ -143,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
                 for v in views:
                     p2.publish(v, seq=time.time_ns() // 1000)
                 time.sleep(0.05)
-            _wait_revision(c, s, len(views))
+            wait_revision(c, s, len(views))
         errors: list[BaseException] = []
 
         def client_loop(scene: str) -> None:

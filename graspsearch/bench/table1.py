@@ -18,7 +18,7 @@ from ..commands.exit import BAD_INPUT, CHECK_FAILED, OK
 from ..features import QualityParams
 from ..objects import TEST_OBJECTS
 from ..search import TabuParams, exhaustive_search, jump_points, tabu_search
-from ._report import write_json
+from ._report import add_spreads_argument, write_json
 
 __all__ = ["KEYS", "PAPER", "PAPER_N_ITER", "configure", "measure", "run", "checks"]
 
@@ -147,12 +147,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--json", metavar="FILE", help="also write the rows to FILE as a JSON list")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
-    parser.add_argument(
-        "--spreads",
-        choices=["calibrated", "paper"],
-        default="calibrated",
-        help="the quality's spreads: the defaults (calibrated on real parts) or those first chosen here",
-    )
+    add_spreads_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
