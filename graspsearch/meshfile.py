@@ -157,10 +157,6 @@ class LoadedMesh:
         """(..., 3) points in file units -> (..., 3) metres in the part's world frame."""
         return np.asarray(points, dtype=np.float64) * self.scale + self.offset
 
-    def to_file(self, points: np.ndarray) -> np.ndarray:
-        """(..., 3) metres in the world frame -> (..., 3) file units (e.g. to report contacts in mm)."""
-        return (np.asarray(points, dtype=np.float64) - self.offset) / self.scale
-
 
 # -- topology helpers (vectorised) ---------------------------------------------------------------------
 
