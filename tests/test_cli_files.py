@@ -125,16 +125,26 @@ def test_publish_sends_the_file_view_over_zenoh(tmp_path, capsys):
         sub = session.declare_subscriber(key, lambda smp: got.append(smp.payload.to_bytes()))
         argv = ["publish", "--scene", "bench", "--depth", str(d), "--camera", str(c), "--sensor", "right"]
         assert main([*argv, "--connect", f"tcp/127.0.0.1:{port}", "--wait", "0"]) == 0
+        # the same through a zenoh config file alone, and with --connect repeated (a dead endpoint first)
+        zfile = tmp_path / "sensor.json5"
+        zfile.write_text(json.dumps({
+            "mode": "client", "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        }))
+        assert main([*argv, "--zenoh-config", str(zfile), "--wait", "0"]) == 0
+        dead = f"tcp/127.0.0.1:{free_port()}"
+        assert main([*argv, "--connect", dead, "--connect", f"tcp/127.0.0.1:{port}", "--wait", "0"]) == 0
         deadline = time.monotonic() + 5.0
-        while not got and time.monotonic() < deadline:
+        while len(got) < 3 and time.monotonic() < deadline:
             time.sleep(0.02)
         sub.undeclare()
-    assert "published" in capsys.readouterr().out
-    assert len(got) == 1
-    msg = decode(got[0], expect=ViewMsg)
-    assert msg.sensor_id == "right" and msg.seq == 3
-    np.testing.assert_array_equal(msg.depth, view.depth)
-    np.testing.assert_array_equal(msg.world_M_sensor, pose)
+    assert capsys.readouterr().out.count("published") == 3
+    assert len(got) == 3
+    for payload in got:  # the same view each time (each publisher has its own session id)
+        msg = decode(payload, expect=ViewMsg)
+        assert msg.sensor_id == "right" and msg.seq == 3
+        np.testing.assert_array_equal(msg.depth, view.depth)
+        np.testing.assert_array_equal(msg.world_M_sensor, pose)
     # a bad camera file is refused before anything is sent
     (tmp_path / "bad.json").write_text("{}")
     bad = ["publish", "--scene", "bench", "--depth", str(d), "--camera", str(tmp_path / "bad.json")]

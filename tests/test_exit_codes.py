@@ -170,3 +170,22 @@ def test_plan_exit_codes_against_a_service(wide_box_service, capsys, monkeypatch
     assert main(["plan", "--prefix", prefix, "--scene", "heap", "--deadline", "120"]) == codes.OK
     out = capsys.readouterr().out
     assert "width_m" in out and "contact 1 (m)" in out and f"by {rs.instance}" in out
+
+
+def test_a_service_benchmark_whose_service_fails_says_so_with_3(capsys):
+    from client.errors import NoServiceError
+    from graspsearch.bench._report import against_service
+
+    def fails(exc):
+        def body(_args):
+            raise exc
+
+        return body
+
+    for exc in (RuntimeError("instance bench did not start"), NoServiceError("nothing at tcp/127.0.0.1:1")):
+        assert against_service("service", fails(exc), None) == codes.SERVICE_ERROR
+        assert f"graspsearch bench service: {type(exc).__name__}: {exc}" in capsys.readouterr().err
+    assert against_service("cell", lambda _args: codes.OK, None) == codes.OK
+    with pytest.raises(KeyError):  # anything else is a bug of ours and keeps its traceback
+        against_service("cell", fails(KeyError("x")), None)
+    assert main(["bench", "cell", "--clients", "0"]) == main(["bench", "service", "--workers", "0"]) == 2

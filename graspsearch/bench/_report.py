@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 
@@ -76,3 +76,19 @@ def progress(*args: Any, **kwargs: Any):
     except ImportError:
         return _NoBar(*args, **kwargs)
     return tqdm(*args, **kwargs)
+
+
+def against_service(name: str, body: Callable[[Any], int], args: Any) -> int:
+    """``body(args)`` of a benchmark that runs a service: a failure of the service or of starting it (no
+    reply, an instance that did not come up) is one line on stderr and exit code 3, not a traceback."""
+    import sys
+
+    from client.errors import GraspSearchError
+
+    from ..commands.exit import SERVICE_ERROR
+
+    try:
+        return body(args)
+    except (GraspSearchError, RuntimeError, TimeoutError) as e:
+        print(f"graspsearch bench {name}: {type(e).__name__}: {e}", file=sys.stderr)
+        return SERVICE_ERROR

@@ -34,7 +34,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from ..commands.exit import BAD_INPUT, CHECK_FAILED, OK
-from ._report import write_json
+from ._report import against_service, write_json
 
 __all__ = [
     "Cell",
@@ -542,6 +542,10 @@ def run(args: argparse.Namespace) -> int:
     every run under ``runs``, the usable cores under ``cores`` and ``speedup_2_vs_1``.  The goal of 1.6x
     with two instances needs cores for both: with fewer cores than instances x workers it is capped.
     """
+    return against_service("cell", _run, args)
+
+
+def _run(args: argparse.Namespace) -> int:
     for name in ("clients", "plans", "workers", "objects"):
         if getattr(args, name) < 1:
             print(f"graspsearch bench cell: --{name} must be >= 1", file=sys.stderr)

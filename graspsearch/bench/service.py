@@ -19,11 +19,12 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import threading
 import time
 
-from ..commands.exit import OK
-from ._report import write_json
+from ..commands.exit import BAD_INPUT, OK
+from ._report import against_service, write_json
 from .cell import free_port, start_service, wait_revision
 
 KEYS = (
@@ -75,6 +76,14 @@ def _connect(endpoint: str, prefix: str, inst, timeout_s: float = 120.0):
 
 
 def run(args: argparse.Namespace) -> int:
+    return against_service("service", _run, args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    for name in ("repeats", "cached", "workers", "clients", "plans_per_client"):
+        if getattr(args, name) < 1:
+            print(f"graspsearch bench service: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
+            return BAD_INPUT
     from service.worker import THREAD_ENV
 
     os.environ.update(THREAD_ENV)  # the library below runs as in a worker: one thread
