@@ -471,6 +471,9 @@ class Service:
 
     # -- callbacks: copy and hand off, nothing else ---------------------------------------------------
     def _on_view(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._events.put(("view_delete_sample", str(sample.key_expr)))
+            return
         payload = sample.payload.to_bytes()
         with self._rx_lock:  # views received and not yet looked at are bounded in bytes
             full = self._rx_bytes + len(payload) > self._rx_limit
@@ -538,6 +541,16 @@ class Service:
                     self._refuse_view("", "", err)
                     return
                 self._accept_view(parsed[0], parsed[1], payload)
+            case "view_delete_sample":
+                _, key = ev
+                parsed = keys.parse_view_key(self.cfg.prefix, key) or ("SCENE", "SENSOR")
+                err = ProtocolError(
+                    "bad_message",
+                    f"a zenoh DELETE on the view key {key[:300]!r} deletes nothing: to forget a view, query "
+                    f"{keys.delete_key(self.cfg.prefix, '*', *parsed)}",
+                    "key",
+                )
+                self._refuse_view(*(("", "") if parsed == ("SCENE", "SENSOR") else parsed), err)
             case "view_dropped":
                 _, key, n = ev
                 parsed = keys.parse_view_key(self.cfg.prefix, key) or ("", "")

@@ -169,6 +169,16 @@ def test_a_fourth_sensor_is_refused_and_the_scene_stays_plannable_until_deleted(
     assert cell.c.plan("keep", deadline_s=120).status == "ok"
 
 
+def test_a_zenoh_delete_on_a_view_key_names_the_delete_query_and_deletes_nothing(cell, heap_views):
+    sensor = real_sensors(heap_views)[0]
+    n = len(cell.errors)
+    cell.z.delete(keys.view_key(PREFIX, "keep", sensor))
+    err = cell.refusal(n)
+    assert (err.code, err.field, err.scene, err.sensor) == ("bad_message", "key", "keep", sensor)
+    assert keys.delete_key(PREFIX, "*", "keep", sensor) in err.message
+    assert len(cell.status("keep").views) == 3
+
+
 # -- issue 13 item 2: sequence numbers ordered within a publisher session ------------------------------
 def test_a_huge_seq_from_another_session_cannot_lock_the_real_sensor_out(cell):
     v0 = cell.svc.counters["views"]
@@ -307,7 +317,8 @@ def test_views_waiting_for_the_loop_are_bounded_in_bytes():
     svc = Service(ServiceConfig(instance="rx", listen=("tcp/127.0.0.1:1",), max_message_bytes=4096))
     key = keys.view_key(PREFIX, "s", "cam")
     for _ in range(8):  # nothing takes them off the queue: 5 x 3000 bytes fit in 4 x 4096
-        svc._on_view(SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda: b"x" * 3000)))
+        payload = SimpleNamespace(to_bytes=lambda: b"x" * 3000)
+        svc._on_view(SimpleNamespace(key_expr=key, kind=zenoh.SampleKind.PUT, payload=payload))
     events = [svc._events.get_nowait() for _ in range(8)]
     assert [e[0] for e in events] == ["view"] * 5 + ["view_dropped"] * 3
     assert svc._rx_bytes == 5 * 3000 and all(e[1:] == (key, 3000) for e in events[5:])
