@@ -123,3 +123,22 @@ def test_free_port_is_defined_once_and_the_tests_use_it():
     from graspsearch.bench.cell import free_port
 
     assert conftest.free_port is free_port
+
+
+def test_tqdm_is_imported_by_the_benchmarks_alone_and_they_run_without_it(monkeypatch):
+    users = sorted(
+        p.relative_to(ROOT).as_posix()
+        for top in ("graspsearch", "service", "client")
+        for p in (ROOT / top).rglob("*.py")
+        if any(m.split(".")[0] == "tqdm" for m in _imports(p))
+    )
+    assert users == ["graspsearch/bench/_report.py"]
+    from graspsearch.bench._report import progress
+
+    monkeypatch.setitem(sys.modules, "tqdm", None)  # as if the `bench` extra were not installed
+    seen = []
+    with progress(total=3, desc="x") as bar:
+        for i in progress(range(3), desc="y"):
+            seen.append(i)
+            bar.update(1)
+    assert seen == [0, 1, 2]
