@@ -11,6 +11,7 @@ import shlex
 import shutil
 import stat
 import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -435,7 +436,7 @@ def test_readme_commands_parse_and_name_shipped_files():
     ],
 )
 def test_router_command_names_what_is_wrong(argv, code, message):
-    proc = subprocess.run([str(Path(cli.__file__).parents[1] / ".venv/bin/python"), "-m", "graspsearch.cli",
+    proc = subprocess.run([sys.executable, "-m", "graspsearch.cli",
                            "router", *argv], capture_output=True, text=True, timeout=60)
     assert proc.returncode == code, proc.stderr
     assert message in proc.stderr
