@@ -46,6 +46,7 @@ from .protocol import (
     ENCODING,
     MAX_DEADLINE_S,
     MAX_K,
+    MAX_MESSAGE_BYTES,
     ErrorReply,
     PlanReply,
     PlanRequest,
@@ -77,8 +78,11 @@ def zenoh_config(
     """A zenoh configuration: from a file path or a given ``zenoh.Config``, or a safe default.
 
     The default never listens on all interfaces: ``listen`` endpoints are set explicitly (none unless
-    given), ``endpoints`` are connected to, multicast and gossip scouting are off unless ``scouting``.
-    ``mode`` defaults to "client" when connecting only, else "peer".  Explicit arguments override the file.
+    given), ``endpoints`` are connected to, multicast and gossip scouting are off unless ``scouting``, and
+    zenoh reassembles no message larger than the protocol allows (``transport/link/rx/max_message_size``:
+    :data:`client.protocol.MAX_MESSAGE_BYTES` plus 64 KiB of framing, instead of zenoh's 1 GiB), as in every
+    config of ``deploy/``.  ``mode`` defaults to "client" when connecting only, else "peer".  Explicit
+    arguments override the file.
     """
     if isinstance(config, zenoh.Config):
         c = config
@@ -92,6 +96,7 @@ def zenoh_config(
         c.insert_json5("scouting/multicast/enabled", json.dumps(bool(scouting)))
         c.insert_json5("scouting/gossip/enabled", json.dumps(bool(scouting)))
         c.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
+        c.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_MESSAGE_BYTES + 64 * 1024))
         if mode is None:
             mode = "client" if endpoints and not listen else "peer"
     else:

@@ -6,6 +6,7 @@ the client's choice of instance and its error translation only (the real service
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections import Counter
@@ -338,3 +339,17 @@ def test_queries_declare_the_msgpack_encoding(cell):
     wait_instances(c, 1)
     c.plan("heap-1", deadline_s=5)
     assert inst.encodings == ["application/msgpack"]
+
+
+def test_default_zenoh_config_reassembles_no_more_than_the_protocol_allows(tmp_path):
+    """The safe default bounds zenoh's reassembly at the protocol's limit plus framing (zenoh's own default
+    is 1 GiB); a config file keeps its own value."""
+    from client.protocol import MAX_MESSAGE_BYTES
+
+    key = "transport/link/rx/max_message_size"
+    assert json.loads(zenoh_config().get_json(key)) == MAX_MESSAGE_BYTES + 64 * 1024
+    connecting = zenoh_config(endpoints=["tcp/127.0.0.1:7447"])
+    assert json.loads(connecting.get_json(key)) == MAX_MESSAGE_BYTES + 64 * 1024
+    f = tmp_path / "z.json5"
+    f.write_text('{"mode": "client", "transport": {"link": {"rx": {"max_message_size": 1048576}}}}')
+    assert json.loads(zenoh_config(str(f)).get_json(key)) == 1048576
