@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from graspsearch.mesh import edge_counts
-from graspsearch.meshfile import MeshFileParams, load_part, split_long_edges
+from graspsearch.meshfile import MESH_SUFFIXES, MeshFileParams, load_part, split_long_edges
 from graspsearch.pipeline import Planner
 
 
@@ -262,3 +262,15 @@ def test_units_auto_without_metadata_guesses_by_size_and_says_so(tmp_path, exten
     assert np.isclose(np.ptp(part.mesh.vertices[:, 0]), extent * part.scale, rtol=1e-6)
     with pytest.raises(ValueError, match="units must be one of auto, m, cm, mm, in"):
         load_part(tmp_path / "p.stl", units="feet")
+
+
+@pytest.mark.parametrize("suffix", [s.lstrip(".") for s in MESH_SUFFIXES])
+def test_every_listed_mesh_format_loads(tmp_path, suffix):
+    """Every suffix the loader lists is readable with the installed dependencies (.3mf needs lxml, .dae
+    pycollada): a 50 x 40 x 30 mm box written by trimesh in that format loads as a part of that size."""
+    f = tmp_path / f"box.{suffix}"
+    trimesh.creation.box((0.05, 0.04, 0.03)).export(f)
+    part = load_part(f, units="m")
+    ext = np.ptp(part.mesh.vertices, axis=0)
+    np.testing.assert_allclose(np.sort(ext), [0.03, 0.04, 0.05], atol=1e-6)
+    assert part.mesh.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-9)
