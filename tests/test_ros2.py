@@ -249,7 +249,13 @@ class RosSide:
     def put(self, topic, msgtype, msg):
         self.seq += 1
         att = struct.pack("<qqB", self.seq, time.time_ns(), 16) + self.gid
-        self.session.put(_ros_key(topic, msgtype), bytes(TS.serialize_cdr(msg, msgtype)), attachment=att)
+        # BLOCK: under load a put with DROP may lose images (a camera driver may; a test must not)
+        self.session.put(
+            _ros_key(topic, msgtype),
+            bytes(TS.serialize_cdr(msg, msgtype)),
+            attachment=att,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
 
     def latch(self, topic, msgtype, msg):
         """Publish as a transient-local rmw_zenoh publisher does (/tf_static): cached for late joiners."""
@@ -428,18 +434,20 @@ def test_bridge_refuses_what_it_cannot_use_and_keeps_running(cell):
     svc, ros, bridge, views = cell
     before = bridge.views_published
     h, w = 6, 8
-    for enc, info in (
-        ("rgb8", _info(w, h, frame="cam0_optical")),
-        ("16UC1", _info(w, h, d=(0.2, 0, 0, 0, 0), frame="cam0_optical")),
-    ):
-        info.header.stamp = T["builtin_interfaces/msg/Time"](sec=5, nanosec=len(enc))
+    cases = (
+        ("rgb8", _info(w, h, frame="cam0_optical"),
+         "/camera0/depth/image_rect: image.encoding 'rgb8' is not a depth encoding: the bridge takes 16UC1"),
+        ("16UC1", _info(w, h, d=(0.2, 0, 0, 0, 0), frame="cam0_optical"),
+         "/camera0/depth/image_rect: the image is not rectified: camera_info.d has non-zero plumb_bob"),
+        ("32FC1", _info(w, h, d=(0.1, 0, 0, 0), model="equidistant", frame="cam0_optical"),
+         "camera_info.distortion_model 'equidistant' with non-zero coefficients cannot be handled"),
+    )  # fmt: skip
+    for n, (enc, info, said) in enumerate(cases):  # one at a time: a newer image would supersede an older
+        info.header.stamp = T["builtin_interfaces/msg/Time"](sec=10 + n, nanosec=0)  # seconds apart
         ros.put(INFO_TOPIC.format(i=0), "sensor_msgs/msg/CameraInfo", info)
-        img = _image(np.full((h, w), 700, np.uint16), enc, stamp=(5, len(enc)), frame="cam0_optical")
+        img = _image(np.full((h, w), 700, np.uint16), enc, stamp=(10 + n, 0), frame="cam0_optical")
         ros.put(DEPTH_TOPIC.format(i=0), "sensor_msgs/msg/Image", img)
-    assert _wait(lambda: len(bridge.errors) >= 2, 20.0), list(bridge.errors)
-    errs = list(bridge.errors)
-    assert any("/camera0/depth/image_rect: image.encoding 'rgb8' is not a depth encoding" in e for e in errs)
-    assert any("the image is not rectified: camera_info.d has non-zero plumb_bob" in e for e in errs)
+        assert _wait(lambda said=said: any(said in e for e in bridge.errors), 20.0), list(bridge.errors)
     assert bridge.views_published == before
 
 
@@ -482,7 +490,7 @@ def test_bridge_command_refuses_bad_flags_and_a_missing_router(capsys):
     assert "cannot open a zenoh session" in capsys.readouterr().err
 
 
-def test_bridge_command_once_publishes_and_exits(cell, capsys):
+def test_bridge_command_once_publishes_and_exits(cell, capsys, caplog):
     from graspsearch.cli import main
 
     svc, ros, _, views = cell
@@ -497,10 +505,10 @@ def test_bridge_command_once_publishes_and_exits(cell, capsys):
     cli_key = _ros_key("cli/grasps", "geometry_msgs/msg/PoseArray")
     got = []
     sub = ros.session.declare_subscriber(cli_key, lambda s: got.append(s.payload.to_bytes()))
-    tokens = []
+    tokens = []  # the markers' publisher is declared last, after every subscription: then the bridge listens
     assert _wait(lambda: tokens.extend(
         str(r.ok.key_expr) for r in ros.session.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok
-    ) or any("/NN/%/%/cli_bridge" in t for t in tokens), 30.0)  # fmt: skip
+    ) or any("/MP/%/%/cli_bridge/%graspsearch%grasp_markers/" in t for t in tokens), 30.0)  # fmt: skip
     stamp = (int(time.time()), 500_000_000)
     for i, v in enumerate(views):
         mm = np.round(v.depth * 1000).astype(np.uint16)
@@ -511,7 +519,7 @@ def test_bridge_command_once_publishes_and_exits(cell, capsys):
                 _image(mm, "16UC1", stamp=stamp, frame=f"cam{i}_optical"))  # fmt: skip
     thread.join(90)
     sub.undeclare()
-    assert not thread.is_alive() and rc == [0]
+    assert not thread.is_alive() and rc == [0], (capsys.readouterr(), caplog.text)
     out = capsys.readouterr().out
     poses = TS.deserialize_cdr(got[-1], "geometry_msgs/msg/PoseArray")
     assert f"published {len(poses.poses)} grasp(s) in frame 'world'" in out and len(poses.poses) >= 1
