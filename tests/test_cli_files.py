@@ -117,9 +117,10 @@ def test_publish_sends_the_file_view_over_zenoh(tmp_path, capsys):
     depth[:4] = 0.0
     pose = np.eye(4)
     pose[:3, 3] = [0.1, -0.2, 0.9]
-    view = RangeView.create(depth, 60.0, 60.0, 31.5, 23.5, pose, "left", seq=3)
+    view = RangeView.create(depth, 60.0, 60.0, 31.5, 23.5, pose, "left", seq=3, stamp=1.0e9)  # 2001
     d, c = io.write_view(view, tmp_path / "d.png", tmp_path / "c.json")
     got = []
+    t_start = time.time()
     with zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"])) as session:
         key = keys.view_key(keys.DEFAULT_PREFIX, "bench", "right")
         sub = session.declare_subscriber(key, lambda smp: got.append(smp.payload.to_bytes()))
@@ -134,17 +135,23 @@ def test_publish_sends_the_file_view_over_zenoh(tmp_path, capsys):
         assert main([*argv, "--zenoh-config", str(zfile), "--wait", "0"]) == 0
         dead = f"tcp/127.0.0.1:{free_port()}"
         assert main([*argv, "--connect", dead, "--connect", f"tcp/127.0.0.1:{port}", "--wait", "0"]) == 0
+        # the file's own capture stamp only when asked for
+        assert main([*argv, "--connect", f"tcp/127.0.0.1:{port}", "--wait", "0", "--stamp", "file"]) == 0
         deadline = time.monotonic() + 5.0
-        while len(got) < 3 and time.monotonic() < deadline:
+        while len(got) < 4 and time.monotonic() < deadline:
             time.sleep(0.02)
         sub.undeclare()
-    assert capsys.readouterr().out.count("published") == 3
-    assert len(got) == 3
+    assert capsys.readouterr().out.count("published") == 4
+    assert len(got) == 4
+    stamps = []
     for payload in got:  # the same view each time (each publisher has its own session id)
         msg = decode(payload, expect=ViewMsg)
         assert msg.sensor_id == "right" and msg.seq == 3
+        stamps.append(msg.stamp)
         np.testing.assert_array_equal(msg.depth, view.depth)
         np.testing.assert_array_equal(msg.world_M_sensor, pose)
+    # by default a recording is sent as captured now (the service expires views by their capture stamp)
+    assert sorted(stamps)[0] == 1.0e9 and all(t_start <= t <= time.time() for t in sorted(stamps)[1:])
     # a bad camera file is refused before anything is sent
     (tmp_path / "bad.json").write_text("{}")
     bad = ["publish", "--scene", "bench", "--depth", str(d), "--camera", str(tmp_path / "bad.json")]

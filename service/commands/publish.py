@@ -27,6 +27,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sensor", default=None, help="sensor id (default: the camera file's sensor_id)")
     parser.add_argument("--seq", type=int, default=None, help="sequence number (default: the camera file's)")
     add_connection_arguments(parser)
+    parser.add_argument(
+        "--stamp",
+        choices=("now", "file"),
+        default="now",
+        help="capture stamp sent: the time of publishing (default; a recording older than the service's"
+        " view age would be refused as expired) or the camera file's own stamp",
+    )
     parser.add_argument("--wait", type=float, default=0.3, help="seconds to wait for a refusal (default 0.3)")
 
 
@@ -44,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     kw = {"prefix": args.prefix} if args.prefix is not None else {}
     try:
         with ViewPublisher(args.scene, None, args.zenoh_config, endpoints=endpoints(args), **kw) as pub:
-            seq = pub.publish(view)
+            seq = pub.publish(view, stamp=time.time() if args.stamp == "now" else None)
             # a service that refuses the view publishes why; give it a moment to say so
             deadline = time.monotonic() + max(args.wait, 0.0)
             while not pub.errors and time.monotonic() < deadline:
