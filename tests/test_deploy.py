@@ -107,6 +107,15 @@ def test_every_config_bounds_reassembly_at_the_protocols_message_limit(path):
         assert cfg(session_config(from_file), key) == limit  # the file's smaller limit is kept
 
 
+def test_router_command_without_a_file_bounds_reassembly_too():
+    """`graspsearch router --listen E` (the routers of the tests and benchmarks) has the configs' limit."""
+    from client.protocol import MAX_MESSAGE_BYTES
+    from service.commands.router import build_config
+
+    key = "transport/link/rx/max_message_size"
+    assert cfg(build_config(None, ["tcp/127.0.0.1:7447"], []), key) == MAX_MESSAGE_BYTES + 64 * 1024
+
+
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
 def test_the_config_parser_is_strict_so_parsing_checks_every_key(path, tmp_path):
     """zenoh's parser (the same code as zenohd's) refuses unknown keys: a misspelt one is caught."""

@@ -37,8 +37,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def build_config(config_file: str | None, listen: list[str], overrides: list[str]):
     """The router's ``zenoh.Config``; ``ValueError`` naming the bad option when something is invalid.
 
-    Without a file the config listens only on ``listen`` and has multicast and gossip scouting off
-    (zenoh's default would listen on every interface).
+    Without a file the config listens only on ``listen``, has multicast and gossip scouting off (zenoh's
+    default would listen on every interface) and reassembles no message larger than the protocol allows
+    (``transport/link/rx/max_message_size``, as in ``deploy/zenoh/router.json5``; zenoh's default is 1 GiB).
     """
     import zenoh
 
@@ -53,6 +54,9 @@ def build_config(config_file: str | None, listen: list[str], overrides: list[str
         config = zenoh.Config()
         config.insert_json5("scouting/multicast/enabled", "false")
         config.insert_json5("scouting/gossip/enabled", "false")
+        from client.protocol import MAX_MESSAGE_BYTES
+
+        config.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_MESSAGE_BYTES + 64 * 1024))
     config.insert_json5("mode", '"router"')
     for endpoint in listen:
         if "/" not in endpoint:
