@@ -21,6 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from client.rotations import matrix_from_quaternion
+from client.rotations import quaternion_xyzw as _quaternion_xyzw
+
 __all__ = [
     "DEPTH_ENCODINGS",
     "TfBuffer",
@@ -113,74 +116,20 @@ def matrix_from_tq(translation: Sequence[float], quaternion_xyzw: Sequence[float
     q = np.asarray(quaternion_xyzw, dtype=np.float64).reshape(-1)
     if t.shape != (3,) or not np.isfinite(t).all():
         raise ValueError(f"translation must be 3 finite numbers (metres), got {[float(x) for x in t]}")
-    n = float(np.linalg.norm(q)) if q.shape == (4,) and np.isfinite(q).all() else 0.0
-    if n < 1e-9:
+    if q.shape != (4,) or not np.isfinite(q).all() or float(np.linalg.norm(q)) < 1e-9:
         raise ValueError(
             f"quaternion must be 4 finite numbers (x, y, z, w), not all zero, got {[float(x) for x in q]}"
         )
-    x, y, z, w = q / n
     m = np.eye(4)
-    m[:3, :3] = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ]
+    m[:3, :3] = matrix_from_quaternion(q)
     m[:3, 3] = t
     return m
 
 
 def quaternion_xyzw(rotation: np.ndarray) -> np.ndarray:
-    """(..., 4) float64 unit quaternions (x, y, z, w), w >= 0, of rotation matrices (..., 3, 3) (or the
-    rotation part of (..., 4, 4) transforms); the larger-pivot method, exact for every rotation."""
-    r = np.asarray(rotation, dtype=np.float64)[..., :3, :3]
-    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
-    cands = np.stack(
-        [
-            np.stack(
-                [
-                    1 + m00 - m11 - m22,
-                    r[..., 0, 1] + r[..., 1, 0],
-                    r[..., 0, 2] + r[..., 2, 0],
-                    r[..., 2, 1] - r[..., 1, 2],
-                ],
-                -1,
-            ),
-            np.stack(
-                [
-                    r[..., 0, 1] + r[..., 1, 0],
-                    1 - m00 + m11 - m22,
-                    r[..., 1, 2] + r[..., 2, 1],
-                    r[..., 0, 2] - r[..., 2, 0],
-                ],
-                -1,
-            ),
-            np.stack(
-                [
-                    r[..., 0, 2] + r[..., 2, 0],
-                    r[..., 1, 2] + r[..., 2, 1],
-                    1 - m00 - m11 + m22,
-                    r[..., 1, 0] - r[..., 0, 1],
-                ],
-                -1,
-            ),
-            np.stack(
-                [
-                    r[..., 2, 1] - r[..., 1, 2],
-                    r[..., 0, 2] - r[..., 2, 0],
-                    r[..., 1, 0] - r[..., 0, 1],
-                    1 + m00 + m11 + m22,
-                ],
-                -1,
-            ),
-        ],
-        -2,
-    )
-    pivot = np.argmax(
-        np.stack([m00 - m11 - m22, -m00 + m11 - m22, -m00 - m11 + m22, m00 + m11 + m22], -1), -1
-    )
-    q = np.take_along_axis(cands, pivot[..., None, None].repeat(4, -1), -2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., 3:4] < 0, -q, q)
+    """(..., 4) float64 unit quaternions (x, y, z, w), w >= 0, of rotation matrices (..., 3, 3) or of the
+    rotation part of transforms (..., 4, 4) (:func:`client.rotations.quaternion_xyzw`)."""
+    return _quaternion_xyzw(np.asarray(rotation, dtype=np.float64)[..., :3, :3])
 
 
 def read_transform_file(path: str | Path) -> np.ndarray:
