@@ -180,30 +180,32 @@ def test_camera_info_refusals_say_which():
         rm.camera_intrinsics(_info(4, 3), 5, 3)
 
 
+def _stamped(parent, child, m):
+    """``parent_M_child`` (4, 4) as a ``geometry_msgs/msg/TransformStamped``."""
+    q = rm.quaternion_xyzw(m)
+    return rm.default_message(
+        TS,
+        "geometry_msgs/msg/TransformStamped",
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=parent
+        ),
+        child_frame_id=child,
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=m[0, 3], y=m[1, 3], z=m[2, 3]),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+        ),
+    )
+
+
 def test_static_transforms_chain_to_the_world():
     rng = np.random.default_rng(1)
     w_b, _ = _rot(rng)
     b_c, _ = _rot(rng)
 
-    def stamped(parent, child, m):
-        q = rm.quaternion_xyzw(m)
-        return rm.default_message(
-            TS,
-            "geometry_msgs/msg/TransformStamped",
-            header=T["std_msgs/msg/Header"](
-                stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=parent
-            ),
-            child_frame_id=child,
-            transform=T["geometry_msgs/msg/Transform"](
-                translation=T["geometry_msgs/msg/Vector3"](x=m[0, 3], y=m[1, 3], z=m[2, 3]),
-                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
-            ),
-        )
-
     buf = rm.TfBuffer()
     # the camera is published as the parent of nothing and the child of base; base the child of world
     buf.add(
-        T["tf2_msgs/msg/TFMessage"](transforms=[stamped("base", "cam", b_c), stamped("world", "base", w_b)])
+        T["tf2_msgs/msg/TFMessage"](transforms=[_stamped("base", "cam", b_c), _stamped("world", "base", w_b)])
     )
     np.testing.assert_allclose(buf.lookup("world", "cam"), w_b @ b_c, atol=1e-12)
     np.testing.assert_allclose(buf.lookup("cam", "world"), np.linalg.inv(w_b @ b_c), atol=1e-12)
@@ -310,25 +312,10 @@ def cell(heap_views):
 def _tf(views):
     """/tf_static as a camera rig publishes it: world -> rig, rig -> cam{i}_optical."""
     rig = rm.matrix_from_tq([0.1, -0.2, 0.3], [0.0, 0.0, np.sin(0.35), np.cos(0.35)])
-    tfs = []
-    for parent, child, m in [("world", "rig", rig)] + [
+    edges = [("world", "rig", rig)] + [
         ("rig", f"cam{i}_optical", np.linalg.inv(rig) @ v.world_M_sensor) for i, v in enumerate(views)
-    ]:
-        q = rm.quaternion_xyzw(m)
-        tfs.append(
-            rm.default_message(
-                TS,
-                "geometry_msgs/msg/TransformStamped",
-                header=T["std_msgs/msg/Header"](
-                    stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=parent
-                ),
-                child_frame_id=child,
-                transform=T["geometry_msgs/msg/Transform"](
-                    translation=T["geometry_msgs/msg/Vector3"](x=m[0, 3], y=m[1, 3], z=m[2, 3]),
-                    rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
-                ),
-            )
-        )
+    ]
+    tfs = [_stamped(parent, child, m) for parent, child, m in edges]
     return T["tf2_msgs/msg/TFMessage"](transforms=tfs)
 
 
@@ -345,13 +332,19 @@ def _wait(pred, timeout_s=60.0, bridge=None):
     return False
 
 
+def _tap_views(ros, sensor: str) -> tuple[list[ViewMsg], object]:
+    """The views the service receives for ``sensor`` (a name or ``*``) of scene ros-heap, as they come."""
+    got: list[ViewMsg] = []
+    sub = ros.session.declare_subscriber(
+        f"{PREFIX}/scenes/ros-heap/views/{sensor}",
+        lambda s: got.append(decode(s.payload.to_bytes(), expect=ViewMsg)),
+    )
+    return got, sub
+
+
 def test_bridge_views_in_grasps_out(cell):
     svc, ros, bridge, views = cell
-    got_views: list[ViewMsg] = []
-    tap = ros.session.declare_subscriber(
-        f"{PREFIX}/scenes/ros-heap/views/*",
-        lambda s: got_views.append(decode(s.payload.to_bytes(), expect=ViewMsg)),
-    )
+    got_views, tap = _tap_views(ros, "*")
     # the ROS graph sees the bridge's node, publishers and subscriptions
     tokens = [str(r.ok.key_expr) for r in ros.session.liveliness().get("@ros2_lv/0/**", timeout=5.0) if r.ok]
     zid = str(bridge.node.session.info.zid())
@@ -453,11 +446,7 @@ def test_bridge_refuses_what_it_cannot_use_and_keeps_running(cell):
 
 def test_a_burst_of_images_becomes_the_newest_view(cell):
     _, ros, bridge, views = cell
-    got: list[ViewMsg] = []
-    tap = ros.session.declare_subscriber(
-        f"{PREFIX}/scenes/ros-heap/views/cam0",
-        lambda s: got.append(decode(s.payload.to_bytes(), expect=ViewMsg)),
-    )
+    got, tap = _tap_views(ros, "cam0")
     v = views[0]
     h, w = v.depth.shape
     base = int(time.time())

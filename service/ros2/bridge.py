@@ -256,14 +256,8 @@ class Bridge:
                 default=None,
             )
             if info is None:
-                if now - received > self.params.pending_s:
-                    self._refuse(
-                        cam.spec.image_topic,
-                        f"no camera_info on {cam.spec.info_topic} within "
-                        f"{tol * 1e3:.1f} ms of the image stamp {t_img:.6f}",
-                    )
-                else:
-                    keep.append((img, received))
+                self._hold(cam, keep, img, received, now, f"no camera_info on {cam.spec.info_topic} within "
+                           f"{tol * 1e3:.1f} ms of the image stamp {t_img:.6f}")  # fmt: skip
                 continue
             try:
                 depth = rm.depth_from_image(img)
@@ -273,14 +267,8 @@ class Bridge:
                 continue
             world_M_sensor = self._world_M_sensor(img.header.frame_id)
             if world_M_sensor is None:
-                if now - received > self.params.pending_s:
-                    self._refuse(
-                        cam.spec.image_topic,
-                        f"no transform from {self.params.world_frame!r} to "
-                        f"{img.header.frame_id!r} in /tf_static",
-                    )
-                else:
-                    keep.append((img, received))
+                self._hold(cam, keep, img, received, now, f"no transform from {self.params.world_frame!r} "
+                           f"to {img.header.frame_id!r} in /tf_static")  # fmt: skip
                 continue
             try:
                 seq = self.views.publish(
@@ -304,6 +292,13 @@ class Bridge:
                 self._first_fresh = now
             break  # the images older than this one are superseded
         cam.pending.extend(keep[::-1])
+
+    def _hold(self, cam: _Camera, keep: list, img, received: float, now: float, why: str) -> None:
+        """Keep an image that waits for something (in ``keep``), or refuse it when it waited too long."""
+        if now - received > self.params.pending_s:
+            self._refuse(cam.spec.image_topic, why)
+        else:
+            keep.append((img, received))
 
     def _world_M_sensor(self, frame_id: str) -> np.ndarray | None:
         if self.params.world_M_sensor is not None:

@@ -325,16 +325,22 @@ class Ros2Node:
         for ent in reversed(self._entities):
             ent.close()
         self._entities.clear()
-        try:
-            self._token.undeclare()
-        except zenoh.ZError:
-            pass
+        _undeclare(self._token)
 
     def __enter__(self) -> Ros2Node:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _undeclare(*entities) -> None:
+    """Undeclare zenoh entities, ignoring those a closed session already dropped."""
+    for ent in entities:
+        try:
+            ent.undeclare()
+        except zenoh.ZError:
+            pass
 
 
 _NODE_IDS = itertools.count(0)
@@ -378,11 +384,7 @@ class Ros2Publisher:
         return seq
 
     def close(self) -> None:
-        for ent in (self._token, self._pub):
-            try:
-                ent.undeclare()
-            except zenoh.ZError:
-                pass
+        _undeclare(self._token, self._pub)
 
 
 class Ros2Subscription:
@@ -461,11 +463,7 @@ class Ros2Subscription:
             raise ValueError(f"{self.topic}: a sample is not a CDR {self.msgtype} ({e})") from None
 
     def close(self) -> None:
-        for ent in (self._token, self._sub):
-            try:
-                ent.undeclare()
-            except zenoh.ZError:
-                pass
+        _undeclare(self._token, self._sub)
 
 
 HandlerT = Callable[[RawSample], None]
