@@ -35,6 +35,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default="demo-heap", help="scene name (default demo-heap)")
     parser.add_argument("--png", default="demo-plan.png", help="picture to write (default demo-plan.png)")
     parser.add_argument("--no-png", action="store_true", help="do not draw the picture")
+    parser.add_argument("--glb", metavar="FILE", help="also write the scene, grippers and axes as glTF")
     parser.add_argument("--json", action="store_true", help="print the plan reply as JSON")
     parser.add_argument("--out", metavar="FILE", help="also save the plan and its scene (.json or .msgpack)")
 
@@ -75,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         up = time.perf_counter() - t0
         _say(args, f"service 'demo' up on {endpoint} with {args.workers} worker(s) in {up:.1f} s")
         heap, views = simulated_views(args.seed, args.objects)
-        want_scene = bool(args.out) or not args.no_png
+        want_scene = bool(args.out) or not args.no_png or bool(args.glb)
         with ViewPublisher(args.scene, endpoints=[endpoint], prefix=prefix) as pub:
             for v in views:
                 seq = pub.publish(v)
@@ -148,3 +149,8 @@ def _draw_and_save(args, reply) -> None:
             target=reply.target,
         )
         _say(args, f"wrote {args.png}: merged scene coloured by segment, {len(reply.grasps)} grasps drawn")
+    if args.glb:
+        from graspsearch.render import write_glb
+
+        write_glb(args.glb, (vertices, faces), labels, plan_from_reply(reply).grasps, gripper)
+        _say(args, f"wrote {args.glb}: the scene, the gripper at each grasp and the world axes (glTF)")

@@ -33,6 +33,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--deadline", type=float, default=30.0, help="seconds (default 30)")
     parser.add_argument("--json", action="store_true", help="print the plan reply as JSON")
     parser.add_argument("--out", metavar="FILE", help="also save the plan (.json or .msgpack)")
+    parser.add_argument("--glb", metavar="FILE", help="also write the scene, grippers and axes as glTF")
     add_connection_arguments(parser)
 
 
@@ -77,6 +78,27 @@ def _save(args, reply) -> bool:
     return True
 
 
+def _glb(args, reply) -> bool:
+    """Write the reply's scene and grasps as glTF binary when asked (``--glb``); False (and one line on
+    stderr) on failure."""
+    if not args.glb or reply is None:
+        return True
+    from graspsearch.gripper import load_gripper
+    from graspsearch.render import write_glb
+    from service.convert import gripper_from_msg, surface_from_reply
+
+    try:
+        if reply.scene_mesh is None:
+            raise ValueError(f"{reply.instance or 'the service'} sent no scene (protocol 1.0): no {args.glb}")
+        vertices, faces, labels = surface_from_reply(reply)
+        gripper = gripper_from_msg(reply.gripper) if reply.gripper is not None else load_gripper(None)
+        write_glb(args.glb, (vertices, faces), labels, reply.grasps, gripper)
+    except (ValueError, OSError) as e:
+        print(f"graspsearch plan: {e}", file=sys.stderr)
+        return False
+    return True
+
+
 def reply_json(reply) -> str:
     """The plan reply as indented JSON, without its scene mesh (megabytes of numbers)."""
     from dataclasses import replace
@@ -103,7 +125,11 @@ def run(args: argparse.Namespace) -> int:
         prefix = args.prefix or DEFAULT_PREFIX
         with GraspClient(args.zenoh_config, endpoints=endpoints(args), prefix=prefix) as c:
             reply = c.plan(
-                args.scene, k=args.k, target=target, deadline_s=args.deadline, with_scene=bool(args.out)
+                args.scene,
+                k=args.k,
+                target=target,
+                deadline_s=args.deadline,
+                with_scene=bool(args.out or args.glb),
             )
     except NotGraspableError as e:
         if args.json and e.reply is not None:
@@ -112,9 +138,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"not graspable: {e.reason}", file=sys.stderr)
             for k, v in e.rejected.items():
                 print(f"  rejected {k}: {v}", file=sys.stderr)
-        return NOT_GRASPABLE if _save(args, e.reply) else BAD_INPUT
+        return NOT_GRASPABLE if _save(args, e.reply) and _glb(args, e.reply) else BAD_INPUT
     except (GraspSearchError, ValueError) as e:
         print(f"graspsearch plan: {type(e).__name__}: {e}", file=sys.stderr)
         return exit_code(e)
     print(reply_json(reply) if args.json else format_table(reply))
-    return OK if _save(args, reply) else BAD_INPUT
+    return OK if _save(args, reply) and _glb(args, reply) else BAD_INPUT
