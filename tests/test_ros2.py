@@ -466,6 +466,47 @@ def test_a_burst_of_images_becomes_the_newest_view(cell):
     assert np.all(np.diff([m.stamp for m in got]) > 0)
 
 
+def test_a_static_transform_from_the_command_line_places_the_camera(cell):
+    svc, ros, _, views = cell
+    v = views[1]
+    world_M_sensor = rm.matrix_from_tq(v.world_M_sensor[:3, 3], rm.quaternion_xyzw(v.world_M_sensor))
+    session = zenoh.open(zenoh_config(endpoints=[svc.endpoint]))
+    params = BridgeParams(
+        scene="ros-static", cameras=(CameraSpec("/static/depth", "/static/info", "fixed"),),
+        world_M_sensor=tuple(map(tuple, world_M_sensor.tolist())), node="static_bridge",
+    )  # fmt: skip
+    bridge = Bridge(session, params, Gripper(), prefix=PREFIX)
+    got: list[ViewMsg] = []
+    tap = ros.session.declare_subscriber(
+        f"{PREFIX}/scenes/ros-static/views/fixed",
+        lambda s: got.append(decode(s.payload.to_bytes(), expect=ViewMsg)),
+    )
+    try:
+        assert bridge.tf_sub is None  # no /tf_static subscription when the pose is given
+        tokens = []
+        assert _wait(lambda: tokens.extend(
+            str(r.ok.key_expr) for r in ros.session.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok
+        ) or any("/MP/%/%/static_bridge/%graspsearch%grasp_markers/" in t for t in tokens), 30.0)  # fmt: skip
+        metres = np.where(v.depth > 0, v.depth, np.nan).astype(np.float32)  # 32FC1, NaN = no return
+        h, w = metres.shape
+        stamp = (int(time.time()), 0)
+        ros.put("static/info", "sensor_msgs/msg/CameraInfo",
+                _info(w, h, v.fx, v.fy, v.cx, v.cy, stamp=stamp, frame="anything"))  # fmt: skip
+        ros.put(
+            "static/depth", "sensor_msgs/msg/Image", _image(metres, "32FC1", stamp=stamp, frame="anything")
+        )
+        end = time.monotonic() + 30
+        while not bridge.views_published and time.monotonic() < end:
+            bridge.step()
+        assert _wait(lambda: got, 10.0), list(bridge.errors)
+        np.testing.assert_allclose(got[0].world_M_sensor, world_M_sensor, atol=1e-12)
+        np.testing.assert_array_equal(got[0].depth, np.nan_to_num(metres, nan=0.0))
+    finally:
+        tap.undeclare()
+        bridge.close()
+        session.close()
+
+
 def test_bridge_command_refuses_bad_flags_and_a_missing_router(capsys):
     from graspsearch.bench.cell import free_port
     from graspsearch.cli import main
@@ -475,6 +516,8 @@ def test_bridge_command_refuses_bad_flags_and_a_missing_router(capsys):
     assert "--camera INFO '/cam//info' is not a valid ROS name" in capsys.readouterr().err
     assert main([*base, "--world-M-sensor", "0", "0", "0", "0", "0", "0", "0"]) == 2
     assert "quaternion must be 4 finite numbers" in capsys.readouterr().err
+    assert main([*base, "--sensor", "a b"]) == 2
+    assert "sensor must match" in capsys.readouterr().err
     assert main([*base, "--connect", f"tcp/127.0.0.1:{free_port()}"]) == 3
     assert "cannot open a zenoh session" in capsys.readouterr().err
 

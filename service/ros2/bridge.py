@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from client import GraspClient, ViewPublisher
+from client import GraspClient, ViewPublisher, keys
 from client.errors import GraspSearchError, NotGraspableError, UnknownSceneError
 
 from . import messages as rm
@@ -88,6 +88,12 @@ class BridgeParams:
     def __post_init__(self) -> None:
         if not self.cameras:
             raise ValueError("bridge.cameras: at least one camera (image and camera_info topics) is needed")
+        keys.check_name("scene", self.scene)
+        for c in self.cameras:
+            keys.check_name("sensor", c.sensor)
+        images = [c.image_topic for c in self.cameras]
+        if len(set(images)) != len(images):
+            raise ValueError(f"bridge.cameras: each camera needs its own image topic, got {images}")
         sensors = [c.sensor for c in self.cameras]
         if len(set(sensors)) != len(sensors):
             raise ValueError(f"bridge.cameras: sensor names must differ, got {sensors}")
