@@ -228,6 +228,13 @@ def _ros_key(topic, msgtype):
     return f"0/{topic}/{pkg}::msg::dds_::{name}_/{TS.hash_rihs01(msgtype)}"
 
 
+def _bridge_session(endpoint: str) -> zenoh.Session:
+    """A session for a bridge: timestamping on, which its transient-local publishers need."""
+    conf = zenoh_config(endpoints=[endpoint])
+    conf.insert_json5("timestamping/enabled", "true")
+    return zenoh.open(conf)
+
+
 class RosSide:
     """What a ROS 2 camera driver and rviz would do through rmw_zenoh, written out by hand."""
 
@@ -284,7 +291,7 @@ class RosSide:
 def cell(heap_views):
     svc = start_service(prefix=PREFIX)
     ros = RosSide(svc.endpoint)
-    session = zenoh.open(zenoh_config(endpoints=[svc.endpoint]))
+    session = _bridge_session(svc.endpoint)
     views = heap_views[1][1]
     ros.latch("tf_static", "tf2_msgs/msg/TFMessage", _tf(views))  # before the bridge: it joins late
     params = BridgeParams(
@@ -353,7 +360,7 @@ def test_bridge_views_in_grasps_out(cell):
         t.endswith(
             "/MP/%/%/graspsearch_bridge/%graspsearch%grasps/geometry_msgs::msg::dds_::PoseArray_/"
             + TS.hash_rihs01("geometry_msgs/msg/PoseArray")
-            + "/:2:,10:,:,:,,"
+            + "/::,1:,:,:,,"
         )
         for t in tokens
     )
@@ -421,6 +428,18 @@ def test_bridge_views_in_grasps_out(cell):
     # every sample carries rmw_zenoh's attachment, numbered from 1 per publisher
     seqs = [parse_attachment(a)[0] for a in ros.attachments]
     assert len(seqs) >= 2 and all(s >= 1 for s in seqs)
+    # transient local, as a latched topic: a subscriber that joins now (rviz started later) gets the last
+    # MarkerArray from the publisher's cache, as rmw_zenoh's transient-local subscriptions ask for it
+    import zenoh.ext
+
+    late: list[bytes] = []
+    sub = zenoh.ext.declare_advanced_subscriber(
+        ros.session, MARKERS_KEY, lambda s: late.append(s.payload.to_bytes()),
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+    )  # fmt: skip
+    assert _wait(lambda: late, 10.0)
+    sub.undeclare()
+    assert late[-1] == ros.got[MARKERS_KEY][-1]
 
 
 def test_bridge_refuses_what_it_cannot_use_and_keeps_running(cell):
@@ -470,7 +489,7 @@ def test_a_static_transform_from_the_command_line_places_the_camera(cell):
     svc, ros, _, views = cell
     v = views[1]
     world_M_sensor = rm.matrix_from_tq(v.world_M_sensor[:3, 3], rm.quaternion_xyzw(v.world_M_sensor))
-    session = zenoh.open(zenoh_config(endpoints=[svc.endpoint]))
+    session = _bridge_session(svc.endpoint)
     params = BridgeParams(
         scene="ros-static", cameras=(CameraSpec("/static/depth", "/static/info", "fixed"),),
         world_M_sensor=tuple(map(tuple, world_M_sensor.tolist())), node="static_bridge",

@@ -74,6 +74,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="at most one view per camera per S seconds, the newest image (default 0.5)",
     )
     parser.add_argument(
+        "--no-latch",
+        action="store_true",
+        help="publish the grasps volatile (default: transient local, the last plan kept for late joiners)",
+    )
+    parser.add_argument(
         "--restamp",
         action="store_true",
         help="stamp views with their time of reception (for cameras on simulated time or another clock)",
@@ -153,6 +158,7 @@ def _params(args: argparse.Namespace):
         world_M_sensor=None if m is None else tuple(map(tuple, np.asarray(m).tolist())),
         stamp_tolerance_s=args.stamp_tolerance,
         restamp=args.restamp,
+        latch=not args.no_latch,
         view_interval_s=args.view_interval,
         grasps_topic=args.grasps_topic,
         markers_topic=args.markers_topic,
@@ -184,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
             args.zenoh_config,
             endpoints=args.connect or (None if args.zenoh_config else ["tcp/127.0.0.1:7447"]),
         )
+        conf.insert_json5("timestamping/enabled", "true")  # transient-local publishers need it (as rmw_zenoh)
         prefix = keys.check_prefix(args.prefix or keys.DEFAULT_PREFIX)
     except ValueError as e:
         print(f"graspsearch bridge: {e}", file=sys.stderr)

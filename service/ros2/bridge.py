@@ -84,6 +84,9 @@ class BridgeParams:
     #: give views the time of reception instead of the image stamp (cameras on simulated time, or clocks
     #: that disagree with the service's: it refuses views older than its view_max_age_s)
     restamp: bool = False
+    #: publish the grasps transient local (the last plan kept for late joiners, as a latched topic: rviz
+    #: started later still shows them); needs zenoh timestamping on the session
+    latch: bool = True
 
     def __post_init__(self) -> None:
         if not self.cameras:
@@ -179,8 +182,9 @@ class Bridge:
                 if params.world_M_sensor is None
                 else None
             )
-            self.grasp_pub: Ros2Publisher = self.node.publisher(params.grasps_topic, POSES)
-            self.marker_pub: Ros2Publisher = self.node.publisher(params.markers_topic, MARKERS)
+            out_qos = Qos(durability="transient_local", depth=1) if params.latch else Qos()
+            self.grasp_pub: Ros2Publisher = self.node.publisher(params.grasps_topic, POSES, out_qos)
+            self.marker_pub: Ros2Publisher = self.node.publisher(params.markers_topic, MARKERS, out_qos)
             self.views = ViewPublisher(params.scene, session=session, prefix=prefix)
             self.client = GraspClient(session=session, prefix=prefix)
         except BaseException:

@@ -364,16 +364,31 @@ class Ros2Publisher:
             hashlib.blake2b(token_key.encode(), digest_size=16).digest().ljust(node.distro.gid_size, b"\0")
         )
         self._seq = itertools.count(1)
-        self._pub = node.session.declare_publisher(
-            self.key,
-            encoding=zenoh.Encoding.APPLICATION_CDR,
-            reliability=zenoh.Reliability.RELIABLE
+        opts = {
+            "encoding": zenoh.Encoding.APPLICATION_CDR,
+            "reliability": zenoh.Reliability.RELIABLE
             if qos.reliability == "reliable"
             else zenoh.Reliability.BEST_EFFORT,
-            congestion_control=zenoh.CongestionControl.BLOCK
+            "congestion_control": zenoh.CongestionControl.BLOCK
             if qos.history == "keep_all"
             else zenoh.CongestionControl.DROP,
-        )
+        }
+        if qos.durability == "transient_local":  # as rmw_zenoh: a cache late joiners query, and detection
+            try:
+                self._pub = zenoh.ext.declare_advanced_publisher(
+                    node.session,
+                    self.key,
+                    cache=zenoh.ext.CacheConfig(max_samples=max(qos.depth, 1)),
+                    publisher_detection=True,
+                    **opts,
+                )
+            except zenoh.ZError as e:
+                raise ValueError(
+                    f"{topic}: a transient-local publisher needs zenoh timestamping (timestamping/enabled: "
+                    f"true in the session's config, as rmw_zenoh's config has it): {e}"
+                ) from None
+        else:
+            self._pub = node.session.declare_publisher(self.key, **opts)
         self._token = node.session.liveliness().declare_token(token_key)
 
     def publish(self, msg) -> int:
