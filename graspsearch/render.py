@@ -46,16 +46,19 @@ __all__ = [
     "write_glb",
     "read_glb",
     "GlbScene",
+    "RANK_COLOURS",
+    "BOX_EDGES",
     "AXIS_COLOURS",
     "scale_bar_length",
 ]
 
 #: Edges of a box as pairs of corner indices, corners ordered as ``Gripper.box_corners`` gives them
 #: (sign of x, y, z over (-1, 1) with z fastest).
-_BOX_EDGES = np.array(
+BOX_EDGES = np.array(
     [[0, 1], [2, 3], [4, 5], [6, 7], [0, 2], [1, 3], [4, 6], [5, 7], [0, 4], [1, 5], [2, 6], [3, 7]]
 )
-_RANK_COLOURS = np.array([[215, 25, 40], [25, 90, 200], [60, 140, 230], [110, 170, 240], [150, 195, 245]])
+#: outline colours of the grasps by rank, best first (RGB 0-255): red, then blues
+RANK_COLOURS = np.array([[215, 25, 40], [25, 90, 200], [60, 140, 230], [110, 170, 240], [150, 195, 245]])
 #: colours of the world axes x, y, z (RGB), in the picture and in the glTF file
 AXIS_COLOURS = np.array([[240, 0, 0], [0, 170, 0], [0, 0, 240]])
 
@@ -331,17 +334,17 @@ def render_arrays(
     # -- grippers: outlines, solid where visible -----------------------------------------------------
     if len(poses):
         kk = len(poses)
-        a = corners[:, :, _BOX_EDGES[:, 0]].reshape(-1, 3)  # (k * 3 boxes * 12 edges, 3)
-        b = corners[:, :, _BOX_EDGES[:, 1]].reshape(-1, 3)
-        rank = np.repeat(np.arange(kk), 3 * len(_BOX_EDGES))
+        a = corners[:, :, BOX_EDGES[:, 0]].reshape(-1, 3)  # (k * 3 boxes * 12 edges, 3)
+        b = corners[:, :, BOX_EDGES[:, 1]].reshape(-1, 3)
+        rank = np.repeat(np.arange(kk), 3 * len(BOX_EDGES))
         uv, z, seg = _segment_samples(a, b, k_mat, camera_M_world, 4 * (w + h))
-        colour = _RANK_COLOURS[np.minimum(rank[seg], len(_RANK_COLOURS) - 1)]
+        colour = RANK_COLOURS[np.minimum(rank[seg], len(RANK_COLOURS) - 1)]
         _draw_points(out, uv, z, colour, t_hit, prm.line_px, tol=0.004)
         if contacts is not None:
             c = np.asarray(contacts, dtype=np.float64).reshape(-1, 3)
             cuv, cz = _project(c, k_mat, camera_M_world)
             crank = np.repeat(np.arange(len(c) // 2), 2)
-            ccol = _RANK_COLOURS[np.minimum(crank, len(_RANK_COLOURS) - 1)]
+            ccol = RANK_COLOURS[np.minimum(crank, len(RANK_COLOURS) - 1)]
             _draw_points(out, cuv, cz, np.full_like(ccol, 20), t_hit, prm.line_px + 5, tol=0.004)
             _draw_points(out, cuv, cz, np.full_like(ccol, 255), t_hit, prm.line_px + 3, tol=0.004)
             _draw_points(out, cuv, cz, ccol, t_hit, prm.line_px + 1, tol=0.004)
@@ -467,7 +470,7 @@ def _legend(img: np.ndarray, qualities: np.ndarray) -> None:
     scale = max(2, img.shape[0] // 240)
     y = 2 * scale
     for r, q in enumerate(qualities):  # k grasps, a handful
-        colour = _RANK_COLOURS[min(r, len(_RANK_COLOURS) - 1)]
+        colour = RANK_COLOURS[min(r, len(RANK_COLOURS) - 1)]
         mask = _text_mask(f"{r + 1} q={q:.3f}", scale)
         h, w = mask.shape
         x0 = 2 * scale + 3 * scale
@@ -629,7 +632,7 @@ def write_glb(
         pose = np.asarray(g.pose, dtype=np.float64)
         name = f"grasp_{rank}"
         scene.graph.update(frame_to=name, frame_from="world_z_up", matrix=pose)
-        colour = np.append(_RANK_COLOURS[min(rank, len(_RANK_COLOURS) - 1)], 255).astype(np.uint8)
+        colour = np.append(RANK_COLOURS[min(rank, len(RANK_COLOURS) - 1)], 255).astype(np.uint8)
         sizes, centres = gripper.boxes(float(g.width))
         for box_name, size, c in zip(_BOX_NAMES, sizes, centres, strict=True):
             m = np.eye(4)

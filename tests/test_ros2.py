@@ -423,8 +423,17 @@ def test_bridge_views_in_grasps_out(cell):
     grip = Gripper()
     for mk, g in zip(markers[1:], mine.grasps, strict=True):
         assert mk.type == 5 and mk.header.frame_id == pub.frame_id and len(mk.points) == 72
-        pts = np.array([[q.x, q.y, q.z] for q in mk.points])
-        np.testing.assert_allclose(pts[:2], grip.box_corners(g.pose, g.width)[0][[0, 1]], atol=1e-12)
+        pts = np.array([[q.x, q.y, q.z] for q in mk.points]).reshape(-1, 2, 3)  # LINE_LIST: point pairs
+        corners = grip.box_corners(g.pose, g.width)  # (3 boxes, 8 corners, 3)
+        # every edge of each box once: corners whose indices differ in one bit (one of x, y, z flipped)
+        edges = {
+            tuple(np.round(np.concatenate(sorted([corners[b, i], corners[b, j]], key=tuple)), 9))
+            for b in range(3) for i in range(8) for j in range(i + 1, 8) if (i ^ j) in (1, 2, 4)
+        }  # fmt: skip
+        drawn = {tuple(np.round(np.concatenate(sorted(list(p), key=tuple)), 9)) for p in pts}
+        assert drawn == edges and len(edges) == 36
+        red_best = mk.color.r > 0.8 and mk.color.b < 0.2 if mk.id == 0 else mk.color.b > mk.color.r
+        assert red_best and mk.color.a == 1.0 and mk.scale.x > 0
     # every sample carries rmw_zenoh's attachment, numbered from 1 per publisher
     seqs = [parse_attachment(a)[0] for a in ros.attachments]
     assert len(seqs) >= 2 and all(s >= 1 for s in seqs)

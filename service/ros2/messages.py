@@ -23,6 +23,7 @@ import numpy as np
 
 from client.rotations import matrix_from_quaternion
 from client.rotations import quaternion_xyzw as _quaternion_xyzw
+from graspsearch.render import BOX_EDGES, RANK_COLOURS
 
 __all__ = [
     "DEPTH_ENCODINGS",
@@ -326,14 +327,6 @@ def grasp_pose_array(typestore, grasps: Sequence, frame_id: str, stamp: float):
     return t["geometry_msgs/msg/PoseArray"](header=_header(typestore, frame_id, stamp), poses=poses)
 
 
-#: the PNG's rank colours (best red, then blues), RGB in [0, 1]
-RANK_RGB = np.array([[215, 25, 40], [25, 90, 200], [60, 140, 230], [110, 170, 240], [150, 195, 245]]) / 255.0
-#: box edges as corner index pairs, corners as Gripper.box_corners orders them
-BOX_EDGES = np.array(
-    [[0, 1], [2, 3], [4, 5], [6, 7], [0, 2], [1, 3], [4, 6], [5, 7], [0, 4], [1, 5], [2, 6], [3, 7]]
-)
-
-
 def grasp_markers(
     typestore,
     grasps: Sequence,
@@ -361,7 +354,7 @@ def grasp_markers(
     for rank, g in enumerate(grasps):  # k grasps
         corners = gripper.box_corners(np.asarray(g.pose, dtype=np.float64), float(g.width))  # (3, 8, 3)
         seg = corners[:, BOX_EDGES].reshape(-1, 3)  # (3 boxes * 12 edges * 2, 3)
-        rgb = RANK_RGB[min(rank, len(RANK_RGB) - 1)]
+        rgb = RANK_COLOURS[min(rank, len(RANK_COLOURS) - 1)] / 255.0
         markers.append(
             default_message(
                 typestore,
