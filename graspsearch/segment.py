@@ -14,10 +14,12 @@
    to be an object join neighbours greedily, strongest border first (:func:`_grow_fragments`: the
    pieces of one small object share long creases, two objects touch along short ones), counting only
    short edges (an edge across a depth jump is no reason to join); a group still too small joins the
-   neighbour it shares most edges with, or is dropped when isolated. Object-sized segments join across
-   long convex borders (:func:`_join_segments`); a long concave border is no such evidence (a box
-   resting flat on another), and a concave crease alone is no evidence of two objects either (a cross,
-   an L, a bowl's inside bend inwards too).
+   neighbour it shares most edges with, or is dropped when isolated. Object-sized segments join when
+   their border is a shallow seam on the outside of their union (:func:`_join_segments`: a mug's handle,
+   a cross's arm); where two objects touch, the border lies deep in a notch of their convex hull. A
+   long convex or concave border alone is no such evidence (the pieces of an irregular part meet at
+   concave creases as deep as two such parts touching; on heaps of settled parts, joining across long
+   convex borders joined more pairs of objects than pieces of one).
 4. Centre of gravity: each object's is estimated from its visible surface (:func:`graspsearch.mesh.
    estimate_cog`) as the solid between that surface and the object's OWN lowest point, not the base
    plane: an object resting on others would otherwise get prisms down to the floor and a centre of
@@ -85,7 +87,10 @@ class SegmentParams:
     #: a group of fragments still too small joins the neighbour it shares most edges with, counting edges
     #: across depth jumps up to this long (metres; 0 drops it instead)
     gap_join_edge: float = 0.006
-    join_convex_edges: int = 15  #: object-sized segments join across a convex border of this many edges
+    #: object-sized segments join when their border lies this close to the convex hull of the two (times
+    #: the smaller one's extent): a shallow seam of one object, not the notch where two objects meet
+    join_hull_rel: float = 0.02
+    join_border_edge: float = 0.012  #: metres, the longest edge (across a small depth jump) a border counts
     support_radius: float = 0.006  #: contact distance for "rests on"
     support_band: float = 0.015  #: a contact counts if within this height of the object's lowest point
     support_min: int = 5  #: contact vertex pairs needed for "rests on"
@@ -94,7 +99,8 @@ class SegmentParams:
     def __post_init__(self) -> None:
         if not (0 < self.angle_deg < 180):
             raise ValueError(f"angle_deg must be in (0, 180), got {self.angle_deg}")
-        for name in ("base_tol", "base_tol_any", "ransac_tol", "max_edge", "support_radius"):
+        names = ("base_tol", "base_tol_any", "ransac_tol", "max_edge", "support_radius", "join_border_edge")
+        for name in names:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.min_patch < 1 or self.min_object_vertices < 1 or self.min_crease_edges < 1:
@@ -102,10 +108,10 @@ class SegmentParams:
                 f"min_patch, min_object_vertices and min_crease_edges must be >= 1, got {self.min_patch}, "
                 f"{self.min_object_vertices}, {self.min_crease_edges}"
             )
-        if not (0 <= self.convex_frac <= 1) or self.gap_join_edge < 0:
+        if not (0 <= self.convex_frac <= 1) or self.gap_join_edge < 0 or self.join_hull_rel < 0:
             raise ValueError(
-                f"need 0 <= convex_frac <= 1 and gap_join_edge >= 0, "
-                f"got {self.convex_frac}, {self.gap_join_edge}"
+                f"need 0 <= convex_frac <= 1, gap_join_edge >= 0 and join_hull_rel >= 0, "
+                f"got {self.convex_frac}, {self.gap_join_edge}, {self.join_hull_rel}"
             )
         if self.ransac_iters < 1 or self.ransac_points < 3:
             raise ValueError("ransac_iters must be >= 1 and ransac_points >= 3")
@@ -279,25 +285,59 @@ def _reclaim_thin(h: np.ndarray, up: np.ndarray, f: np.ndarray, on_base: np.ndar
     return out
 
 
-def _join_segments(seg, ea, eb, elen, convex_e, p: SegmentParams) -> np.ndarray:
-    """Join object-sized segments across a convex border.
+def _join_segments(seg, ea, eb, elen, convex_e, vo, p: SegmentParams) -> np.ndarray:
+    """Join object-sized segments whose common border is a shallow seam of one object.
 
-    The border of two segments is the set of short mesh edges (at most ``max_edge``) between them. Two
-    segments of at least ``min_object_vertices`` join when their border has at least ``join_convex_edges``
-    edges of which at least ``convex_frac`` bend outwards: one object's edge (where two objects touch, the
-    crease bends inwards; stitching across a depth jump makes short borders only).
+    The border of two segments is the set of mesh edges between them up to ``join_border_edge`` long
+    (short ones, and ones across the small depth jumps a seam seen obliquely makes). Two segments of at
+    least ``min_object_vertices`` join when their border has at least ``min_crease_edges`` edges and its
+    vertices lie, at the median, within ``join_hull_rel`` times the smaller segment's extent (its
+    bounding-box diagonal) of the convex hull of the two together: the handle of a mug, an arm of a cross
+    or one body of a multi-body part meets the rest on the outside of their union. Where two objects
+    touch, the border lies deep in a notch of the union (two spheres side by side touch a radius inside
+    their hull); a concave crease alone is no evidence either way (the pieces of an irregular part meet at
+    concave creases as deep as the contacts of two such parts).
     Returns the new (m,) segment labels of the object vertices."""
+    from scipy.spatial import ConvexHull, QhullError
+
     n_seg = int(seg.max()) + 1
     size = np.bincount(seg, minlength=n_seg)
-    sel = (seg[ea] != seg[eb]) & (elen <= p.max_edge)
+    big = size >= p.min_object_vertices
+    sa, sb = seg[ea], seg[eb]
+    sel = (sa != sb) & (elen <= p.join_border_edge) & big[sa] & big[sb]
     if not sel.any():
         return seg
-    pairs, cnt, ncv = _pair_table(seg[ea[sel]], seg[eb[sel]], convex_e[sel].astype(np.float64), n_seg)
-    big = size >= p.min_object_vertices
-    join = big[pairs[:, 0]] & big[pairs[:, 1]] & (cnt >= p.join_convex_edges) & (ncv >= p.convex_frac * cnt)
-    if not join.any():
+    lo, hi = np.minimum(sa[sel], sb[sel]), np.maximum(sa[sel], sb[sel])
+    key = lo.astype(np.int64) * n_seg + hi
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    stop = np.r_[start[1:], len(key)]
+    ends = np.stack([ea[sel][order], eb[sel][order]], axis=1)
+    vorder = np.argsort(seg, kind="stable")
+    vb = np.searchsorted(seg[vorder], np.arange(n_seg + 1))
+    ext = np.zeros(n_seg)
+    ja, jb = [], []
+    for s0, s1 in zip(start.tolist(), stop.tolist(), strict=True):  # one step per pair of big segments
+        if s1 - s0 < 2 * p.min_crease_edges:  # each edge is listed once per face
+            continue
+        a, b = divmod(int(key[s0]), n_seg)
+        for x in (a, b):
+            if ext[x] == 0:
+                ext[x] = float(np.linalg.norm(np.ptp(vo[vorder[vb[x] : vb[x + 1]]], axis=0)))
+        pts = vo[np.r_[vorder[vb[a] : vb[a + 1]], vorder[vb[b] : vb[b + 1]]]]
+        try:
+            eq = ConvexHull(pts).equations
+        except QhullError:  # flat or degenerate union: the border lies on its hull
+            eq = None
+        border = vo[np.unique(ends[s0:s1])]
+        depth = 0.0 if eq is None else float(np.median(-(border @ eq[:, :3].T + eq[:, 3]).max(axis=1)))
+        if depth <= p.join_hull_rel * min(ext[a], ext[b]):
+            ja.append(a)
+            jb.append(b)
+    if not ja:
         return seg
-    return _components(n_seg, pairs[join, 0], pairs[join, 1])[seg]
+    return _components(n_seg, np.array(ja), np.array(jb))[seg]
 
 
 def _grow_fragments(size: np.ndarray, pairs: np.ndarray, cnt: np.ndarray, p: SegmentParams) -> np.ndarray:
@@ -451,7 +491,7 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
         inner = lp[:, 0] != lp[:, 1]
         gsz = np.bincount(tgt, weights=size, minlength=n_seg)
         tgt = _absorb(gsz < p.min_object_vertices, lp[inner], lcnt[inner])[tgt]
-    seg2 = _join_segments(tgt[seg], ea, eb, elen, ~concave_e, p)
+    seg2 = _join_segments(tgt[seg], ea, eb, elen, ~concave_e, vo, p)
     size2 = np.bincount(seg2, minlength=n_seg)
     alive = size2 >= p.min_object_vertices
     new_id = np.full(n_seg, -1, dtype=np.int32)

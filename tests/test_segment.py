@@ -300,3 +300,43 @@ def test_fragments_join_strongest_border_first():
     assert g[1] == g[2] and g[0] != g[1] and g[0] == 0
     g = _grow_fragments(np.array([400, 60, 500]), pairs, np.array([2, 1]), p)
     assert g.tolist() == [0, 0, 2]
+
+
+def _sphere_points(centre, radius, n=800):
+    """(n, 3) points evenly spread over the upper two thirds of a sphere (what views above see)."""
+    i = np.arange(n) + 0.5
+    z = 1 - 1.6 * i / n
+    r = np.sqrt(1 - z**2)
+    phi = np.pi * (1 + 5**0.5) * i
+    return np.asarray(centre) + radius * np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def _border_edges(pts, seg, radius):
+    from scipy.spatial import cKDTree
+
+    pr = cKDTree(pts).query_pairs(radius, output_type="ndarray")
+    pr = pr[seg[pr[:, 0]] != seg[pr[:, 1]]]
+    return np.r_[pr[:, 0], pr[:, 1]], np.r_[pr[:, 1], pr[:, 0]]  # both directions, as face edges
+
+
+def test_segments_join_across_a_shallow_seam_but_not_in_the_notch_of_two_touching_objects():
+    """One sphere cut into two segments by a plane: the cut lies on the hull of the two (depth 0), they
+    join. Two spheres touching side by side: their border lies a radius deep inside the hull of the
+    two, they stay two, though their border has as many short edges."""
+    from graspsearch.segment import _join_segments
+
+    p = SegmentParams()
+    one = _sphere_points((0, 0, 0.02), 0.03)
+    seg = (one[:, 0] > 0.01).astype(np.int64)
+    ea, eb = _border_edges(one, seg, 0.004)
+    elen = np.linalg.norm(one[ea] - one[eb], axis=1)
+    assert min((seg == 0).sum(), (seg == 1).sum()) >= p.min_object_vertices and len(ea) >= 20
+    out = _join_segments(seg, ea, eb, elen, np.ones(len(ea), bool), one, p)
+    assert len(np.unique(out)) == 1
+    two = np.r_[_sphere_points((-0.0298, 0, 0.03), 0.03), _sphere_points((0.0298, 0, 0.03), 0.03)]
+    seg = np.repeat([0, 1], 800)
+    ea, eb = _border_edges(two, seg, 0.004)
+    elen = np.linalg.norm(two[ea] - two[eb], axis=1)
+    assert len(ea) >= 2 * 2 * p.min_crease_edges
+    out = _join_segments(seg, ea, eb, elen, np.ones(len(ea), bool), two, p)
+    assert np.array_equal(out, seg)
