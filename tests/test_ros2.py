@@ -39,9 +39,9 @@ def test_data_keys_and_tokens_are_rmw_zenohs():
         topic_key(0, "/camera/depth/image_rect", "sensor_msgs/msg/Image", IMAGE_HASH)
         == f"0/camera/depth/image_rect/sensor_msgs::msg::dds_::Image_/{IMAGE_HASH}"
     )
-    # defaults of rmw_zenoh (reliable, transient local, keep last 42) are left empty
-    assert Qos(reliability="reliable", durability="transient_local", depth=42).token() == "::,:,:,:,,"
-    assert Qos().token() == ":2:,10:,:,:,,"
+    # reliability, durability, history, depth written out (rmw_zenoh's defaults moved between releases)
+    assert Qos(reliability="reliable", durability="transient_local", depth=42).token() == "1:1:1,42:,:,:,,"
+    assert Qos().token() == "1:2:1,10:,:,:,,"
     assert Qos(reliability="best_effort", history="keep_all", depth=5).token() == "2:2:2,5:,:,:,,"
     tok = liveliness_key(
         3,
@@ -57,7 +57,7 @@ def test_data_keys_and_tokens_are_rmw_zenohs():
     )
     assert tok == (
         "@ros2_lv/3/a1b2/0/7/MP/%/%/bridge/%graspsearch%grasps/geometry_msgs::msg::dds_::PoseArray_/RIHS01_x/"
-        ":2:,10:,:,:,,"
+        "1:2:1,10:,:,:,,"
     )
     assert liveliness_key(0, "z", 4, 4, "NN", "n", namespace="/robot") == "@ros2_lv/0/z/4/4/NN/%/%robot/n"
     assert resolve_topic("grasps", "/robot") == "/robot/grasps"
@@ -360,7 +360,7 @@ def test_bridge_views_in_grasps_out(cell):
         t.endswith(
             "/MP/%/%/graspsearch_bridge/%graspsearch%grasps/geometry_msgs::msg::dds_::PoseArray_/"
             + TS.hash_rihs01("geometry_msgs/msg/PoseArray")
-            + "/::,1:,:,:,,"
+            + "/1:1:1,1:,:,:,,"
         )
         for t in tokens
     )

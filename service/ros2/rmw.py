@@ -15,10 +15,12 @@ What rmw_zenoh does (read from its sources; the facts, not its code):
   ``MS`` (subscription); every ``/`` inside a name becomes ``%`` (so the root namespace is ``%``), the
   zid is the session id as zenoh prints it, nid the node's and eid the entity's number in the session.
 - **QoS in the token**: ``<reliability>:<durability>:<history>,<depth>:<deadline s>,<ns>:<lifespan s>,
-  <ns>:<liveliness>,<lease s>,<ns>``, each field empty when it equals rmw_zenoh's default (reliable,
-  transient local, keep last, depth 42, infinite durations, automatic liveliness); enum values are
-  those of rmw's ``types.h`` (reliable 1, best effort 2; transient local 1, volatile 2; keep last 1,
-  keep all 2).
+  <ns>:<liveliness>,<lease s>,<ns>``; rmw_zenoh leaves a field empty when it equals its default and reads
+  an empty field as its default. The defaults moved between releases (durability was transient local
+  in late 2024, volatile since), so reliability, durability, history and depth are always written
+  here; the empty rest means infinite deadline, lifespan and lease and automatic liveliness in every
+  release. Enum values are those of rmw's ``types.h`` (reliable 1, best effort 2; transient local 1,
+  volatile 2; keep last 1, keep all 2).
 
 The gid of an entity here is 16 bytes of BLAKE2b over its token key (rmw_zenoh hashes the same key with
 XXH3-128; subscribers only copy it into the message info).
@@ -103,14 +105,12 @@ class Qos:
             raise ValueError(f"qos.depth must be an integer >= 0, got {self.depth!r}")
 
     def token(self) -> str:
-        """The QoS part of a liveliness token (defaults left empty, as rmw_zenoh writes it)."""
-        rel = _RELIABILITY[self.reliability]
-        dur = _DURABILITY[self.durability]
-        hist = _HISTORY[self.history]
+        """The QoS part of a liveliness token: reliability, durability, history and depth written out (read
+        the same by every rmw_zenoh release), the defaults of the rest left empty."""
         parts = (
-            "" if rel == 1 else str(rel),
-            "" if dur == 1 else str(dur),
-            ("" if hist == 1 else str(hist)) + "," + ("" if self.depth == 42 else str(self.depth)),
+            str(_RELIABILITY[self.reliability]),
+            str(_DURABILITY[self.durability]),
+            f"{_HISTORY[self.history]},{self.depth}",
             ",",  # deadline: infinite
             ",",  # lifespan: infinite
             ",,",  # liveliness automatic, lease infinite
