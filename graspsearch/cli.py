@@ -82,6 +82,15 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, looked up only when asked for (importlib.metadata takes
+    20-50 ms to import, on every command otherwise)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        print(f"graspsearch {_version()}")
+        parser.exit()
+
+
 class NotInBuild(Exception):
     """A registered subcommand whose module is not part of this build."""
 
@@ -100,7 +109,7 @@ def _load(module: str) -> ModuleType:
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     """Build the parser; only the module of the subcommand named in ``argv`` is imported."""
     parser = argparse.ArgumentParser(prog="graspsearch", description=__doc__.splitlines()[0])
-    parser.add_argument("--version", action="version", version=f"graspsearch {_version()}")
+    parser.add_argument("--version", action=_VersionAction, nargs=0, help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = argv[0] if argv else None
     for name, module in COMMANDS.items():

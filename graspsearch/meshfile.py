@@ -9,7 +9,9 @@ What :func:`load_part` does, in order, and what it says about it in ``LoadedMesh
 2. scales by the unit (``m``, ``cm``, ``mm``, ``in``) and snaps coordinates to a ``snap`` grid (1 um), so
    the same part written in millimetres and in metres loads to identical vertices; warns when the part's
    size suggests the wrong unit;
-3. reads the file's bodies as it stores them (faces joined by its own vertex ids; for a triangle soup,
+3. parses the file (an OBJ of plain triangles and a binary STL with the loader's own readers, which
+   give exactly what trimesh gives without importing it and all it loads, about 0.3 s; everything else
+   with trimesh) and reads the file's bodies as it stores them (faces joined by its own vertex ids; for a triangle soup,
    faces joined across edges that exactly two faces share), merges duplicate vertices, drops degenerate
    faces; unites several closed bodies into their outer surface (:func:`unite_bodies`: each grown by
    ``unite_grow`` so touching bodies fuse, then their exact boolean union), so no face inside the part is
@@ -598,6 +600,114 @@ def unite_bodies(
 # -- loading -------------------------------------------------------------------------------------------
 
 
+# -- reading -------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _Read:
+    """What :func:`load_part` needs of a parsed file (the attributes it reads of a ``trimesh.Trimesh``).
+
+    vertices : (n, 3) float64, file units; faces : (m, 3) int64; units : the unit the format declares
+    (None); metadata : the header text of a binary STL (``{"header": ...}``), else empty."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    units: str | None = None
+    metadata: dict | None = None
+
+
+#: OBJ statements the plain reader skips (they carry no geometry the part needs)
+_OBJ_SKIP = frozenset({"#", "o", "g", "s", "vn", "vt", "mtllib", "usemtl"})
+
+
+def _read_plain_obj(p: Path) -> _Read | None:
+    """A Wavefront OBJ of plain triangles (``v x y z``, ``f i j k`` with 1-based positive indices), read
+    without trimesh; None for anything else (polygons, ``i/j/k`` references, negative indices, lines,
+    several materials, a vertex shared by two objects or groups), which trimesh reads instead.  Vertices
+    no face uses are dropped, the others keep their order: trimesh's reading of the same file."""
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
+    verts: list[list[str]] = []
+    faces: list[list[str]] = []
+    group: list[int] = []  # each face's object or group (o/g statement count)
+    n_group = 0
+    materials = set()
+    for line in text.splitlines():
+        tok = line.split()
+        if not tok:
+            continue
+        head = tok[0]
+        if head == "v":
+            if len(tok) < 4:
+                return None
+            verts.append(tok[1:4])
+        elif head == "f":
+            if len(tok) != 4 or "/" in line or "-" in line:
+                return None
+            faces.append(tok[1:])
+            group.append(n_group)
+        elif head in ("o", "g"):
+            n_group += 1
+        elif head == "usemtl":
+            materials.add(line.strip())
+        elif head[0] != "#" and head not in _OBJ_SKIP:
+            return None
+    if not verts or not faces or len(materials) > 1:
+        return None
+    try:
+        v = np.array(verts, dtype=np.float64)
+        f = np.array(faces, dtype=np.int64) - 1
+    except ValueError:
+        return None
+    if f.min() < 0 or f.max() >= len(v):
+        return None
+    g = np.repeat(np.asarray(group, dtype=np.int64), 3)
+    lo = np.full(len(v), np.iinfo(np.int64).max)
+    hi = np.full(len(v), -1)
+    np.minimum.at(lo, f.ravel(), g)
+    np.maximum.at(hi, f.ravel(), g)
+    used = hi >= 0
+    if (lo[used] != hi[used]).any():  # a vertex of two objects: trimesh would split it
+        return None
+    if not used.all():
+        remap = np.cumsum(used) - 1
+        v, f = v[used], remap[f]
+    return _Read(v, f, None, {})
+
+
+def _read_binary_stl(p: Path) -> _Read | None:
+    """A binary STL whose length matches its triangle count, read without trimesh (vertices in file
+    order, three per triangle, as trimesh reads them); None for anything else (an ASCII STL, a header
+    that is not UTF-8 text, no triangles), which trimesh reads instead."""
+    try:
+        data = p.read_bytes()
+    except OSError:
+        return None
+    if len(data) < 84:
+        return None
+    count = int(np.frombuffer(data, dtype="<u4", count=1, offset=80)[0])
+    if count == 0 or len(data) - 84 != 50 * count:
+        return None
+    try:
+        header = data[:80].decode("utf-8").strip()
+    except UnicodeDecodeError:
+        return None
+    rec = np.dtype([("normal", "<f4", (3,)), ("vertices", "<f4", (3, 3)), ("attr", "<u2")])
+    blob = np.frombuffer(data, dtype=rec, count=count, offset=84)
+    v = blob["vertices"].reshape(-1, 3).astype(np.float64)
+    return _Read(v, np.arange(3 * count, dtype=np.int64).reshape(-1, 3), None, {"header": header})
+
+
+def _read_mesh(p: Path):
+    """The file's triangles: the plain readers for the common OBJ and binary STL (a few milliseconds, and
+    no import of trimesh with all it loads, about 0.3 s), else trimesh."""
+    suffix = p.suffix.lower()
+    read = _read_plain_obj(p) if suffix == ".obj" else _read_binary_stl(p) if suffix == ".stl" else None
+    return read if read is not None else _read_trimesh(p)
+
+
 def _read_trimesh(p: Path):
     import trimesh
 
@@ -751,7 +861,7 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
         )
     if size_mb == 0:
         raise ValueError(f"{p}: file is empty (0 bytes)")
-    tm = _read_trimesh(p)
+    tm = _read_mesh(p)
     notes: list[str] = []
     v = np.asarray(tm.vertices, dtype=np.float64)
     f = np.asarray(tm.faces, dtype=np.int64)

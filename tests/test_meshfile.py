@@ -274,3 +274,78 @@ def test_every_listed_mesh_format_loads(tmp_path, suffix):
     ext = np.ptp(part.mesh.vertices, axis=0)
     np.testing.assert_allclose(np.sort(ext), [0.03, 0.04, 0.05], atol=1e-6)
     assert part.mesh.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-9)
+
+
+def _load_via_trimesh(path, monkeypatch, **kw):
+    import graspsearch.meshfile as mf
+
+    with monkeypatch.context() as m:
+        m.setattr(mf, "_read_mesh", mf._read_trimesh)
+        return mf.load_part(path, **kw)
+
+
+def _multibody_with_quads_elsewhere() -> trimesh.Trimesh:
+    a = trimesh.creation.box((0.04, 0.03, 0.05))
+    b = trimesh.creation.icosphere(subdivisions=2, radius=0.018)
+    b.apply_translation([0.0, 0.0, 0.03])  # overlaps the box: the loader unites the two bodies
+    return trimesh.util.concatenate([a, b])
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".stl"])
+def test_plain_readers_give_exactly_what_trimesh_gives(tmp_path, monkeypatch, suffix):
+    import graspsearch.meshfile as mf
+
+    path = tmp_path / f"part{suffix}"
+    part = _multibody_with_quads_elsewhere()
+    if suffix == ".obj":
+        # two objects, an unused vertex and comments: the plain reader keeps trimesh's vertex set
+        body = part.export(file_type="obj").replace("\nv ", "\nv 0.5 0.5 0.5\nv ", 1)
+        path.write_text("# comment\nmtllib none.mtl\n" + body)
+    else:
+        part.apply_scale(1000.0)  # millimetres, as the header says
+        part.export(path)
+        raw = bytearray(path.read_bytes())
+        raw[:80] = b"solid part in millimetres".ljust(80, b" ")
+        path.write_bytes(bytes(raw))
+    assert mf._read_mesh(path).__class__ is mf._Read  # the plain reader took it, not trimesh
+    for units in ("auto", "mm") if suffix == ".stl" else ("m",):
+        a = mf.load_part(path, units=units)
+        b = _load_via_trimesh(path, monkeypatch, units=units)
+        np.testing.assert_array_equal(a.mesh.vertices, b.mesh.vertices)
+        np.testing.assert_array_equal(a.mesh.faces, b.mesh.faces)
+        np.testing.assert_array_equal(a.mesh.normal_cone, b.mesh.normal_cone)
+        assert a.notes == b.notes and a.units == b.units and a.n_vertices_file == b.n_vertices_file
+        if units == "auto":
+            assert a.units == "mm" and "millimetres" in a.notes[0]
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n",  # a quad
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1/1 2/2 3/3\nvt 0 0\n",  # texture references
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nf -3 -2 -1\n",  # relative indices
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\nl 1 2\n",  # a line element
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 1\no a\nf 1 2 3\no b\nf 1 3 4\n",  # a vertex of two objects
+    ],
+)
+def test_plain_obj_reader_leaves_everything_else_to_trimesh(tmp_path, text):
+    import graspsearch.meshfile as mf
+
+    path = tmp_path / "x.obj"
+    path.write_text(text)
+    assert mf._read_plain_obj(path) is None
+
+
+def test_ascii_and_short_stl_are_left_to_trimesh(tmp_path):
+    import graspsearch.meshfile as mf
+
+    box = trimesh.creation.box((0.03, 0.03, 0.03))
+    path = tmp_path / "a.stl"
+    path.write_bytes(trimesh.exchange.stl.export_stl_ascii(box).encode())
+    assert mf._read_binary_stl(path) is None
+    assert len(load_part(path, units="m").mesh.vertices) > 8  # trimesh read it
+    binary = tmp_path / "b.stl"
+    box.export(binary)
+    binary.write_bytes(binary.read_bytes()[:-10])  # the length no longer matches the count
+    assert mf._read_binary_stl(binary) is None
