@@ -11,8 +11,8 @@ What :func:`load_part` does, in order, and what it says about it in ``LoadedMesh
    size suggests the wrong unit;
 3. parses the file (an OBJ of plain triangles and a binary STL with the loader's own readers, which
    give exactly what trimesh gives without importing it and all it loads, about 0.3 s; everything else
-   with trimesh) and reads the file's bodies as it stores them (faces joined by its own vertex ids; for a triangle soup,
-   faces joined across edges that exactly two faces share), merges duplicate vertices, drops degenerate
+   with trimesh) and reads the file's bodies as it stores them (faces joined by its own vertex ids;
+   for a triangle soup, faces joined across edges that exactly two faces share), merges duplicate vertices, drops degenerate
    faces; unites several closed bodies into their outer surface (:func:`unite_bodies`: each grown by
    ``unite_grow`` so touching bodies fuse, then their exact boolean union), so no face inside the part is
    left for a finger; then makes the winding consistent and outward (warns when it cannot), and warns
