@@ -77,6 +77,42 @@ def test_attachment_layout():
         parse_attachment(a[:-1])
 
 
+def test_humble_names_and_messages():
+    """Humble: the placeholder type hash in keys and tokens, 24-byte gids, its typestore."""
+    from types import SimpleNamespace
+
+    from service.ros2.rmw import Ros2Node
+
+    session = zenoh.open(zenoh_config())  # no endpoints, no scouting: this process only
+    got = []
+    key = "0/grasps/visualization_msgs::msg::dds_::MarkerArray_/TypeHashNotSupported"
+    sub = session.declare_subscriber(
+        key, lambda s: got.append((s.payload.to_bytes(), s.attachment.to_bytes()))
+    )
+    try:
+        with Ros2Node(session, "old", distro="humble") as node:
+            pub = node.publisher("grasps", "visualization_msgs/msg/MarkerArray")
+            assert pub.key == key and pub.token_key.endswith(
+                "/%grasps/visualization_msgs::msg::dds_::MarkerArray_/TypeHashNotSupported/1:2:1,10:,:,:,,"
+            )
+            pose = np.eye(4)
+            pose[:3, 3] = [0.1, 0.2, 0.3]
+            grasp = SimpleNamespace(pose=pose, width=0.04)
+            msg = rm.grasp_markers(node.typestore, [grasp], Gripper(), "world", 12.5)
+            pub.publish(msg)
+            assert _wait(lambda: got, 5.0)
+        payload, att = got[0]
+        seq, _, gid = parse_attachment(att)
+        assert seq == 1 and len(gid) == 24 and gid[16:] == bytes(8)
+        humble = get_typestore(Stores.ROS2_HUMBLE)
+        back = humble.deserialize_cdr(payload, "visualization_msgs/msg/MarkerArray")
+        assert [m.action for m in back.markers] == [3, 0] and len(back.markers[1].points) == 72
+        assert rm.stamp_seconds(back.markers[1].header.stamp) == 12.5
+    finally:
+        sub.undeclare()
+        session.close()
+
+
 # -- conversions -------------------------------------------------------------------------------------
 def _rot(rng):
     q = rng.standard_normal(4)
@@ -494,14 +530,14 @@ def test_a_burst_of_images_becomes_the_newest_view(cell):
     assert np.all(np.diff([m.stamp for m in got]) > 0)
 
 
-def test_a_static_transform_from_the_command_line_places_the_camera(cell):
+def test_a_static_transform_from_the_command_line_places_a_restamped_camera(cell):
     svc, ros, _, views = cell
     v = views[1]
     world_M_sensor = rm.matrix_from_tq(v.world_M_sensor[:3, 3], rm.quaternion_xyzw(v.world_M_sensor))
     session = _bridge_session(svc.endpoint)
     params = BridgeParams(
         scene="ros-static", cameras=(CameraSpec("/static/depth", "/static/info", "fixed"),),
-        world_M_sensor=tuple(map(tuple, world_M_sensor.tolist())), node="static_bridge",
+        world_M_sensor=tuple(map(tuple, world_M_sensor.tolist())), node="static_bridge", restamp=True,
     )  # fmt: skip
     bridge = Bridge(session, params, Gripper(), prefix=PREFIX)
     got: list[ViewMsg] = []
@@ -517,7 +553,7 @@ def test_a_static_transform_from_the_command_line_places_the_camera(cell):
         ) or any("/MP/%/%/static_bridge/%graspsearch%grasp_markers/" in t for t in tokens), 30.0)  # fmt: skip
         metres = np.where(v.depth > 0, v.depth, np.nan).astype(np.float32)  # 32FC1, NaN = no return
         h, w = metres.shape
-        stamp = (int(time.time()), 0)
+        stamp = (100, 0)  # a camera on simulated time: restamped on reception, or the service refuses it
         ros.put("static/info", "sensor_msgs/msg/CameraInfo",
                 _info(w, h, v.fx, v.fy, v.cx, v.cy, stamp=stamp, frame="anything"))  # fmt: skip
         ros.put(
@@ -528,6 +564,8 @@ def test_a_static_transform_from_the_command_line_places_the_camera(cell):
             bridge.step()
         assert _wait(lambda: got, 10.0), list(bridge.errors)
         np.testing.assert_allclose(got[0].world_M_sensor, world_M_sensor, atol=1e-12)
+        assert abs(got[0].stamp - time.time()) < 30.0
+        assert not bridge.errors and len(bridge.published) == 1  # the service held the view and planned on it
         np.testing.assert_array_equal(got[0].depth, np.nan_to_num(metres, nan=0.0))
     finally:
         tap.undeclare()
