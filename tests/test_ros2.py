@@ -338,6 +338,7 @@ def cell(heap_views):
         ),
         deadline_s=60.0,
         plan_period_s=30.0,
+        pending_s=1.0,
     )
     bridge = Bridge(session, params, Gripper(), prefix=PREFIX)
     stop = threading.Event()
@@ -505,6 +506,14 @@ def test_bridge_refuses_what_it_cannot_use_and_keeps_running(cell):
         img = _image(np.full((h, w), 700, np.uint16), enc, stamp=(10 + n, 0), frame="cam0_optical")
         ros.put(DEPTH_TOPIC.format(i=0), "sensor_msgs/msg/Image", img)
         assert _wait(lambda said=said: any(said in e for e in bridge.errors), 20.0), list(bridge.errors)
+    # an image whose camera_info never comes is refused once it has waited pending_s
+    img = _image(np.full((h, w), 700, np.uint16), "16UC1", stamp=(20, 0), frame="cam0_optical")
+    ros.put(DEPTH_TOPIC.format(i=0), "sensor_msgs/msg/Image", img)
+    said = (
+        "/camera0/depth/image_rect: no camera_info on /camera0/depth/camera_info within 5.0 ms of the image "
+        "stamp 20."
+    )
+    assert _wait(lambda: any(said in e for e in bridge.errors), 20.0), list(bridge.errors)
     assert bridge.views_published == before
 
 

@@ -197,11 +197,14 @@ class Bridge:
         self._first_fresh: float | None = None
 
     # -- refusals -----------------------------------------------------------------------------------
-    def _refuse(self, topic: str, message: str) -> None:
+    def _refuse(self, topic: str, message: str, kind: str | None = None) -> None:
+        """Keep a refusal in :attr:`errors` and log it once per topic and ``kind`` (the message itself when
+        None): cameras publish at 30 Hz, and a message that names a stamp differs every time."""
         text = f"{topic}: {message}"
         self.errors.append(text)
-        if text not in self._said:  # once per topic and reason: cameras publish at 30 Hz
-            self._said.add(text)
+        said = f"{topic}: {kind or message}"
+        if said not in self._said and len(self._said) < 1000:
+            self._said.add(said)
             self.log.warning("refused: %s", text, extra={"topic": topic, "reason": message})
 
     def _decode(self, sub: Ros2Subscription, raw: RawSample):
@@ -266,8 +269,11 @@ class Bridge:
                 default=None,
             )
             if info is None:
-                self._hold(cam, keep, img, received, now, f"no camera_info on {cam.spec.info_topic} within "
-                           f"{tol * 1e3:.1f} ms of the image stamp {t_img:.6f}")  # fmt: skip
+                why = (
+                    f"no camera_info on {cam.spec.info_topic} within {tol * 1e3:.1f} ms of the image "
+                    f"stamp {t_img:.6f}"
+                )
+                self._hold(cam, keep, img, received, now, why, "no camera_info")
                 continue
             try:
                 depth = rm.depth_from_image(img)
@@ -277,8 +283,10 @@ class Bridge:
                 continue
             world_M_sensor = self._world_M_sensor(img.header.frame_id)
             if world_M_sensor is None:
-                self._hold(cam, keep, img, received, now, f"no transform from {self.params.world_frame!r} "
-                           f"to {img.header.frame_id!r} in /tf_static")  # fmt: skip
+                why = (
+                    f"no transform from {self.params.world_frame!r} to {img.header.frame_id!r} in /tf_static"
+                )
+                self._hold(cam, keep, img, received, now, why, "no transform")
                 continue
             try:
                 seq = self.views.publish(
@@ -303,10 +311,10 @@ class Bridge:
             break  # the images older than this one are superseded
         cam.pending.extend(keep[::-1])
 
-    def _hold(self, cam: _Camera, keep: list, img, received: float, now: float, why: str) -> None:
+    def _hold(self, cam: _Camera, keep: list, img, received: float, now: float, why: str, kind: str) -> None:
         """Keep an image that waits for something (in ``keep``), or refuse it when it waited too long."""
         if now - received > self.params.pending_s:
-            self._refuse(cam.spec.image_topic, why)
+            self._refuse(cam.spec.image_topic, why, kind)
         else:
             keep.append((img, received))
 

@@ -37,7 +37,6 @@ import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import zenoh
@@ -479,6 +478,3 @@ class Ros2Subscription:
 
     def close(self) -> None:
         _undeclare(self._token, self._sub)
-
-
-HandlerT = Callable[[RawSample], None]
