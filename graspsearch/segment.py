@@ -285,7 +285,7 @@ def _reclaim_thin(h: np.ndarray, up: np.ndarray, f: np.ndarray, on_base: np.ndar
     return out
 
 
-def _join_segments(seg, ea, eb, elen, convex_e, vo, p: SegmentParams) -> np.ndarray:
+def _join_segments(seg, ea, eb, elen, vo, p: SegmentParams) -> np.ndarray:
     """Join object-sized segments whose common border is a shallow seam of one object.
 
     The border of two segments is the set of mesh edges between them up to ``join_border_edge`` long
@@ -297,6 +297,8 @@ def _join_segments(seg, ea, eb, elen, convex_e, vo, p: SegmentParams) -> np.ndar
     touch, the border lies deep in a notch of the union (two spheres side by side touch a radius inside
     their hull); a concave crease alone is no evidence either way (the pieces of an irregular part meet at
     concave creases as deep as the contacts of two such parts).
+    ``seg`` (m,) labels of the object vertices ``vo`` (m, 3); ``ea``, ``eb`` the mesh edges that may
+    cross a border (any subset holding those), ``elen`` their lengths, metres.
     Returns the new (m,) segment labels of the object vertices."""
     from scipy.spatial import ConvexHull, QhullError
 
@@ -317,17 +319,22 @@ def _join_segments(seg, ea, eb, elen, convex_e, vo, p: SegmentParams) -> np.ndar
     vorder = np.argsort(seg, kind="stable")
     vb = np.searchsorted(seg[vorder], np.arange(n_seg + 1))
     ext = np.zeros(n_seg)
+    hull_pts: dict[int, np.ndarray] = {}  # each segment's own hull vertices: the union's hull is theirs
     ja, jb = [], []
     for s0, s1 in zip(start.tolist(), stop.tolist(), strict=True):  # one step per pair of big segments
         if s1 - s0 < 2 * p.min_crease_edges:  # each edge is listed once per face
             continue
         a, b = divmod(int(key[s0]), n_seg)
         for x in (a, b):
-            if ext[x] == 0:
-                ext[x] = float(np.linalg.norm(np.ptp(vo[vorder[vb[x] : vb[x + 1]]], axis=0)))
-        pts = vo[np.r_[vorder[vb[a] : vb[a + 1]], vorder[vb[b] : vb[b + 1]]]]
+            if x not in hull_pts:
+                px = vo[vorder[vb[x] : vb[x + 1]]]
+                ext[x] = float(np.linalg.norm(np.ptp(px, axis=0)))
+                try:
+                    hull_pts[x] = px[ConvexHull(px).vertices]
+                except QhullError:  # flat: all its points
+                    hull_pts[x] = px
         try:
-            eq = ConvexHull(pts).equations
+            eq = ConvexHull(np.concatenate([hull_pts[a], hull_pts[b]])).equations
         except QhullError:  # flat or degenerate union: the border lies on its hull
             eq = None
         border = vo[np.unique(ends[s0:s1])]
@@ -491,7 +498,8 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
         inner = lp[:, 0] != lp[:, 1]
         gsz = np.bincount(tgt, weights=size, minlength=n_seg)
         tgt = _absorb(gsz < p.min_object_vertices, lp[inner], lcnt[inner])[tgt]
-    seg2 = _join_segments(tgt[seg], ea, eb, elen, ~concave_e, vo, p)
+    ce = np.flatnonzero(~smooth & (elen <= p.join_border_edge))  # smooth edges lie inside a patch
+    seg2 = _join_segments(tgt[seg], ea[ce], eb[ce], elen[ce], vo, p)
     size2 = np.bincount(seg2, minlength=n_seg)
     alive = size2 >= p.min_object_vertices
     new_id = np.full(n_seg, -1, dtype=np.int32)

@@ -331,12 +331,12 @@ def test_segments_join_across_a_shallow_seam_but_not_in_the_notch_of_two_touchin
     ea, eb = _border_edges(one, seg, 0.004)
     elen = np.linalg.norm(one[ea] - one[eb], axis=1)
     assert min((seg == 0).sum(), (seg == 1).sum()) >= p.min_object_vertices and len(ea) >= 20
-    out = _join_segments(seg, ea, eb, elen, np.ones(len(ea), bool), one, p)
+    out = _join_segments(seg, ea, eb, elen, one, p)
     assert len(np.unique(out)) == 1
     two = np.r_[_sphere_points((-0.0298, 0, 0.03), 0.03), _sphere_points((0.0298, 0, 0.03), 0.03)]
     seg = np.repeat([0, 1], 800)
     ea, eb = _border_edges(two, seg, 0.004)
     elen = np.linalg.norm(two[ea] - two[eb], axis=1)
     assert len(ea) >= 2 * 2 * p.min_crease_edges
-    out = _join_segments(seg, ea, eb, elen, np.ones(len(ea), bool), two, p)
+    out = _join_segments(seg, ea, eb, elen, two, p)
     assert np.array_equal(out, seg)
