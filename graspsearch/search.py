@@ -113,6 +113,13 @@ class TabuParams:
     #: another (0: search on to ``max_iter``); on 50 development parts 500 cut the median plan time by
     #: about 15 % and kept 1.34 of 1.36 valid grasps per part (300: 1.20)
     patience: int = 500
+    #: fresh starts (after a refused optimum, or with no move left) take the best untried of the opposed
+    #: pairs of this many vertices drawn at random (each with its antipode, ranked by q), instead of a
+    #: random vertex and its antipode (0); the antipodes of the sample are found in one batch
+    seeds: int = 600
+    #: with k > 1, go on from a fresh start after each accepted grasp too (the next grasp is sought in
+    #: another region of the part instead of beside the accepted one)
+    restart_after_accept: bool = True
 
     def __post_init__(self) -> None:
         for name in ("q_min", "r_state", "r_vertex", "distinct"):
@@ -121,7 +128,7 @@ class TabuParams:
                 raise ValueError(f"tabu.{name} must be a finite number >= 0, got {v!r}")
         if self.q_min > 1:
             raise ValueError(f"tabu.q_min must be in [0, 1], got {self.q_min!r}")
-        for name, low in (("t", 0), ("l", 1), ("max_iter", 1), ("k", 1), ("bins", 1)):
+        for name, low in (("t", 0), ("l", 1), ("max_iter", 1), ("k", 1), ("bins", 1), ("seeds", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= low):
                 raise ValueError(f"tabu.{name} must be an integer >= {low}, got {v!r}")
@@ -436,6 +443,15 @@ class Antipodes:
         out = np.take_along_axis(b, best[:, None], axis=1)[:, 0]
         return np.where(good.any(axis=1), out, -1).astype(np.int64)
 
+    def many(self, a: np.ndarray) -> np.ndarray:
+        """Antipodes of the vertices ``a`` (k,) int64, as (k,) int64 (-1: none), found in one batch for
+        those not looked for yet (and remembered)."""
+        a = np.asarray(a, dtype=np.int64)
+        todo = a[self._known[a] == -2]
+        if todo.size:
+            self._known[todo] = self._find(todo)
+        return self._known[a].copy()
+
     def __getitem__(self, a: int) -> int:
         hit = int(self._known[a])
         if hit == -2:
@@ -511,12 +527,49 @@ def initial_state(mesh: Mesh, how: str = "cog", rng: np.random.Generator | None 
     raise ValueError(f"init must be 'cog' or 'random', got {how!r}")
 
 
-def _fresh_start(mesh: Mesh, regions: list, anti: Antipodes | None, rng: np.random.Generator):
-    """A new state away from the accepted grasps: a random vertex outside their surroundings and its
-    antipode (or a neighbour when it has none); None when no vertex is left."""
+class _Seeds:
+    """Opposed pairs to start afresh from, best first: ``n`` vertices drawn from ``rng`` and their
+    antipodes, ranked by q (one batch of antipodes, one call of :func:`pair_energy`)."""
+
+    def __init__(self, mesh: Mesh, anti: Antipodes, prep, n: int, rng: np.random.Generator) -> None:
+        idx = np.sort(rng.choice(mesh.n_vertices, size=min(n, mesh.n_vertices), replace=False))
+        b = anti.many(idx)
+        ok = (b >= 0) & (b != idx)
+        a, b = idx[ok], b[ok]
+        order = np.argsort(pair_energy(prep, a, b), kind="stable") if a.size else np.zeros(0, np.int64)
+        self.a, self.b = a[order].tolist(), b[order].tolist()
+        self.pos = 0
+
+    def next(self, free: np.ndarray, tried: set) -> tuple[int, int] | None:
+        """The best pair not taken yet with both vertices ``free`` and not in ``tried`` (unordered
+        keys ``min * n + max``), or None when none is left."""
+        n = len(free)
+        while self.pos < len(self.a):
+            a, b = self.a[self.pos], self.b[self.pos]
+            self.pos += 1
+            if free[a] and free[b] and min(a, b) * n + max(a, b) not in tried:
+                return a, b
+        return None
+
+
+def _fresh_start(
+    mesh: Mesh,
+    regions: list,
+    anti: Antipodes | None,
+    rng: np.random.Generator,
+    seeds: _Seeds | None = None,
+    tried: set | None = None,
+):
+    """A new state away from the accepted grasps and refused surroundings: the best untried opposed pair
+    of ``seeds`` outside them, else a random vertex outside them and its antipode (or a neighbour when it
+    has none); None when no vertex is left."""
     free = np.ones(mesh.n_vertices, dtype=bool)
     for ra, rb in regions:
         free &= ~(ra | rb)
+    if seeds is not None:
+        pair = seeds.next(free, tried if tried is not None else set())
+        if pair is not None:
+            return pair
     idx = np.flatnonzero(free)
     if idx.size < 2:
         return None
@@ -592,6 +645,13 @@ def tabu_search(
     r_state, r_vertex = params.r_state, params.r_vertex
 
     restart_rng = rng if rng is not None else np.random.default_rng(0)
+    seeds: _Seeds | None = None
+
+    def fresh() -> tuple[int, int] | None:
+        nonlocal seeds
+        if seeds is None and anti is not None and params.seeds:
+            seeds = _Seeds(mesh, anti, prep, params.seeds, restart_rng)
+        return _fresh_start(mesh, regions, anti, restart_rng, seeds, set(forbidden))
     vertex_visits = np.zeros(n, dtype=np.float64)
     state_visits: dict[int, int] = {}
     forbidden: list[int] = []  # keys of refused (and accepted) optima
@@ -698,10 +758,10 @@ def tabu_search(
                 if m_tabu < 0:
                     # no move left: every neighbour lies around an accepted grasp (the 1-ring of an
                     # accepted optimum) or the mesh has a handful of vertices; start afresh elsewhere
-                    fresh = _fresh_start(mesh, regions, anti, restart_rng)
-                    if fresh is None:
+                    start = fresh()
+                    if start is None:
                         break
-                    a, b = fresh
+                    a, b = start
                     q_cur = q_pair(a, b)
                     visit(a, b)
                     states.append((a, b))
@@ -762,13 +822,16 @@ def tabu_search(
         forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
         forbidden_arr = np.array(forbidden, dtype=np.int64)
         q_best = 0.0
-        if verdict.reason in params.restart_on:
-            fresh = _fresh_start(mesh, regions, anti, restart_rng)
-            if fresh is not None:
-                # diversification: a refused optimum's basin has been searched; go on from an opposed pair
-                # elsewhere on the part
-                a, b = fresh
+        if (verdict.reason in params.restart_on and not verdict.ok) or (
+            verdict.ok and params.restart_after_accept
+        ):
+            start = fresh()
+            if start is not None:
+                # diversification: a refused optimum's basin has been searched (or an accepted grasp's
+                # taken); go on from an opposed pair elsewhere on the part
+                a, b = start
                 q_cur = q_pair(a, b)
+                q_best, best = q_cur, (a, b)  # the fresh pair is the new basin's first optimum
                 visit(a, b)
                 states[-1] = (a, b)
                 qs[-1] = q_cur

@@ -344,3 +344,52 @@ def test_patience_ends_a_search_for_more_grasps_that_finds_none():
     calls.clear()  # the same: one grasp, then refusals; without patience the budget is spent
     long = tabu_search(mesh, PQ, replace(p, patience=0), check=only_first, rng=np.random.default_rng(0))
     assert len(long.accepted) == 1 and long.n_iter == 1000
+
+
+def test_antipodes_in_one_batch_are_those_found_one_by_one():
+    mesh = MESHES["aso"]
+    idx = np.random.default_rng(3).choice(mesh.n_vertices, 200, replace=False)
+    batch = Antipodes(mesh, PQ.max_opening).many(idx)
+    one = Antipodes(mesh, PQ.max_opening)
+    np.testing.assert_array_equal(batch, [one[int(a)] for a in idx])
+    assert (batch >= 0).sum() > 100
+
+
+def test_fresh_starts_are_the_best_untried_opposed_pairs_outside_the_refused_surroundings():
+    from graspsearch.features import pair_energy, prepare
+    from graspsearch.search import _Seeds
+
+    mesh = MESHES["aso"]
+    anti = Antipodes(mesh, PQ.max_opening)
+    seeds = _Seeds(mesh, anti, prepare(mesh, PQ), 300, np.random.default_rng(0))
+    a, b = np.array(seeds.a), np.array(seeds.b)
+    assert len(a) > 100 and len(set(a.tolist())) == len(a)
+    np.testing.assert_array_equal(b, [anti[int(x)] for x in a])
+    e = pair_energy(prepare(mesh, PQ), a, b)
+    assert (np.diff(e) >= 0).all()  # best first
+    free = np.ones(mesh.n_vertices, dtype=bool)
+    free[a[0]] = False  # the best pair's first vertex lies in a refused surrounding
+    n = mesh.n_vertices
+    tried = {min(a[1], b[1]) * n + max(a[1], b[1])}  # the second best was refused itself
+    assert seeds.next(free, tried) == (a[2], b[2])
+    assert seeds.next(free, tried) == (a[3], b[3])
+    assert seeds.next(np.zeros(n, dtype=bool), set()) is None  # nothing free: none left
+
+
+def test_a_search_that_is_refused_goes_on_from_the_best_opposed_pairs():
+    mesh = MESHES["aso"]
+    offered = []
+
+    def refuse(m, i, j):
+        offered.append((i, j))
+        return Verdict(False, "collision")
+
+    p = TabuParams(max_iter=300, seeds=mesh.n_vertices)
+    res = tabu_search(mesh, PQ, p, check=refuse, rng=np.random.default_rng(0))
+    # every basin entered from a seed (an opposed pair of the ASO) reaches q_min: no optimum is refused
+    # for want of quality, each is offered to the check, and each lies outside the earlier surroundings
+    assert res.status == "not_graspable" and len(offered) >= 4
+    assert res.rejected["below_q_min"] == 0 and res.rejected["collision"] == len(offered)
+    assert len(set(offered)) == len(offered)
+    with pytest.raises(ValueError, match="tabu.seeds"):
+        TabuParams(seeds=-1)
