@@ -249,6 +249,31 @@ def test_static_transforms_chain_to_the_world():
         buf.lookup("world", "other")
 
 
+def test_transform_files(tmp_path):
+    import json
+
+    rng = np.random.default_rng(2)
+    m, q = _rot(rng)
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps({"translation": m[:3, 3].tolist(), "quaternion_xyzw": (3 * q).tolist()}))
+    b.write_text(json.dumps({"world_M_sensor": m.tolist()}))
+    np.testing.assert_allclose(rm.read_transform_file(a), m, atol=1e-12)  # the quaternion is normalised
+    np.testing.assert_allclose(rm.read_transform_file(b), m, atol=0)
+    bad = m.copy()
+    bad[0, 0] += 0.1
+    b.write_text(json.dumps({"world_M_sensor": bad.tolist()}))
+    with pytest.raises(ValueError, match="world_M_sensor is not a rigid transform"):
+        rm.read_transform_file(b)
+    b.write_text(json.dumps({"translation": [0, 0, 0]}))
+    with pytest.raises(ValueError, match="expected keys translation . quaternion_xyzw, or world_M_sensor"):
+        rm.read_transform_file(b)
+    b.write_text("{")
+    with pytest.raises(ValueError, match="is not readable JSON"):
+        rm.read_transform_file(b)
+    with pytest.raises(ValueError, match="transform file not found"):
+        rm.read_transform_file(tmp_path / "missing.json")
+
+
 # -- end to end --------------------------------------------------------------------------------------
 DEPTH_TOPIC, INFO_TOPIC = "camera{i}/depth/image_rect", "camera{i}/depth/camera_info"
 GRASPS_KEY = "0/graspsearch/grasps/geometry_msgs::msg::dds_::PoseArray_/" + TS.hash_rihs01(
