@@ -11,8 +11,9 @@ Out: when every camera has published a view since the last plan (a new view set)
 after the first new view when some camera is silent, the bridge waits until the service holds those
 views (``scene_status``), asks for a plan (``GraspClient.plan``) and publishes its grasps, best first, as
 ``geometry_msgs/msg/PoseArray`` and ``visualization_msgs/msg/MarkerArray`` (a DELETEALL marker, then one
-LINE_LIST of gripper boxes per grasp). ``frame_id`` and stamp are the plan's (protocol 1.2; before it the
-bridge's world frame and the time of the reply). A "not graspable" answer publishes an empty PoseArray and
+LINE_LIST of gripper boxes per grasp), in the bridge's world frame (the frame its views were placed in;
+a service whose plans carry another ``frame_id`` gets a warning) with the plan's stamp (protocol 1.2;
+before it the time of the reply). A "not graspable" answer publishes an empty PoseArray and
 only the DELETEALL marker, so that no stale grasp stays on screen.
 
 Refusals (an encoding that is not depth, distortion, no camera info within the tolerance, no transform)
@@ -385,7 +386,16 @@ class Bridge:
         except GraspSearchError as e:
             self._refuse(p.scene, f"plan failed: {e}")
             return None
-        frame_id = getattr(reply, "frame_id", None) or p.world_frame
+        # the poses are in the frame the views were placed in: the bridge's world frame
+        frame_id = p.world_frame
+        theirs = getattr(reply, "frame_id", None)
+        if theirs and theirs != frame_id and f"frame:{theirs}" not in self._said:
+            self._said.add(f"frame:{theirs}")
+            self.log.warning(
+                "the service labels its plans %r, but the views it planned on were placed in %r (the "
+                "bridge's --world-frame): publishing them in %r; give the service --frame-id %s",
+                theirs, frame_id, frame_id, frame_id,
+            )  # fmt: skip
         stamp = float(getattr(reply, "stamp", 0.0) or time.time())
         self._publish(list(reply.grasps), frame_id, stamp)
         out = PublishedPlan(reply, frame_id, stamp, views)
