@@ -365,7 +365,8 @@ def cell(heap_views):
         plan_period_s=30.0,
         pending_s=1.0,
     )
-    bridge = Bridge(session, params, Gripper(), prefix=PREFIX)
+    # a hand unlike the service's: the markers must draw the one each reply names
+    bridge = Bridge(session, params, Gripper(finger_length=0.1, palm_size=(0.07, 0.14, 0.05)), prefix=PREFIX)
     stop = threading.Event()
     thread = threading.Thread(target=bridge.run, args=(stop,), daemon=True)
     thread.start()
@@ -482,7 +483,10 @@ def test_bridge_views_in_grasps_out(cell):
         np.testing.assert_allclose(m, g.pose, atol=1e-12)
     markers = TS.deserialize_cdr(ros.got[MARKERS_KEY][-1], "visualization_msgs/msg/MarkerArray").markers
     assert markers[0].action == 3 and [mk.id for mk in markers[1:]] == list(range(len(mine.grasps)))
-    grip = Gripper()
+    from service.convert import gripper_from_msg
+
+    assert mine.gripper is not None  # the hand the service planned for: the markers draw it
+    grip = gripper_from_msg(mine.gripper)
     for mk, g in zip(markers[1:], mine.grasps, strict=True):
         assert mk.type == 5 and mk.header.frame_id == pub.frame_id and len(mk.points) == 72
         pts = np.array([[q.x, q.y, q.z] for q in mk.points]).reshape(-1, 2, 3)  # LINE_LIST: point pairs

@@ -108,7 +108,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--node-name", default="graspsearch_bridge", help="ROS node name")
     parser.add_argument("--namespace", default="/", help="ROS namespace (relative topics resolve under it)")
-    parser.add_argument("--gripper", default=None, metavar="FILE", help="hand drawn by the markers (JSON)")
+    parser.add_argument(
+        "--gripper", default=None, metavar="FILE", help="hand to draw if a plan does not say (JSON)"
+    )
     parser.add_argument(
         "--connect",
         action="append",

@@ -140,7 +140,8 @@ class Bridge:
     ----------
     session : an open zenoh session reaching the ROS 2 graph and the grasp service (not closed here)
     params : :class:`BridgeParams`
-    gripper : the :class:`graspsearch.gripper.Gripper` whose boxes the markers draw (the service's hand)
+    gripper : the :class:`graspsearch.gripper.Gripper` the markers draw when a reply does not say which hand
+        the service planned for (protocol 1.2 replies do)
     prefix : the cell's key prefix
     log : a logger
     """
@@ -397,7 +398,12 @@ class Bridge:
                 theirs, frame_id, frame_id, frame_id,
             )  # fmt: skip
         stamp = float(getattr(reply, "stamp", 0.0) or time.time())
-        self._publish(list(reply.grasps), frame_id, stamp)
+        hand = self.gripper
+        if getattr(reply, "gripper", None) is not None:  # the hand the service planned for (protocol 1.2)
+            from service.convert import gripper_from_msg
+
+            hand = gripper_from_msg(reply.gripper)
+        self._publish(list(reply.grasps), frame_id, stamp, hand)
         out = PublishedPlan(reply, frame_id, stamp, views)
         self.published.append(out)
         self.log.info(
@@ -409,9 +415,10 @@ class Bridge:
         )
         return out
 
-    def _publish(self, grasps: list, frame_id: str, stamp: float) -> None:
+    def _publish(self, grasps: list, frame_id: str, stamp: float, gripper=None) -> None:
         self.grasp_pub.publish(rm.grasp_pose_array(self.typestore, grasps, frame_id, stamp))
-        self.marker_pub.publish(rm.grasp_markers(self.typestore, grasps, self.gripper, frame_id, stamp))
+        hand = self.gripper if gripper is None else gripper
+        self.marker_pub.publish(rm.grasp_markers(self.typestore, grasps, hand, frame_id, stamp))
 
     def run(self, stop) -> None:
         """``step`` until ``stop`` (a ``threading.Event``) is set."""
