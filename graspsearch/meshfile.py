@@ -12,11 +12,11 @@ What :func:`load_part` does, in order, and what it says about it in ``LoadedMesh
 3. parses the file (an OBJ of plain triangles and a binary STL with the loader's own readers, which
    give exactly what trimesh gives without importing it and all it loads, about 0.3 s; everything else
    with trimesh) and reads the file's bodies as it stores them (faces joined by its own vertex ids;
-   for a triangle soup, faces joined across edges that exactly two faces share), merges duplicate vertices, drops degenerate
-   faces; unites several closed bodies into their outer surface (:func:`unite_bodies`: each grown by
-   ``unite_grow`` so touching bodies fuse, then their exact boolean union), so no face inside the part is
-   left for a finger; then makes the winding consistent and outward (warns when it cannot), and warns
-   about open boundaries and non-manifold edges;
+   for a triangle soup, faces joined across edges that exactly two faces share), merges duplicate
+   vertices, drops degenerate faces; unites several closed bodies into their outer surface
+   (:func:`unite_bodies`: each grown by ``unite_grow`` so touching bodies fuse, then their exact boolean
+   union), so no face inside the part is left for a finger; then makes the winding consistent and
+   outward (warns when it cannot), and warns about open boundaries and non-manifold edges;
 4. rests the part on the base plane: translated along z so its lowest vertex is at ``z = 0``, in its
    loaded orientation (x and y are kept);
 5. resamples when the surface is far denser (more than ``max_vertices``) or coarser (fewer than
@@ -61,6 +61,7 @@ __all__ = [
     "load_part",
     "resample",
     "split_long_edges",
+    "refine_part",
     "collapse_short_edges",
 ]
 
@@ -463,6 +464,19 @@ def _point_triangle_distance(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
         t = np.clip(np.einsum("ij,ij->i", p - s0, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-300), 0, 1)
         best = np.minimum(best, np.linalg.norm(p - (s0 + t[:, None] * e), axis=1))
     return np.where(inside, plane, best)
+
+
+def refine_part(mesh: Mesh, max_edge: float, contact_radius: float = MeshFileParams().contact_radius) -> Mesh:
+    """The same surface with more candidate contacts: every edge of ``mesh`` longer than ``max_edge``
+    metres split (:func:`split_long_edges`: every new vertex lies on the surface), normals and normal
+    cones as :func:`load_part` gives them (:func:`contact_cones` within ``contact_radius``), the same base
+    plane and centre of gravity.  For a second search on a part whose first found no grasp: a finer grid of
+    contacts has pairs the coarse one lacks (a band a millimetre high at the top of a flat part, say).
+    """
+    v, f = split_long_edges(mesh.vertices, mesh.faces, float(max_edge))
+    nrm = vertex_normals(v, f)
+    cone = contact_cones(v, f, nrm, contact_radius)
+    return Mesh.from_arrays(v, f, nrm, base_z=mesh.base_z, cog=mesh.cog, normal_cone=cone)
 
 
 def contact_cones(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, radius: float) -> np.ndarray:

@@ -229,6 +229,12 @@ class ResampleParams:
     #: by default: on 30 settled heaps of real parts it turned 4 invalid grasps away but lost more valid
     #: ones (heaps with a valid grasp 0.50 without, 0.37 with it, 0.20 with the full angle)
     ring_cones: bool = False
+    #: when a part given as its own mesh (:meth:`Planner.plan_mesh`) has no grasp, search it once more
+    #: with every edge longer than this times its mean edge split (about 2.7 times the vertices, each on
+    #: the part's surface; :func:`graspsearch.meshfile.refine_part`); 0 for no second search. On the 20
+    #: development parts the oracle could grasp and the planner could not, 1.0 found a valid grasp on 7 of
+    #: 12 tried, at 0.3-0.7 s more for each part that needs it
+    part_retry_edge: float = 1.0
 
     def __post_init__(self) -> None:
         if isinstance(self.vertices, bool) or not isinstance(self.vertices, int) or self.vertices < 0:
@@ -241,6 +247,9 @@ class ResampleParams:
         k = self.normal_neighbours
         if isinstance(k, bool) or not isinstance(k, int) or k < 0 or 0 < k < 3:
             raise ValueError(f"resample.normal_neighbours must be 0 or an integer >= 3, got {k!r}")
+        e = self.part_retry_edge
+        if isinstance(e, bool) or not (isinstance(e, int | float) and math.isfinite(e) and e >= 0):
+            raise ValueError(f"resample.part_retry_edge must be a finite number >= 0, got {e!r}")
 
 
 def fitted_normals(points: np.ndarray, normals: np.ndarray, data: np.ndarray, k: int) -> np.ndarray:
@@ -725,23 +734,44 @@ class Planner:
         exact = self.part_collision_params
         qp = replace(self.quality, clear_margin=exact.plane_margin + exact.inflate)
 
-        def collider() -> SceneCollider:
-            return SceneCollider.from_meshes([mesh, *obs], mesh.base_z, exact, crop=crop)
+        built: list[SceneCollider] = []
+
+        def collider() -> SceneCollider:  # built once, for the second search too
+            if not built:
+                built.append(SceneCollider.from_meshes([mesh, *obs], mesh.base_z, exact, crop=crop))
+            return built[0]
 
         away = _away(mesh, obs)
-        return self._plan_object(
-            mesh,
-            collider,
-            0,
-            (object_info(mesh),),
-            k,
-            away,
-            rng,
-            timings,
-            t_start,
-            resample=resample,
-            quality_params=qp,
+        info = (object_info(mesh),)
+        plan = self._plan_object(
+            mesh, collider, 0, info, k, away, rng, timings, t_start, resample=resample, quality_params=qp
         )
+        edge = self.resample.part_retry_edge
+        if plan.status != "not_graspable" or resample or edge <= 0:
+            return plan
+        # no grasp on the part's own vertices: once more on a finer grid of contacts on the same surface
+        from .meshfile import refine_part
+
+        fine = refine_part(mesh, edge * float(mesh.mean_edge))
+        second = self._plan_object(
+            fine, collider, 0, info, k, away, rng, dict(timings), t_start, resample=False, quality_params=qp
+        )
+        rejected = {r: plan.rejected[r] + second.rejected[r] for r in REJECT_REASONS}
+        ms = dict(second.timings_ms)
+        for key in ("search", "constraints"):
+            ms[key] = plan.timings_ms[key] + second.timings_ms[key]
+        # the contact vertices named in the part's own mesh (the refined one is the planner's)
+        grasps = tuple(
+            replace(g, vertices=np.linalg.norm(mesh.vertices[None] - g.contacts[:, None], axis=2).argmin(1))
+            for g in second.grasps
+        )
+        again = f"again on a finer surface of {fine.n_vertices} vertices"
+        if second.status == "ok":
+            note = f"none on the part's {mesh.n_vertices} vertices ({plan.reason}), found {again}"
+            reason = note if not second.reason else f"{note}: {second.reason}"
+        else:
+            reason = f"{plan.reason}; {again}: {second.reason}"
+        return replace(second, grasps=grasps, rejected=rejected, reason=reason, timings_ms=ms)
 
     @staticmethod
     def _select(objects, target):

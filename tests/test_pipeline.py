@@ -411,3 +411,45 @@ def test_a_wide_part_that_is_not_convex_is_left_to_the_search():
     ell = trimesh.util.concatenate([bar, other])
     fit = hand_fit(_part_mesh(ell), Gripper())
     assert fit.fits
+
+
+def test_a_part_without_a_grasp_is_searched_again_on_a_finer_surface(monkeypatch, tmp_path):
+    import graspsearch.pipeline as pipeline
+    from graspsearch.meshfile import load_part, refine_part
+    from graspsearch.pipeline import ResampleParams
+    from graspsearch.search import Verdict
+
+    box = trimesh.creation.box((0.05, 0.04, 0.06))
+    box.export(tmp_path / "box.obj")
+    part = load_part(tmp_path / "box.obj", units="m").mesh
+    fine = refine_part(part, part.mean_edge)
+    # the refined surface: more vertices, every one on the box's faces, the same base plane and cog
+    assert fine.n_vertices > 2 * part.n_vertices
+    half = np.array([0.025, 0.02, 0.03])
+    rel = np.abs(fine.vertices - (part.vertices.min(axis=0) + half))
+    assert (rel <= half + 1e-9).all() and (np.isclose(rel, half, atol=1e-9).any(axis=1)).all()
+    assert fine.base_z == part.base_z and np.array_equal(fine.cog, part.cog)
+    assert np.allclose(np.linalg.norm(fine.normals, axis=1), 1.0)
+    sizes, real = [], pipeline.tabu_search
+
+    def first_refuses(mesh, quality, params, *, check, rng):
+        sizes.append(mesh.n_vertices)
+        if len(sizes) == 1:
+            check = lambda m, i, j: Verdict(False, "collision")  # noqa: E731
+        return real(mesh, quality, params, check=check, rng=rng)
+
+    monkeypatch.setattr(pipeline, "tabu_search", first_refuses)
+    plan = Planner(arm=False).plan_mesh(part, k=1, rng=np.random.default_rng(0))
+    assert sizes == [part.n_vertices, fine.n_vertices]
+    assert plan.status == "ok" and plan.rejected["collision"] >= 1, plan.reason
+    assert "finer surface" in plan.reason
+    g = plan.grasps[0]
+    # the contact vertices are named in the part's own mesh, nearest the contacts
+    d = np.linalg.norm(part.vertices[g.vertices] - g.contacts, axis=1)
+    assert (d <= part.mean_edge).all() and g.vertices.max() < part.n_vertices
+    sizes.clear()
+    off = Planner(arm=False, resample=ResampleParams(part_retry_edge=0.0))
+    assert off.plan_mesh(part, k=1, rng=np.random.default_rng(0)).status == "not_graspable"
+    assert sizes == [part.n_vertices]
+    with pytest.raises(ValueError, match="part_retry_edge"):
+        ResampleParams(part_retry_edge=-1.0)
