@@ -266,7 +266,8 @@ def settled_heaps():
 
 def test_settled_heaps_of_real_parts_are_segmented_pure_and_whole(settled_heaps):
     """Against the renderer's labels: most objects are found whole and pure, few segments are phantoms.
-    Measured on these heaps: purity 0.940, coverage 0.869, 25 of 38 objects found, 2 phantoms (before the
+    Measured on these heaps: purity 0.960, coverage 0.891, 28 of 38 objects found, 3 phantoms (joining
+    across long convex borders instead of shallow seams: 0.940, 0.869, 25 of 38, 2 phantoms; before the
     fragments grew strongest border first: 0.920, 0.836, 19 of 38)."""
     pur, cov, found, visible, phantoms = [], [], 0, 0, 0
     for heap, merged, truth in settled_heaps:
@@ -340,3 +341,33 @@ def test_segments_join_across_a_shallow_seam_but_not_in_the_notch_of_two_touchin
     assert len(ea) >= 2 * 2 * p.min_crease_edges
     out = _join_segments(seg, ea, eb, elen, two, p)
     assert np.array_equal(out, seg)
+
+
+@pytest.mark.parametrize(
+    ("names", "seed"),
+    [(("mug-80", "mug-70"), 0), (("mug-80", "mug-70"), 2), (("mug-80", "T-60"), 0), (("mug-80", "T-60"), 2)],
+)
+def test_a_settled_mug_keeps_its_handle_and_a_t_its_arm(names, seed):
+    """Settled heaps of two built-in parts (seeds (7, i), not the benchmark's): each part is one segment
+    that is nearly all of it and nothing else; without the seam join the handle or the arm is a segment
+    of its own (measured: 3-4 segments, coverage 0.86-0.94; joining across long convex borders instead
+    kept 3 of the 4 heaps split)."""
+    from graspsearch.bench.objectset import builtin_parts
+    from graspsearch.heap import make_heap_of
+    from graspsearch.merge import merge_views
+
+    parts = {p.name: p for p in builtin_parts()}
+    rng = np.random.default_rng([7, seed])
+    heap, res = make_heap_of([parts[n] for n in names], 2, rng)
+    assert res.at_rest
+    rendered = simulate_views(heap, rng)
+    merged = merge_views([v for v, _ in rendered])
+    truth = truth_labels(merged, [lab for _, lab in rendered])
+    seg = segment(merged.mesh)
+    assert len(seg.objects) == 2
+    for o in heap.objects:
+        mine = seg.labels[truth == o.id]
+        best = np.bincount(mine[mine > 0]).argmax()
+        assert (mine == best).mean() > 0.97, o.name
+        assert (truth[seg.labels == best] == o.id).mean() > 0.99, o.name
+    assert len(segment(merged.mesh, SegmentParams(join_hull_rel=0.0)).objects) > 2
