@@ -407,6 +407,8 @@ class Antipodes:
         self.max_opening = float(max_opening)
         self.min_cos = float(min_cos)
         self._tree = cKDTree(self.v)
+        self._lo = self.v.min(axis=0) - self.spacing
+        self._hi = self.v.max(axis=0) + self.spacing
         self._steps = np.arange(1, int(math.ceil(self.max_opening / self.spacing)) + 1) * self.spacing
         self._known = np.full(mesh.n_vertices, -2, dtype=np.int64)  # -2: not looked for yet
         # a vertex on a crease (its normal cone wider than max_cone) is no contact to start a squeeze from
@@ -423,25 +425,32 @@ class Antipodes:
         """Antipodes of the vertices ``a`` (k,), as (k,) int64 (-1: none)."""
         d = -self.nrm[a]  # (k, 3)
         pts = self.v[a][:, None, :] + self._steps[None, :, None] * d[:, None, :]  # (k, s, 3)
-        dist, idx = self._tree.query(pts.reshape(-1, 3), k=1, distance_upper_bound=self.spacing)
-        dist, idx = dist.reshape(pts.shape[:2]), idx.reshape(pts.shape[:2])
-        ok = np.isfinite(dist)
-        b = np.where(ok, idx, 0)
-        rel = self.v[b] - self.v[a][:, None, :]
-        t = np.einsum("ksj,kj->ks", rel, d)
-        lateral2 = np.einsum("ksj,ksj->ks", rel, rel) - t * t
+        # only samples within the part's box grown by the spacing can have a vertex that near: about 40 %
+        # of them on the development parts, and the query is most of the time
+        near = ((pts >= self._lo) & (pts <= self._hi)).all(axis=2)
+        dist = np.full(pts.shape[:2], np.inf)
+        idx = np.zeros(pts.shape[:2], dtype=np.int64)
+        dist[near], idx[near] = self._tree.query(pts[near], k=1, distance_upper_bound=self.spacing)
+        # the samples that found a vertex, flat: sample row k, vertex found c
+        k, c = np.nonzero(np.isfinite(dist))
+        c = idx[k, c]
+        rel = self.v[c] - self.v[a[k]]
+        t = np.einsum("ij,ij->i", rel, d[k])
+        r2 = np.einsum("ij,ij->i", rel, rel)
         good = (
-            ok
-            & (t > 0)
-            & (np.einsum("ksj,ksj->ks", rel, rel) <= self.max_opening**2)
-            & (lateral2 <= self.spacing**2)
-            & (np.einsum("ksj,kj->ks", self.nrm[b], d) >= self.min_cos)
-            & (b != a[:, None])
+            (t > 0)
+            & (r2 <= self.max_opening**2)
+            & (r2 - t * t <= self.spacing**2)
+            & (np.einsum("ij,ij->i", self.nrm[c], d[k]) >= self.min_cos)
+            & (c != a[k])
         )
-        t = np.where(good, t, -np.inf)
-        best = np.argmax(t, axis=1)
-        out = np.take_along_axis(b, best[:, None], axis=1)[:, 0]
-        return np.where(good.any(axis=1), out, -1).astype(np.int64)
+        k, c, t = k[good], c[good], t[good]
+        # per row the vertex farthest along the line (the first of equals, as argmax over the samples)
+        order = np.lexsort((-t, k))
+        first = np.r_[True, k[order][1:] != k[order][:-1]]
+        out = np.full(len(a), -1, dtype=np.int64)
+        out[k[order][first]] = c[order][first]
+        return out
 
     def many(self, a: np.ndarray) -> np.ndarray:
         """Antipodes of the vertices ``a`` (k,) int64, as (k,) int64 (-1: none), found in one batch for
