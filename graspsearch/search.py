@@ -447,7 +447,7 @@ class Antipodes:
         k, c, t = k[good], c[good], t[good]
         # per row the vertex farthest along the line (the first of equals, as argmax over the samples)
         order = np.lexsort((-t, k))
-        first = np.r_[True, k[order][1:] != k[order][:-1]]
+        first = np.r_[True, k[order][1:] != k[order][:-1]][: len(k)]
         out = np.full(len(a), -1, dtype=np.int64)
         out[k[order][first]] = c[order][first]
         return out
