@@ -271,20 +271,15 @@ def test_bench_grasps_reports_the_rank0_fraction_apart_from_the_fallback():
     assert with_fb["objects_tried"] == 3 and with_fb["independent_collision_free"] == 1.0
 
 
-def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp(monkeypatch):
+def _first_search_refused(monkeypatch) -> list[int]:
+    """Make the pipeline's first tabu search find nothing the hand can take (every optimum it offers is
+    refused for collision) and the later ones run as they would; the vertex count of each searched
+    surface is appended to the list returned."""
     import graspsearch.pipeline as pipeline
-    from graspsearch.bench.grasps import independent_collision_free
-    from graspsearch.heap import make_heap
-    from graspsearch.pipeline import ResampleParams
     from graspsearch.search import Verdict
-    from graspsearch.sensors import simulate_views
 
-    rng = np.random.default_rng([0, 3])
-    heap = make_heap(5, rng)
-    views = [v for v, _ in simulate_views(heap, rng)]
-    # the first search (on the coarse resampling) finds nothing the hand can take: every optimum it
-    # offers is refused; the second must run on the finer resampling and its grasp is real
-    sizes, real = [], pipeline.tabu_search
+    sizes: list[int] = []
+    real = pipeline.tabu_search
 
     def first_refuses(mesh, quality, params, *, check, rng):
         sizes.append(mesh.n_vertices)
@@ -293,6 +288,21 @@ def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp(monkeyp
         return real(mesh, quality, params, check=check, rng=rng)
 
     monkeypatch.setattr(pipeline, "tabu_search", first_refuses)
+    return sizes
+
+
+def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp(monkeypatch):
+    from graspsearch.bench.grasps import independent_collision_free
+    from graspsearch.heap import make_heap
+    from graspsearch.pipeline import ResampleParams
+    from graspsearch.sensors import simulate_views
+
+    rng = np.random.default_rng([0, 3])
+    heap = make_heap(5, rng)
+    views = [v for v, _ in simulate_views(heap, rng)]
+    # the first search (on the coarse resampling) finds nothing the hand can take: every optimum it
+    # offers is refused; the second must run on the finer resampling and its grasp is real
+    sizes = _first_search_refused(monkeypatch)
     coarse = ResampleParams(vertices=300, retry_vertices=900)  # the objects here have about 1 000 vertices
     planner = Planner(fallback=0, resample=coarse)
     twice = planner.plan(views, k=1, rng=np.random.default_rng(1))
@@ -414,10 +424,8 @@ def test_a_wide_part_that_is_not_convex_is_left_to_the_search():
 
 
 def test_a_part_without_a_grasp_is_searched_again_on_a_finer_surface(monkeypatch, tmp_path):
-    import graspsearch.pipeline as pipeline
     from graspsearch.meshfile import load_part, refine_part
     from graspsearch.pipeline import ResampleParams
-    from graspsearch.search import Verdict
 
     box = trimesh.creation.box((0.05, 0.04, 0.06))
     box.export(tmp_path / "box.obj")
@@ -430,15 +438,7 @@ def test_a_part_without_a_grasp_is_searched_again_on_a_finer_surface(monkeypatch
     assert (rel <= half + 1e-9).all() and (np.isclose(rel, half, atol=1e-9).any(axis=1)).all()
     assert fine.base_z == part.base_z and np.array_equal(fine.cog, part.cog)
     assert np.allclose(np.linalg.norm(fine.normals, axis=1), 1.0)
-    sizes, real = [], pipeline.tabu_search
-
-    def first_refuses(mesh, quality, params, *, check, rng):
-        sizes.append(mesh.n_vertices)
-        if len(sizes) == 1:
-            check = lambda m, i, j: Verdict(False, "collision")  # noqa: E731
-        return real(mesh, quality, params, check=check, rng=rng)
-
-    monkeypatch.setattr(pipeline, "tabu_search", first_refuses)
+    sizes = _first_search_refused(monkeypatch)
     plan = Planner(arm=False).plan_mesh(part, k=1, rng=np.random.default_rng(0))
     assert sizes == [part.n_vertices, fine.n_vertices]
     assert plan.status == "ok" and plan.rejected["collision"] >= 1, plan.reason
