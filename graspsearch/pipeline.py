@@ -618,9 +618,7 @@ class Planner:
         timings["triangulate"] = float(merged.timings_ms.get("triangulate", 0.0))
         timings["merge"] = max(merge_total - timings["triangulate"], 0.0)
         t0 = time.perf_counter()
-        seg = (
-            segment(merged.mesh) if self.segment_params is None else segment(merged.mesh, self.segment_params)
-        )
+        seg = segment(merged.mesh, self.segment_params, views=merged.surfaces)
         timings["segment"] = _ms(t0)
         objects = tuple(o.info for o in seg.objects)
         if not seg.objects:

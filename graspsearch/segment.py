@@ -16,7 +16,9 @@
    short edges (an edge across a depth jump is no reason to join); a group still too small joins the
    neighbour it shares most edges with, or is dropped when isolated. Object-sized segments join when
    their border is a shallow seam on the outside of their union (:func:`_join_segments`: a mug's handle,
-   a cross's arm); where two objects touch, the border lies deep in a notch of their convex hull. A
+   a cross's arm); where two objects touch, the border lies deep in a notch of their convex hull. Given
+   the range views, segments also join where the views see their common border with no depth jump
+   (:func:`_join_seen_continuous`; where two objects touch, one occludes the other along it). A
    long convex or concave border alone is no such evidence (the pieces of an irregular part meet at
    concave creases as deep as two such parts touching; on heaps of settled parts, joining across long
    convex borders joined more pairs of objects than pieces of one).
@@ -91,6 +93,13 @@ class SegmentParams:
     #: the smaller one's extent): a shallow seam of one object, not the notch where two objects meet
     join_hull_rel: float = 0.02
     join_border_edge: float = 0.012  #: metres, the longest edge (across a small depth jump) a border counts
+    #: object-sized segments join when the views see their border continuous at this many pixel pairs
+    #: per square root of the smaller one's vertex count (0: views not used) ...
+    view_join_cont: float = 3.0
+    view_join_frac: float = 0.7  #: ... and this fraction of its pixel pairs continuous
+    view_stride: int = 2  #: pixels between the grid points compared (a triangulated surface: its stride)
+    view_jump: float = 0.004  #: metres: a depth step of more than this ...
+    view_jump_rel: float = 0.005  #: ... plus this fraction of the depth is a jump
     support_radius: float = 0.006  #: contact distance for "rests on"
     support_band: float = 0.015  #: a contact counts if within this height of the object's lowest point
     support_min: int = 5  #: contact vertex pairs needed for "rests on"
@@ -115,6 +124,12 @@ class SegmentParams:
             )
         if self.ransac_iters < 1 or self.ransac_points < 3:
             raise ValueError("ransac_iters must be >= 1 and ransac_points >= 3")
+        for name in ("view_join_cont", "view_join_frac", "view_jump", "view_jump_rel"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        vs = self.view_stride
+        if isinstance(vs, bool) or not isinstance(vs, int) or vs < 1:
+            raise ValueError(f"view_stride must be an integer >= 1, got {self.view_stride!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,7 +199,7 @@ def fit_base_plane(
     ok = ln > 1e-12
     n = n / np.where(ok, ln, 1.0)[:, None]
     d = -np.einsum("ij,ij->i", n, tri[:, 0])
-    score = (np.abs(np.einsum("ij,kj->ik", pts, n) + d) < p.ransac_tol).sum(axis=0) * ok  # (iters,)
+    score = (np.abs(pts @ n.T + d) < p.ransac_tol).sum(axis=0) * ok  # (iters,)
     b = int(np.argmax(score))
     inl = pts[np.abs(pts @ n[b] + d[b]) < p.ransac_tol]
     c = inl.mean(axis=0)
@@ -347,6 +362,79 @@ def _join_segments(seg, ea, eb, elen, vo, p: SegmentParams) -> np.ndarray:
     return _components(n_seg, np.array(ja), np.array(jb))[seg]
 
 
+def _border_continuity(seg: np.ndarray, vo: np.ndarray, views: Sequence, p: SegmentParams):
+    """How the range views see the borders between segments: for every pair of neighbouring grid
+    pixels (``view_stride`` apart, or a triangulated surface's own stride) whose points belong to two
+    different segments, whether the depth steps between them by less than ``view_jump + view_jump_rel *
+    depth`` (continuous) or more (a jump: one occludes the other). A vertex labels the pixel of a view
+    it projects to when that view measured it there (its depth within the same tolerance).
+
+    ``seg`` (m,) labels >= 0 of the object vertices ``vo`` (m, 3) (metres, world frame); ``views`` range
+    views or triangulated surfaces. Returns ``(pairs (k, 2), continuous (k,), jumps (k,))``, each
+    unordered pair of labels once."""
+    n_seg = int(seg.max()) + 1
+    keys, cont = [], []
+    for view in views:  # one step per view
+        st = int(getattr(view, "stride", p.view_stride))  # a triangulated surface: its own grid step
+        view = getattr(view, "view", view)  # ... and its range view
+        m = view.world_M_sensor
+        ps = (vo - m[:3, 3]) @ m[:3, :3]
+        z = ps[:, 2]
+        zs = np.where(z > 1e-6, z, 1.0)
+        h, w = view.depth.shape
+        gh, gw = (h + st - 1) // st, (w + st - 1) // st
+        u = np.rint((view.fx * ps[:, 0] / zs + view.cx) / st).astype(np.int64)
+        r = np.rint((view.fy * ps[:, 1] / zs + view.cy) / st).astype(np.int64)
+        ok = (z > 1e-6) & (u >= 0) & (u < gw) & (r >= 0) & (r < gh)
+        if not ok.any():
+            continue
+        r0, u0 = int(r[ok].min()), int(u[ok].min())  # only the window the objects project to
+        r1, u1 = (int(r[ok].max()) + 1) * st, (int(u[ok].max()) + 1) * st
+        dep = np.nan_to_num(view.depth[r0 * st : r1 : st, u0 * st : u1 : st].astype(np.float64))
+        r, u = r - r0, u - u0
+        d = np.zeros(len(vo))
+        d[ok] = dep[r[ok], u[ok]]
+        ok &= (d > 0) & (np.abs(z - d) < p.view_jump + p.view_jump_rel * d)
+        img = np.full(dep.shape, -1, dtype=np.int64)
+        img[r[ok], u[ok]] = seg[ok]
+        for a, b, da, db in (
+            (img[:, :-1], img[:, 1:], dep[:, :-1], dep[:, 1:]),
+            (img[:-1, :], img[1:, :], dep[:-1, :], dep[1:, :]),
+        ):
+            sel = (a >= 0) & (b >= 0) & (a != b)
+            dd = np.maximum(da[sel], db[sel])
+            cont.append(np.abs(da[sel] - db[sel]) < p.view_jump + p.view_jump_rel * dd)
+            keys.append(np.minimum(a[sel], b[sel]) * n_seg + np.maximum(a[sel], b[sel]))
+    key = np.concatenate(keys) if keys else np.zeros(0, dtype=np.int64)
+    if len(key) == 0:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0), np.zeros(0)
+    uk, inv = np.unique(key, return_inverse=True)
+    c = np.bincount(inv, np.concatenate(cont).astype(np.float64), minlength=len(uk))
+    total = np.bincount(inv, minlength=len(uk)).astype(np.float64)
+    return np.stack([uk // n_seg, uk % n_seg], axis=1), c, total - c
+
+
+def _join_seen_continuous(seg: np.ndarray, vo: np.ndarray, views: Sequence, p: SegmentParams) -> np.ndarray:
+    """Join object-sized segments whose common border the views see with no depth jump.
+
+    Where two objects touch, each view that sees their border sees one in front of the other along most
+    of it (a depth jump); the concave seam between two pieces of one object is seen continuous. Two
+    segments of at least ``min_object_vertices`` join when the views see at least ``view_join_cont``
+    times the square root of the smaller one's vertex count continuous pixel pairs across their border
+    (:func:`_border_continuity`), and at least ``view_join_frac`` of all its pixel pairs continuous.
+    Returns the new (m,) labels."""
+    pairs, cont, jump = _border_continuity(seg, vo, views, p)
+    if len(pairs) == 0:
+        return seg
+    size = np.bincount(seg, minlength=int(seg.max()) + 1)
+    small = np.minimum(size[pairs[:, 0]], size[pairs[:, 1]])
+    join = (small >= p.min_object_vertices) & (cont >= p.view_join_cont * np.sqrt(small))
+    join &= cont >= p.view_join_frac * (cont + jump)
+    if not join.any():
+        return seg
+    return _components(len(size), pairs[join, 0], pairs[join, 1])[seg]
+
+
 def _grow_fragments(size: np.ndarray, pairs: np.ndarray, cnt: np.ndarray, p: SegmentParams) -> np.ndarray:
     """Fragments (segments of fewer than ``min_object_vertices``) join neighbours greedily, strongest
     border first.
@@ -406,7 +494,9 @@ def _grow_fragments(size: np.ndarray, pairs: np.ndarray, cnt: np.ndarray, p: Seg
         parent = nxt
 
 
-def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | None = None) -> Segmentation:
+def segment(
+    mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | None = None, views: Sequence = ()
+) -> Segmentation:
     """Segment the merged scene ``mesh`` into objects on the base plane, ranked for picking.
 
     Parameters
@@ -414,6 +504,9 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
     mesh : the merged scene (objects and base plane), outward normals
     params : segmentation parameters
     base_z : the known height of a horizontal base plane (metres); estimated by RANSAC when None
+    views : the range views (or their triangulated surfaces) the mesh was merged from: where they see
+        the border of two segments continuous, the two are one object (:func:`_join_seen_continuous`);
+        without them that evidence is not used
     """
     p = params or SegmentParams()
     if not isinstance(mesh, Mesh):
@@ -500,6 +593,8 @@ def segment(mesh: Mesh, params: SegmentParams | None = None, *, base_z: float | 
         tgt = _absorb(gsz < p.min_object_vertices, lp[inner], lcnt[inner])[tgt]
     ce = np.flatnonzero(~smooth & (elen <= p.join_border_edge))  # smooth edges lie inside a patch
     seg2 = _join_segments(tgt[seg], ea[ce], eb[ce], elen[ce], vo, p)
+    if len(views) and p.view_join_cont > 0:
+        seg2 = _join_seen_continuous(seg2, vo, views, p)
     size2 = np.bincount(seg2, minlength=n_seg)
     alive = size2 >= p.min_object_vertices
     new_id = np.full(n_seg, -1, dtype=np.int32)
@@ -631,7 +726,7 @@ def scene_objects(
     t1 = time.perf_counter()
     merged = merge_views(surfaces, mp)
     t2 = time.perf_counter()
-    seg = segment(merged.mesh, segment_params, base_z=base_z)
+    seg = segment(merged.mesh, segment_params, base_z=base_z, views=merged.surfaces)
     t3 = time.perf_counter()
     seg.timings_ms.update(
         triangulate=1e3 * (t1 - t0), merge=1e3 * (t2 - t1), segment=1e3 * (t3 - t2), total=1e3 * (t3 - t0)

@@ -371,3 +371,34 @@ def test_a_settled_mug_keeps_its_handle_and_a_t_its_arm(names, seed):
         assert (mine == best).mean() > 0.97, o.name
         assert (truth[seg.labels == best] == o.id).mean() > 0.99, o.name
     assert len(segment(merged.mesh, SegmentParams(join_hull_rel=0.0)).objects) > 2
+
+
+def _view_of(depth):
+    """A range view of ``depth`` (H, W) looking straight down from 0.6 m, and its points (stride 2)."""
+    from graspsearch.rangeview import RangeView
+    from graspsearch.sensors import look_at
+
+    pose = look_at((0.0, 0.0, 0.6), (0.0, 0.0, 0.0), up=(0, 1, 0))
+    h, w = depth.shape
+    view = RangeView.create(depth.astype(np.float32), 100.0, 100.0, (w - 1) / 2, (h - 1) / 2, pose, "cam")
+    pts = view.points_world()[::2, ::2].reshape(-1, 3)
+    return view, pts
+
+
+def test_segments_join_where_the_views_see_their_border_without_a_depth_jump():
+    """Two segments of 720 points, the left and right halves of a long grid (border 120 pixel pairs). On
+    a surface the view sees continuous (a ramp) every pixel pair across their border is continuous and
+    they join; where the right half stands 2 cm proud of the left (one occludes the other) every pair is
+    a jump and they stay two."""
+    from graspsearch.segment import _border_continuity, _join_seen_continuous
+
+    p = SegmentParams()
+    u = np.arange(24)[None, :].repeat(240, axis=0)
+    seg = (u[::2, ::2] >= 12).astype(np.int64).ravel()
+    for step, joined in ((0.0, True), (0.02, False)):
+        view, pts = _view_of(0.5 - 0.0005 * u - step * (u >= 12))
+        pairs, cont, jump = _border_continuity(seg, pts, [view], p)
+        assert pairs.tolist() == [[0, 1]]
+        assert (cont[0], jump[0]) == ((120.0, 0.0) if joined else (0.0, 120.0))
+        out = _join_seen_continuous(seg, pts, [view], p)
+        assert (len(np.unique(out)) == 1) == joined
