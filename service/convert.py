@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,7 +33,9 @@ from client.rotations import quaternion_xyzw
 from graspsearch.gripper import Gripper
 from graspsearch.rangeview import NoiseModel, RangeView
 from graspsearch.result import Grasp, ObjectInfo, Plan, SearchStats
-from graspsearch.segment import Segmentation
+
+if TYPE_CHECKING:  # only named in annotations: importing it would load segmentation and merging
+    from graspsearch.segment import Segmentation
 
 __all__ = [
     "view_from_msg",

@@ -353,3 +353,25 @@ def test_default_zenoh_config_reassembles_no_more_than_the_protocol_allows(tmp_p
     f = tmp_path / "z.json5"
     f.write_text('{"mode": "client", "transport": {"link": {"rx": {"max_message_size": 1048576}}}}')
     assert json.loads(zenoh_config(str(f)).get_json(key)) == 1048576
+
+
+def test_the_package_names_resolve_lazily_and_plan_files_need_no_zenoh():
+    """Every public name of ``client`` resolves to its module's object; reading plan files (what the local
+    commands do) loads neither zenoh nor the client's session code."""
+    import subprocess
+    import sys
+
+    import client
+
+    assert set(client.__all__) == set(client._WHERE)
+    for name in client.__all__:
+        obj = getattr(client, name)
+        assert getattr(__import__(f"client.{client._WHERE[name]}", fromlist=[name]), name) is obj
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        client.nope  # noqa: B018
+    code = (
+        "import sys, client.planfile, client.protocol; "
+        "print('zenoh' in sys.modules, 'client.client' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "False"]
