@@ -95,8 +95,8 @@ class SegmentParams:
     join_border_edge: float = 0.012  #: metres, the longest edge (across a small depth jump) a border counts
     #: object-sized segments join when the views see their border continuous at this many pixel pairs
     #: per square root of the smaller one's vertex count (0: views not used) ...
-    view_join_cont: float = 3.0
-    view_join_frac: float = 0.7  #: ... and this fraction of its pixel pairs continuous
+    view_join_cont: float = 2.3
+    view_join_frac: float = 0.6  #: ... and this fraction of its pixel pairs continuous
     view_stride: int = 2  #: pixels between the grid points compared (a triangulated surface: its stride)
     view_jump: float = 0.004  #: metres: a depth step of more than this ...
     view_jump_rel: float = 0.005  #: ... plus this fraction of the depth is a jump

@@ -266,12 +266,15 @@ def settled_heaps():
 
 def test_settled_heaps_of_real_parts_are_segmented_pure_and_whole(settled_heaps):
     """Against the renderer's labels: most objects are found whole and pure, few segments are phantoms.
-    Measured on these heaps: purity 0.960, coverage 0.891, 28 of 38 objects found, 3 phantoms (joining
-    across long convex borders instead of shallow seams: 0.940, 0.869, 25 of 38, 2 phantoms; before the
-    fragments grew strongest border first: 0.920, 0.836, 19 of 38)."""
+    Segmented as the planner does, with the views. Measured on these heaps: purity 0.952, coverage 0.874,
+    27 of 38 objects found, 3 phantoms (without the views' continuous borders: 0.960, 0.891, 28 of 38;
+    on 90 other settled heaps, seeds (3, 4, 11) of bench heaps, they raised the fraction with the exact
+    count from 0.42 to 0.47, coverage from 0.828 to 0.831, purity 0.948 to 0.947; joining across long convex
+    borders instead of shallow seams: 0.940, 0.869, 25 of 38, 2 phantoms; before the fragments grew
+    strongest border first: 0.920, 0.836, 19 of 38)."""
     pur, cov, found, visible, phantoms = [], [], 0, 0, 0
     for heap, merged, truth in settled_heaps:
-        seg = segment(merged.mesh)
+        seg = segment(merged.mesh, views=merged.surfaces)
         sc = segmentation_scores(seg.labels, truth)
         pur.append(sc["purity"])
         cov.append(sc["coverage"])
