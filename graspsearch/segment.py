@@ -49,7 +49,7 @@ from scipy.spatial import cKDTree
 
 from graspsearch.merge import MergeParams, MergeResult, check_views, merge_views
 from graspsearch.mesh import Mesh, estimate_cog
-from graspsearch.rangeview import row_norm
+from graspsearch.rangeview import RangeView, row_norm
 from graspsearch.result import ObjectInfo
 from graspsearch.triangulate import ViewSurface, triangulate
 
@@ -513,6 +513,12 @@ def segment(
         raise ValueError(f"mesh must be a graspsearch.mesh.Mesh, got {type(mesh).__name__}")
     if base_z is not None and not math.isfinite(float(base_z)):
         raise ValueError(f"base_z must be finite, got {base_z}")
+    views = tuple(views)
+    for i, vw in enumerate(views):
+        if not isinstance(getattr(vw, "view", vw), RangeView):
+            raise ValueError(
+                f"views[{i}] must be a RangeView or a triangulated ViewSurface, got {type(vw).__name__}"
+            )
     tm: dict[str, float] = {}
     t0 = time.perf_counter()
     v, f, nrm = mesh.vertices, mesh.faces, mesh.normals

@@ -137,6 +137,8 @@ def test_bad_input_raises():
         SegmentParams(angle_deg=0)
     with pytest.raises(ValueError, match="base_z"):
         segment(make_mesh(), base_z=float("nan"))
+    with pytest.raises(ValueError, match=r"views\[1\] must be a RangeView"):
+        segment(make_mesh(), views=[_view_of(np.full((8, 8), 0.5))[0], np.zeros((8, 8))])
 
 
 def make_mesh():
