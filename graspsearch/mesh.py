@@ -159,12 +159,8 @@ def normal_cones(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray) -
     fn = cross[ok] / (2.0 * area[ok, None])
     f = faces[ok]
     c = np.einsum("kij,kj->ki", normals[f], fn)  # (m, 3): cos between each corner's normal and its face's
-    corner = f.ravel()
-    cos = np.clip(c.ravel(), -1.0, 1.0)
     worst = np.ones(len(vertices))
-    order = np.lexsort((cos, corner))  # by vertex, smallest cosine first
-    first = np.r_[True, corner[order][1:] != corner[order][:-1]]
-    worst[corner[order][first]] = cos[order][first]
+    np.minimum.at(worst, f.ravel(), np.clip(c.ravel(), -1.0, 1.0))  # per vertex its widest face
     return np.arccos(worst)
 
 

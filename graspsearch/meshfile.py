@@ -48,7 +48,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .mesh import Mesh, edge_counts, face_normals, normal_cones, vertex_normals
+from .mesh import Mesh, edge_counts, face_normals, normal_cones, vertex_adjacency, vertex_normals
 
 __all__ = [
     "MeshFileParams",
@@ -498,9 +498,8 @@ def contact_cones(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, 
     cross, area = face_normals(vertices, faces)
     fn = cross / np.maximum(2.0 * area, 1e-300)[:, None]
     vf = sp.csr_array((np.ones(3 * m), (faces.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
-    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    a1 = sp.csr_array((np.ones(len(e) * 2), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
-    a1 = (a1 + sp.eye_array(n, format="csr")).tocsr()
+    indptr, indices = vertex_adjacency(faces, n)
+    a1 = (sp.csr_array((np.ones(len(indices)), indices, indptr), shape=(n, n)) + sp.eye_array(n)).tocsr()
     cand = ((a1 @ vf).astype(bool)).tocoo()  # faces of the 1-ring's vertices: the 2-ring's faces
     rows, cols = cand.row.astype(np.int64), cand.col.astype(np.int64)
     cos = np.einsum("ij,ij->i", normals[rows], fn[cols])
@@ -931,22 +930,23 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
     if n_bodies > 1:
         # before anything looks at winding or manifoldness: bodies that overlap or share an edge are one
         # solid, and their union is a closed manifold surface even where the file's pieces are not
+        union_failed = False
         try:
             v, f, n_united = unite_bodies(v, f, params.unite_grow, bodies=bodies)
         except Exception as e:  # noqa: BLE001 - our own processing failed: say so, keep the file's bodies
-            n_united = 0
+            n_united, union_failed = 0, True
             notes.append(
                 f"warning: graspsearch could not unite the file's {n_bodies} bodies (its boolean union "
                 f"failed: {type(e).__name__}: {str(e)[:120]}); their inner faces stay and may take contacts"
             )
-        left, _ = _body_labels(f, len(v))
         if n_united:
+            left, _ = _body_labels(f, len(v))
             notes.append(
                 f"the file holds {n_bodies} bodies; {n_united} closed ones were united into their outer "
                 f"surface (faces inside the part removed), {left} separate bod{'y' if left == 1 else 'ies'} "
                 "left, treated as one part"
             )
-        elif not any("could not unite" in n for n in notes):
+        elif not union_failed:
             notes.append(f"warning: the file holds {n_bodies} separate bodies; they are treated as one part")
     f = _orient_outward(v, f, notes)
     counts = edge_counts(f, len(v))

@@ -463,13 +463,20 @@ class Antipodes:
 
     def __getitem__(self, a: int) -> int:
         hit = int(self._known[a])
-        if hit == -2:
+        if hit == -2:  # look for the whole 2-ring at once: the search moves there next
             r = self._ring2
-            block = r.indices[r.indptr[a] : r.indptr[a + 1]]
-            block = np.union1d(block[self._known[block] == -2], [a])
-            self._known[block] = self._find(block)
+            self.many(np.union1d(r.indices[r.indptr[a] : r.indptr[a + 1]], [a]))
             hit = int(self._known[a])
         return hit
+
+
+def _tabu_region(v: np.ndarray, i: int, j: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs near the pair (i, j) of vertices ``v`` (n, 3): two (n,) bool masks, the vertices within
+    ``radius`` metres of ``v[i]`` and of ``v[j]`` (each contact itself always in)."""
+    ra = np.linalg.norm(v - v[i], axis=1) < radius
+    rb = np.linalg.norm(v - v[j], axis=1) < radius
+    ra[i] = rb[j] = True
+    return ra, rb
 
 
 # -- move attributes -----------------------------------------------------------------------------------
@@ -812,10 +819,7 @@ def tabu_search(
             if len(accepted) >= params.k:
                 break
             if params.distinct > 0:
-                ra = np.linalg.norm(v - v[i_b], axis=1) < params.distinct
-                rb = np.linalg.norm(v - v[j_b], axis=1) < params.distinct
-                ra[i_b] = rb[j_b] = True
-                regions.append((ra, rb))
+                regions.append(_tabu_region(v, i_b, j_b, params.distinct))
                 region_a = region_b = None
         else:
             if verdict.reason not in rejected:
@@ -823,10 +827,7 @@ def tabu_search(
             rejected[verdict.reason] += 1
             if params.refused_radius > 0 and verdict.reason in ("collision", "unreachable"):
                 # the pairs around an optimum the hand cannot take collide alike: tabu too
-                ra = np.linalg.norm(v - v[i_b], axis=1) < params.refused_radius
-                rb = np.linalg.norm(v - v[j_b], axis=1) < params.refused_radius
-                ra[i_b] = rb[j_b] = True
-                regions.append((ra, rb))
+                regions.append(_tabu_region(v, i_b, j_b, params.refused_radius))
                 region_a = region_b = None
         forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
         forbidden_arr = np.array(forbidden, dtype=np.int64)
