@@ -63,8 +63,13 @@ __all__ = ["GraspClient", "ViewPublisher", "PlanResult", "SceneStatus", "zenoh_c
 PlanResult = PlanReply
 #: What :meth:`GraspClient.scene_status` returns.
 SceneStatus = StatusReply
-#: The encoding of every payload this client sends (msgpack), declared on each put and query.
+#: The encoding of every payload this client sends (msgpack), declared on each put and query (and on the
+#: service's replies).
 MSGPACK = zenoh.Encoding(ENCODING)
+#: Bytes zenoh adds to a message around its payload (key expression, encoding), allowed beyond the limit.
+RX_FRAMING_BYTES: int = 64 * 1024
+#: The largest message a default config lets zenoh reassemble (``transport/link/rx/max_message_size``).
+RX_MESSAGE_LIMIT: int = MAX_MESSAGE_BYTES + RX_FRAMING_BYTES
 
 
 def zenoh_config(
@@ -96,7 +101,7 @@ def zenoh_config(
         c.insert_json5("scouting/multicast/enabled", json.dumps(bool(scouting)))
         c.insert_json5("scouting/gossip/enabled", json.dumps(bool(scouting)))
         c.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
-        c.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_MESSAGE_BYTES + 64 * 1024))
+        c.insert_json5("transport/link/rx/max_message_size", json.dumps(RX_MESSAGE_LIMIT))
         if mode is None:
             mode = "client" if endpoints and not listen else "peer"
     else:

@@ -404,9 +404,8 @@ def _length_label(metres: float) -> str:
     return f"{metres * 1000:g} mm"
 
 
-def _scale_bar(img: np.ndarray, focal_px: float, depth_m: float) -> tuple[int, int, int]:
-    """Bottom right, a bar of a round length as it appears at ``depth_m`` and its label (in place).
-    Returns (x0, x1, y) of the bar in pixels."""
+def _scale_bar(img: np.ndarray, focal_px: float, depth_m: float) -> None:
+    """Bottom right, a bar of a round length as it appears at ``depth_m`` and its label (in place)."""
     h, w = img.shape[:2]
     scale = max(1, h // 240)
     ppm = focal_px / max(depth_m, 1e-6)
@@ -424,12 +423,10 @@ def _scale_bar(img: np.ndarray, focal_px: float, depth_m: float) -> tuple[int, i
     _stamp_text(
         img, mask, int((x0 + x1) / 2 - mask.shape[1] / 2), y - 3 * thick - mask.shape[0] - scale, (30, 30, 30)
     )
-    return x0, x1, y
 
 
 def _stamp_text(img: np.ndarray, mask: np.ndarray, x0: int, y0: int, colour) -> None:
     """Paint ``mask`` (h, w) bool at (x0, y0), clipped to the image (in place)."""
-    h, w = mask.shape
     ys, xs = np.nonzero(mask)
     ys, xs = ys + y0, xs + x0
     ok = (ys >= 0) & (ys < img.shape[0]) & (xs >= 0) & (xs < img.shape[1])

@@ -66,7 +66,7 @@ import numpy as np
 import zenoh
 
 from client import keys
-from client.client import zenoh_config
+from client.client import MSGPACK, RX_FRAMING_BYTES, RX_MESSAGE_LIMIT, zenoh_config
 from client.errors import ProtocolError
 from client.protocol import (
     ErrorReply,
@@ -85,10 +85,6 @@ from . import worker
 from .config import ServiceConfig
 
 __all__ = ["Service", "json_logger", "session_config", "MSGPACK"]
-
-#: The encoding every reply and error of the service declares (zenoh 1.10 has no constant for it).
-MSGPACK = zenoh.Encoding("application/msgpack")
-
 
 # ------------------------------------------------------------------------------------------------ logs
 class _JsonFormatter(logging.Formatter):
@@ -133,10 +129,8 @@ def session_config(cfg: ServiceConfig) -> zenoh.Config:
         listen=listen,
         mode=cfg.mode or (None if cfg.zenoh_config else "peer"),
     )
-    from client.protocol import MAX_MESSAGE_BYTES
-
     key = "transport/link/rx/max_message_size"
-    limit = max(cfg.max_message_bytes, MAX_MESSAGE_BYTES) + 64 * 1024
+    limit = max(cfg.max_message_bytes + RX_FRAMING_BYTES, RX_MESSAGE_LIMIT)
     zc.insert_json5(key, json.dumps(min(limit, int(json.loads(zc.get_json(key))))))
     return zc
 
@@ -692,7 +686,7 @@ class Service:
         now = time.time()
         captured = stamp if stamp is not None else self._capture_stamp(float(msg.stamp), now)
         age = now - captured
-        session = getattr(msg, "session", "")
+        session = msg.session
         if age > self.cfg.view_max_age_s:
             if from_store:
                 return False  # expired while the service was down

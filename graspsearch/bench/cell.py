@@ -30,6 +30,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -129,10 +130,11 @@ class InstanceProcess:
                 self.serving.set()
         self.ended.set()
 
-    def events(self, event: str | None = None) -> list[dict]:
-        """The parsed JSON log lines (only those whose ``event`` is ``event`` when given)."""
+    def events(self, event: str | None = None, start: int = 0) -> list[dict]:
+        """The parsed JSON log lines from line ``start`` on (only those whose ``event`` is ``event`` when
+        given)."""
         out = []
-        for line in list(self.raw):
+        for line in list(self.raw[start:]):
             try:
                 d = json.loads(line)
             except ValueError:
@@ -448,7 +450,8 @@ def run_clients(
     return res
 
 
-def _percentile(xs: Sequence[float], q: float) -> float:
+def percentile(xs: Sequence[float], q: float) -> float:
+    """The ``q`` quantile of ``xs`` (0 <= q <= 1) as the nearest sample, nan when there is none."""
     s = sorted(xs)
     if not s:
         return float("nan")
@@ -471,14 +474,14 @@ def summarise(res: RunResult, instances: int, clients: int) -> dict:
         "clients": clients,
         "plans": len(res.records),
         "plans_per_s": round(len(ok) / wall, 3),
-        "p50_ms": round(_percentile([r.ms for r in ok], 0.5), 1),
-        "p99_ms": round(_percentile([r.ms for r in ok], 0.99), 1),
+        "p50_ms": round(percentile([r.ms for r in ok], 0.5), 1),
+        "p99_ms": round(percentile([r.ms for r in ok], 0.99), 1),
         "lost": len(res.records) - len(ok),
         "failover_ms": 0.0,
         "killed": res.killed,
         "failed_over": sum(r.failed_over for r in res.records),
-        "answered_by": dict(sorted(_count(r.instance for r in ok).items())),
-        "statuses": dict(sorted(_count(r.status for r in ok).items())),
+        "answered_by": dict(sorted(Counter(r.instance for r in ok).items())),
+        "statuses": dict(sorted(Counter(r.status for r in ok).items())),
         "errors": sorted({r.error for r in res.records if not r.ok})[:5],
     }
     if res.t_kill is not None:
@@ -490,12 +493,6 @@ def summarise(res: RunResult, instances: int, clients: int) -> dict:
         out["mean_ms"] = round(statistics.fmean(r.ms for r in ok), 1)
     return out
 
-
-def _count(items) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for x in items:
-        out[x] = out.get(x, 0) + 1
-    return out
 
 
 # ---- the command line: `graspsearch bench cell` (plans/s with 1 and 2 instances, a kill) ----

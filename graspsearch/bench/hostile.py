@@ -354,7 +354,7 @@ class Harness:
 
     def refusals(self, start: int) -> Counter:
         """Codes of the service's ``view_refused`` log events since log line ``start``."""
-        return Counter(e.get("code") for e in _events_since(self.inst, start, "view_refused"))
+        return Counter(e.get("code") for e in self.inst.events("view_refused", start))
 
     def settle(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s
@@ -368,18 +368,6 @@ class Harness:
 def _linked(session) -> list:
     """The zenoh ids of the peers and routers ``session`` is connected to."""
     return [*session.info.peers_zid(), *session.info.routers_zid()]
-
-
-def _events_since(inst, start: int, event: str) -> list[dict]:
-    out = []
-    for line in inst.raw[start:]:
-        try:
-            d = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(d, dict) and d.get("event") == event:
-            out.append(d)
-    return out
 
 
 def _drain(h: Harness, start: int, timeout_s: float = 30.0) -> None:
@@ -432,7 +420,7 @@ def many_sensors(h: Harness, r: AttackResult) -> None:
         r.info["status_decodes"], r.info["status_error"] = False, str(e)[:300]
     r.info["sent"] = h.args.sensors
     r.info["refused"] = dict(h.refusals(start))
-    r.info["shared_memory_unavailable"] = len(_events_since(h.inst, start, "shared_memory_unavailable"))
+    r.info["shared_memory_unavailable"] = len(h.inst.events("shared_memory_unavailable", start))
     _, fds = h.sampler.window()
     r.info.update(max_fds=fds, fd_limit=fd_limit(h.inst.proc.pid))
     r.passed = (r.info["status_decodes"] and r.info["shared_memory_unavailable"] == 0
@@ -547,7 +535,7 @@ def oversize_put(h: Harness, r: AttackResult) -> None:
 
 def restart_with_store(h: Harness, r: AttackResult) -> None:
     h.restart()
-    loaded = _events_since(h.inst, 0, "store_loaded")
+    loaded = h.inst.events("store_loaded")
     r.info["store_loaded_views"] = loaded[-1].get("views") if loaded else None
     r.info["store_files"] = store_files(h)
     st = h.client.scene_status(SCENE)

@@ -25,7 +25,7 @@ import time
 
 from ..commands.exit import BAD_INPUT, OK
 from ._report import against_service, write_json
-from .cell import free_port, start_service, wait_revision
+from .cell import free_port, percentile, start_service, wait_revision
 
 KEYS = (
     "plan_ms_median",
@@ -50,11 +50,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--plans-per-client", type=int, default=2, help="uncached plans per client (default 2)"
     )
     parser.add_argument("--seed", type=int, default=1, help="heap seed (default 1)")
-
-
-def _p95(xs: list[float]) -> float:
-    s = sorted(xs)
-    return s[min(len(s) - 1, round(0.95 * (len(s) - 1)))]
 
 
 def _connect(endpoint: str, prefix: str, inst, timeout_s: float = 120.0):
@@ -161,7 +156,7 @@ def _run(args: argparse.Namespace) -> int:
             raise RuntimeError(f"throughput run failed: {errors[0]!r}")
         out = {
             "plan_ms_median": statistics.median(plan_ms),
-            "plan_ms_p95": _p95(plan_ms),
+            "plan_ms_p95": percentile(plan_ms, 0.95),
             "library_ms_median": statistics.median(lib_ms),
             "overhead_ms_median": statistics.median(plan_ms) - statistics.median(lib_ms),
             "cached_plan_ms_median": statistics.median(cached),

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
+from dataclasses import replace
 
 from graspsearch.commands.exit import BAD_INPUT, for_plan_status
 from graspsearch.commands.options import add_local_plan_arguments
@@ -27,7 +27,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import numpy as np
 
     from client.planfile import plan_json, save_plan
@@ -51,8 +50,7 @@ def run(args: argparse.Namespace) -> int:
         ids = [v.sensor_id for v in views]
         if len(set(ids)) != len(ids):
             # files recorded without sensor ids: tell the views apart by their position on the command line
-            pairs = enumerate(zip(args.depth, args.camera, strict=True))
-            views = [read_view(d, c, sensor_id=f"view{i}") for i, (d, c) in pairs]
+            views = [replace(v, sensor_id=f"view{i}") for i, v in enumerate(views)]
         planner = Planner(args.gripper, arm=not args.no_arm)
         # the plan with the merged surface and its labels it was made on, for the picture and the file
         result = planner.plan_scene(views, k=args.k, target=args.target, rng=np.random.default_rng(args.seed))

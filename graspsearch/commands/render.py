@@ -10,7 +10,6 @@ that cannot be read or drawn, or a picture that cannot be written.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from graspsearch.commands.exit import BAD_INPUT, OK
@@ -25,7 +24,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from client.planfile import load_plan
     from graspsearch.gripper import load_gripper
     from graspsearch.render import render_plan, write_glb

@@ -19,6 +19,8 @@ import sys
 import threading
 import time
 
+from service.commands._net import add_connection_arguments, endpoints
+
 _DISTRO_DEFAULT = (
     os.environ.get("ROS_DISTRO", "jazzy")
     if os.environ.get("ROS_DISTRO") in ("humble", "jazzy", "kilted")
@@ -111,15 +113,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--gripper", default=None, metavar="FILE", help="hand to draw if a plan does not say (JSON)"
     )
-    parser.add_argument(
-        "--connect",
-        action="append",
-        default=None,
-        metavar="ENDPOINT",
-        help="zenoh endpoint of the router (repeatable; default tcp/127.0.0.1:7447)",
-    )
-    parser.add_argument("--zenoh-config", default=None, metavar="FILE", help="zenoh config file")
-    parser.add_argument("--prefix", default=None, help="key prefix of the robot cell (default: the client's)")
+    add_connection_arguments(parser)
     parser.add_argument(
         "--duration",
         type=float,
@@ -190,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
         gripper = load_gripper(args.gripper)
         conf = zenoh_config(
             args.zenoh_config,
-            endpoints=args.connect or (None if args.zenoh_config else ["tcp/127.0.0.1:7447"]),
+            endpoints=endpoints(args),
         )
         conf.insert_json5("timestamping/enabled", "true")  # transient-local publishers need it (as rmw_zenoh)
         prefix = keys.check_prefix(args.prefix or keys.DEFAULT_PREFIX)

@@ -51,12 +51,9 @@ def build_config(config_file: str | None, listen: list[str], overrides: list[str
         except Exception as exc:  # zenoh raises its own ZError on parse failure
             raise ValueError(f"--config {config_file}: {exc}") from None
     else:
-        config = zenoh.Config()
-        config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("scouting/gossip/enabled", "false")
-        from client.protocol import MAX_MESSAGE_BYTES
+        from client.client import zenoh_config  # the safe default: no scouting, the protocol's size limit
 
-        config.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_MESSAGE_BYTES + 64 * 1024))
+        config = zenoh_config()
     config.insert_json5("mode", '"router"')
     for endpoint in listen:
         if "/" not in endpoint:
