@@ -131,7 +131,9 @@ def session_config(cfg: ServiceConfig) -> zenoh.Config:
     )
     key = "transport/link/rx/max_message_size"
     limit = max(cfg.max_message_bytes + RX_FRAMING_BYTES, RX_MESSAGE_LIMIT)
-    zc.insert_json5(key, json.dumps(min(limit, int(json.loads(zc.get_json(key))))))
+    if cfg.zenoh_config:  # a smaller limit in the user's file is kept
+        limit = min(limit, int(json.loads(zc.get_json(key))))
+    zc.insert_json5(key, json.dumps(limit))
     return zc
 
 

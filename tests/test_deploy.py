@@ -102,6 +102,9 @@ def test_every_config_bounds_reassembly_at_the_protocols_message_limit(path):
     limit = MAX_MESSAGE_BYTES + 64 * 1024
     assert cfg(zenoh.Config.from_file(str(path)), key) == limit
     assert cfg(session_config(ServiceConfig()), key) == limit
+    # without a file, a service that accepts larger views reassembles them too
+    larger = ServiceConfig(max_message_bytes=MAX_MESSAGE_BYTES * 2)
+    assert cfg(session_config(larger), key) == MAX_MESSAGE_BYTES * 2 + 64 * 1024
     if path.name.startswith("service"):
         from_file = ServiceConfig(zenoh_config=str(path), listen=(), max_message_bytes=MAX_MESSAGE_BYTES * 2)
         assert cfg(session_config(from_file), key) == limit  # the file's smaller limit is kept
