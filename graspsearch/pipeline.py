@@ -222,6 +222,9 @@ class ResampleParams:
     min_cell: float = 0.0015  #: metres: never cluster finer than this
     own_base: bool = False  #: re-estimate the centre of gravity down to the object's lowest point
     normal_neighbours: int = 32  #: data points per fitted normal; 0 keeps the averaged normals
+    #: fit each normal a second time to only the neighbours whose first normal is within acos(this) of
+    #: its own (:func:`fitted_normals`); 0 fits once
+    normal_same_side_cos: float = 0.8
     #: when the search finds no grasp, search once more on a finer resampling of about this many vertices
     #: (the full mesh when it has fewer); 0 for no second search
     retry_vertices: int = 2400
@@ -252,17 +255,47 @@ class ResampleParams:
             raise ValueError(f"resample.part_retry_edge must be a finite number >= 0, got {e!r}")
 
 
-def fitted_normals(points: np.ndarray, normals: np.ndarray, data: np.ndarray, k: int) -> np.ndarray:
+def fitted_normals(
+    points: np.ndarray,
+    normals: np.ndarray,
+    data: np.ndarray,
+    k: int,
+    data_normals: np.ndarray | None = None,
+    same_side_cos: float = 0.0,
+) -> np.ndarray:
     """Unit normals at ``points`` (n, 3) fitted to their ``k`` nearest ``data`` points (m, 3): the
     eigenvector of the smallest eigenvalue of each neighbourhood's scatter, turned to agree with
-    ``normals`` (n, 3). Returns (n, 3) float64; all in one batch (k-d tree query, batched ``eigh``)."""
+    ``normals`` (n, 3). Returns (n, 3) float64; all in one batch (k-d tree query, batched ``eigh``).
+
+    With ``same_side_cos`` > 0 (and ``data_normals`` (m, 3), the orientation of the data points) the fit
+    is made twice: first as above, at the points and at the data points, then at each point again with
+    only the neighbours whose first normal is within ``acos(same_side_cos)`` of the point's own. Near an
+    edge, or where an object meets what it rests on, the plain fit tilts towards the other side; the
+    second uses one side only."""
     k = min(int(k), len(data))
-    _, idx = cKDTree(data).query(points, k=k)
-    nb = data[idx.reshape(len(points), k)]
-    nb = nb - nb.mean(axis=1, keepdims=True)
-    _, vec = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
+    tree = cKDTree(data)
+    _, idx = tree.query(points, k=k)
+    idx = idx.reshape(len(points), k)
+    first = _plane_normals(data[idx], normals)
+    if same_side_cos <= 0 or data_normals is None:
+        return first
+    _, didx = tree.query(data, k=k)
+    at_data = _plane_normals(data[didx.reshape(len(data), k)], data_normals)
+    same = np.einsum("nkj,nj->nk", at_data[idx], first) > same_side_cos
+    return _plane_normals(data[idx], first, same)
+
+
+def _plane_normals(nb: np.ndarray, orient: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
+    """The least-spread direction of each neighbourhood ``nb`` (n, k, 3), of its points where ``keep``
+    (n, k) when given, turned to agree with ``orient`` (n, 3); ``orient`` where fewer than 3 are kept."""
+    w = np.ones(nb.shape[:2]) if keep is None else keep.astype(np.float64)
+    sw = w.sum(axis=1)
+    mu = np.einsum("nk,nkj->nj", w, nb) / np.maximum(sw, 1.0)[:, None]
+    dev = nb - mu[:, None, :]
+    _, vec = np.linalg.eigh(np.einsum("nk,nki,nkj->nij", w, dev, dev))
     n = vec[:, :, 0]
-    return n * np.where(np.einsum("ij,ij->i", n, normals) < 0, -1.0, 1.0)[:, None]
+    n = n * np.where(np.einsum("ij,ij->i", n, orient) < 0, -1.0, 1.0)[:, None]
+    return np.where((sw >= 3)[:, None], n, orient)
 
 
 def ring_cones(normals: np.ndarray, indptr: np.ndarray, indices: np.ndarray) -> np.ndarray:
@@ -299,7 +332,9 @@ def search_mesh(mesh: Mesh, params: ResampleParams | None = None) -> Mesh:
         if small is not None and small.n_vertices >= 0.25 * p.vertices:
             out = small
     if p.normal_neighbours:
-        nrm = fitted_normals(out.vertices, out.normals, v, p.normal_neighbours)
+        nrm = fitted_normals(
+            out.vertices, out.normals, v, p.normal_neighbours, mesh.normals, p.normal_same_side_cos
+        )
         cone = ring_cones(nrm, out.adj_indptr, out.adj_indices) if p.ring_cones else False
         return Mesh.from_arrays(out.vertices, out.faces, nrm, base_z=out.base_z, cog=cog, normal_cone=cone)
     if out is mesh and p.own_base:

@@ -354,6 +354,30 @@ def test_ring_cones_are_half_the_widest_angle_to_a_neighbour():
     np.testing.assert_allclose(np.degrees(ring_cones(nrm, indptr, indices)), [15.0, 30.0, 30.0])
 
 
+def test_same_side_refit_keeps_a_normal_near_an_edge_on_its_own_face():
+    from graspsearch.pipeline import fitted_normals
+
+    # noisy samples 2 mm apart of a box edge: the top z = 0 (x < 0) and the side x = 0 (z < 0), 1 mm noise
+    rng = np.random.default_rng(3)
+    g = np.arange(-0.02, 0.0, 0.002) + 0.001
+    y = np.arange(-0.01, 0.0101, 0.002)
+    top = np.array([(x, yy, 0.0) for x in g for yy in y])
+    side = np.array([(0.0, yy, z) for z in g for yy in y])
+    pts = np.concatenate([top, side]) + rng.normal(scale=0.0005, size=(len(top) + len(side), 3))
+    orient = np.concatenate(
+        [np.tile([0.0, 0.0, 1.0], (len(top), 1)), np.tile([1.0, 0.0, 0.0], (len(side), 1))]
+    )
+    # the side's points 3 and 5 mm below the edge, mid-way along it (nearer than the noise allows, a
+    # point's side is not known)
+    q = np.flatnonzero((np.abs(side[:, 1]) < 1e-9) & (side[:, 2] < -0.002) & (side[:, 2] > -0.006)) + len(top)
+    plain = fitted_normals(pts[q], orient[q], pts, 32)
+    refit = fitted_normals(pts[q], orient[q], pts, 32, orient, 0.8)
+    tilt = np.degrees(np.arccos(np.clip(plain[:, 0], -1, 1)))
+    kept = np.degrees(np.arccos(np.clip(refit[:, 0], -1, 1)))
+    assert tilt.max() > 25.0  # the plain fit leans towards the top face (30 degrees 3 mm from the edge)
+    assert (kept < 10.0).all() and (tilt > 2.5 * kept).all()  # the refit leans a third as much
+
+
 def _part_mesh(tm: trimesh.Trimesh) -> Mesh:
     """A trimesh as a search mesh resting on z = 0."""
     tm = tm.copy()
