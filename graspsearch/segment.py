@@ -103,6 +103,7 @@ class SegmentParams:
     support_radius: float = 0.006  #: contact distance for "rests on"
     support_band: float = 0.015  #: a contact counts if within this height of the object's lowest point
     support_min: int = 5  #: contact vertex pairs needed for "rests on"
+    support_lift: float = 0.002  #: metres: "a rests on b" needs a's lowest point this far above b's
     cog_own_base: bool = True  #: estimate the centre of gravity down to the object's lowest point
 
     def __post_init__(self) -> None:
@@ -127,6 +128,8 @@ class SegmentParams:
         for name in ("view_join_cont", "view_join_frac", "view_jump", "view_jump_rel"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not (isinstance(self.support_lift, int | float) and math.isfinite(self.support_lift)):
+            raise ValueError(f"support_lift must be a finite number, got {self.support_lift!r}")
         vs = self.view_stride
         if isinstance(vs, bool) or not isinstance(vs, int) or vs < 1:
             raise ValueError(f"view_stride must be an integer >= 1, got {self.view_stride!r}")
@@ -645,6 +648,9 @@ def _supports(v: np.ndarray, labels: np.ndarray, snorm: np.ndarray, faces: np.nd
     i, j = np.where(swap, j, i), np.where(swap, i, j)
     li, lj = labels[i], labels[j]
     ok = (li != lj) & (snorm[j, 2] > 0.5) & (v[i, 2] <= zmin[li] + p.support_band)
+    # an object resting on another has its lowest point above the other's: one that only leans on its
+    # side, or under whose overhang the other lies, does not (and two objects never rest on each other)
+    ok &= zmin[li] > zmin[lj] + p.support_lift
     key = li[ok].astype(np.int64) * k + lj[ok]
     ks = np.sort(key)
     if len(ks) == 0:

@@ -91,6 +91,26 @@ def test_the_object_on_top_is_picked_first(stacked):
     assert seg.objects[-1] is lower and [o.info.rank for o in seg.objects] == [0, 1, 2]
 
 
+def test_a_tall_box_beside_a_plate_does_not_rest_on_it():
+    # the tall box's lowest rim lies within the contact radius of the plate's upward top edge
+    heap = Heap(
+        objects=(
+            _box((0.04, 0.04, 0.05), (-0.0205, 0.0, 0.025), 1),
+            _box((0.06, 0.06, 0.01), (0.0305, 0.0, 0.005), 2),
+        )
+    )
+    rng = np.random.default_rng(4)
+    rendered = simulate_views(heap, rng)
+    views = [v for v, _ in rendered]
+    mp = MergeParams(workspace=workspace(heap, 0.2))
+    seg, _ = scene_objects(views, merge_params=mp)
+    assert len(seg.objects) == 2
+    assert all(o.info.supports == () and o.info.supported_by == () for o in seg.objects)
+    # without the rule that what rests on another lies above its lowest point, each "rests" on the other
+    old, _ = scene_objects(views, merge_params=mp, segment_params=SegmentParams(support_lift=-1.0))
+    assert [len(o.info.supported_by) for o in old.objects] == [1, 1]
+
+
 def test_object_meshes_are_scene_submeshes_with_cog_and_base(stacked):
     heap, seg, merged, truth = stacked
     scene = seg.scene
