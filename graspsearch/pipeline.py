@@ -238,6 +238,11 @@ class ResampleParams:
     #: development parts the oracle could grasp and the planner could not, 1.0 found a valid grasp on 7 of
     #: 12 tried, at 0.3-0.7 s more for each part that needs it
     part_retry_edge: float = 1.0
+    #: rounds over a scene's candidate objects: when none is graspable, each is searched again from fresh
+    #: starts (a new random sample of opposed pairs, :class:`graspsearch.search.TabuParams` ``seeds``)
+    #: while the budget lasts; 1 for one round. The search is random, so an object missed in one round
+    #: is often found in the next (on 30 settled heaps of real parts, see the README)
+    scene_rounds: int = 2
 
     def __post_init__(self) -> None:
         if isinstance(self.vertices, bool) or not isinstance(self.vertices, int) or self.vertices < 0:
@@ -250,6 +255,9 @@ class ResampleParams:
         k = self.normal_neighbours
         if isinstance(k, bool) or not isinstance(k, int) or k < 0 or 0 < k < 3:
             raise ValueError(f"resample.normal_neighbours must be 0 or an integer >= 3, got {k!r}")
+        r = self.scene_rounds
+        if isinstance(r, bool) or not isinstance(r, int) or r < 1:
+            raise ValueError(f"resample.scene_rounds must be an integer >= 1, got {r!r}")
         e = self.part_retry_edge
         if isinstance(e, bool) or not (isinstance(e, int | float) and math.isfinite(e) and e >= 0):
             raise ValueError(f"resample.part_retry_edge must be a finite number >= 0, got {e!r}")
@@ -674,27 +682,53 @@ class Planner:
         free = None
         if self.free_space_params is not None:
             free = FreeSpace([getattr(v, "view", v) for v in views], self.free_space_params)
-        plans = []
+        plans: list[list[Plan]] = []
         untried = 0
-        for n_tried, chosen in enumerate(candidates):
-            if n_tried and budget_s is not None and time.perf_counter() - t_start > budget_s:
-                untried = len(candidates) - n_tried
-                break
-            crop = self._crop(chosen.mesh)
+        colliders = {}
+        for rnd in range(self.resample.scene_rounds):  # one step per round over the candidates
+            plans.append([])
+            for n_tried, chosen in enumerate(candidates):
+                if (rnd or n_tried) and budget_s is not None and time.perf_counter() - t_start > budget_s:
+                    untried = len(candidates) - n_tried if rnd == 0 else 0
+                    break
+                if chosen.id not in colliders:
+                    crop = self._crop(chosen.mesh)
 
-            def collider(crop=crop) -> SceneCollider:
-                return SceneCollider(scene.vertices, faces, seg.base_z, self.collision_params, crop=crop)
+                    def collider(crop=crop) -> SceneCollider:
+                        return SceneCollider(
+                            scene.vertices, faces, seg.base_z, self.collision_params, crop=crop
+                        )
 
-            away = _away(chosen.mesh, [o.mesh for o in seg.objects if o is not chosen])
-            t = dict(timings)
-            plans.append(
-                self._plan_object(chosen.mesh, collider, chosen.id, objects, k, away, rng, t, t_start, free)
-            )
-            if plans[-1].status == "ok":
+                    colliders[chosen.id] = collider
+                away = _away(chosen.mesh, [o.mesh for o in seg.objects if o is not chosen])
+                t = dict(timings)
+                pl = self._plan_object(
+                    chosen.mesh, colliders[chosen.id], chosen.id, objects, k, away, rng, t, t_start, free
+                )
+                plans[-1].append(pl)
+                if pl.status == "ok":
+                    break
+            if not plans[-1] or plans[-1][-1].status == "ok" or untried:
                 break
+        if not plans[-1]:
+            plans.pop()
+        every = [pl for rnd in plans for pl in rnd]
         for key in ("search", "constraints"):
-            plans[-1].timings_ms[key] = sum(pl.timings_ms[key] for pl in plans)
-        plan = self._combine(plans)
+            every[-1].timings_ms[key] = sum(pl.timings_ms[key] for pl in every)
+        plan = self._combine(plans[0])
+        for rnd in plans[1:]:
+            again = self._combine(rnd)
+            if again.status == "ok":
+                note = f"found in round {len(plans)} from fresh starts (before: {plan.reason})"
+                plan = replace(again, reason=f"{note}; {again.reason}" if again.reason else note)
+            else:
+                rejected = {r: plan.rejected[r] + again.rejected[r] for r in REJECT_REASONS}
+                plan = replace(
+                    plan,
+                    rejected=rejected,
+                    reason=f"{plan.reason}; searched again from fresh starts: {again.reason}",
+                    timings_ms=again.timings_ms,
+                )
         if untried:
             plan = replace(
                 plan,

@@ -316,7 +316,7 @@ def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp(monkeyp
     assert g.quality >= planner.tabu.q_min and independent_collision_free(heap, planner.gripper, g)
     # without retry_vertices there is no second search
     sizes.clear()
-    once = Planner(fallback=0, resample=ResampleParams(vertices=300, retry_vertices=0)).plan(
+    once = Planner(fallback=0, resample=ResampleParams(vertices=300, retry_vertices=0, scene_rounds=1)).plan(
         views, k=1, rng=np.random.default_rng(1)
     )
     assert len(sizes) == 1 and once.status == "not_graspable" and once.rejected["collision"] >= 1
@@ -342,6 +342,42 @@ def test_every_free_object_is_tried_in_turn_and_a_time_budget_stops_the_turns(he
     assert f"{len(free) - 1} more free object(s) {UNTRIED} of 1e-06 s" in short.reason
     with pytest.raises(ValueError, match="budget_s"):
         Planner(arm=None).plan(views, k=1, budget_s=0)
+
+
+def test_a_second_round_searches_every_free_object_again_from_fresh_starts(heap_and_views, monkeypatch):
+    from dataclasses import replace
+
+    import graspsearch.pipeline as pipeline
+    from graspsearch.pipeline import ResampleParams
+    from graspsearch.search import TabuParams
+
+    _, views = heap_and_views
+    hopeless = TabuParams(q_min=1.0, max_iter=60)
+    plan = Planner(arm=None, tabu=hopeless).plan(views, k=1)
+    free = [plan.objects[0].id, *(o.id for o in plan.objects[1:] if not o.supports)]
+    first, again = plan.reason.split("; searched again from fresh starts: ")
+    for oid in free:  # every free object once in each round
+        assert first.count(f"object {oid}:") == 1 and again.count(f"object {oid}:") == 1
+    one = Planner(arm=None, tabu=hopeless, resample=ResampleParams(scene_rounds=1)).plan(views, k=1)
+    assert "searched again" not in one.reason
+    assert sum(plan.rejected.values()) > sum(one.rejected.values())
+    # the first round finds nothing (q_min 1), the second searches with the real threshold: a grasp
+    objects_searched = []
+    real_search, real_plan_object = pipeline.tabu_search, Planner._plan_object
+
+    def counted(self, *a, **kw):
+        objects_searched.append(a[2])  # the object id
+        return real_plan_object(self, *a, **kw)
+
+    def first_round_hopeless(mesh, qp, params, **kw):
+        hopeless = len(objects_searched) <= len(free)
+        return real_search(mesh, qp, replace(params, q_min=1.0) if hopeless else params, **kw)
+
+    monkeypatch.setattr(Planner, "_plan_object", counted)
+    monkeypatch.setattr(pipeline, "tabu_search", first_round_hopeless)
+    found = Planner(arm=None, tabu=TabuParams(max_iter=300)).plan(views, k=1)
+    assert found.status == "ok" and found.reason.startswith("found in round 2 from fresh starts (before: ")
+    assert objects_searched[: len(free)] == free and objects_searched[len(free)] == free[0]
 
 
 def test_ring_cones_are_half_the_widest_angle_to_a_neighbour():
