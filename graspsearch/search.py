@@ -120,15 +120,30 @@ class TabuParams:
     #: with k > 1, go on from a fresh start after each accepted grasp too (the next grasp is sought in
     #: another region of the part instead of beside the accepted one)
     restart_after_accept: bool = True
+    #: after a prominent optimum at or above q_min is refused for collision or reach, check up to this many
+    #: other pairs the search visited in its basin at or above q_min (best first, each contact at least
+    #: ``basin_separation`` from the optimum's and from the others'), before its surroundings turn tabu:
+    #: the hand's boxes often clear the scene a few millimetres higher or to the side (0: the paper's
+    #: single check per optimum)
+    basin_checks: int = 2
+    basin_separation: float = 0.002  #: metres
 
     def __post_init__(self) -> None:
-        for name in ("q_min", "r_state", "r_vertex", "distinct"):
+        for name in ("q_min", "r_state", "r_vertex", "distinct", "basin_separation"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"tabu.{name} must be a finite number >= 0, got {v!r}")
         if self.q_min > 1:
             raise ValueError(f"tabu.q_min must be in [0, 1], got {self.q_min!r}")
-        for name, low in (("t", 0), ("l", 1), ("max_iter", 1), ("k", 1), ("bins", 1), ("seeds", 0)):
+        for name, low in (
+            ("t", 0),
+            ("l", 1),
+            ("max_iter", 1),
+            ("k", 1),
+            ("bins", 1),
+            ("seeds", 0),
+            ("basin_checks", 0),
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= low):
                 raise ValueError(f"tabu.{name} must be an integer >= {low}, got {v!r}")
@@ -470,6 +485,53 @@ class Antipodes:
         return hit
 
 
+def _basin_alternatives(
+    v: np.ndarray,
+    states: list[tuple[int, int]],
+    qs: list[float],
+    optimum: tuple[int, int],
+    params: TabuParams,
+    forbidden: list[int],
+    regions: list[tuple[np.ndarray, np.ndarray]],
+    lo_open: float,
+    hi_open: float,
+) -> list[tuple[int, int, float]]:
+    """Up to ``params.basin_checks`` pairs ``(i, j, q)`` of a basin's visited ``states`` (with their ``qs``)
+    at or above ``q_min``, best first, within the opening range, neither ``forbidden`` nor in a tabu
+    region (the masks of :func:`_tabu_region`), each contact at least ``params.basin_separation``
+    (metres) from those of ``optimum`` and of the pairs already taken (vertex positions ``v`` (n, 3)); in
+    either order of the contacts."""
+    n = len(v)
+    sep = params.basin_separation
+    taken = [optimum]
+    out: list[tuple[int, int, float]] = []
+    seen = set(forbidden)
+    for k in np.argsort(-np.asarray(qs, dtype=np.float64), kind="stable").tolist():
+        if len(out) >= params.basin_checks or qs[k] < params.q_min:
+            break
+        i, j = states[k]
+        key = min(i, j) * n + max(i, j)
+        if key in seen:
+            continue
+        seen.add(key)
+        if not lo_open <= float(np.linalg.norm(v[j] - v[i])) <= hi_open:
+            continue
+        if any((ra[i] and rb[j]) or (rb[i] and ra[j]) for ra, rb in regions):
+            continue
+        far = all(
+            min(
+                max(np.linalg.norm(v[i] - v[a]), np.linalg.norm(v[j] - v[b])),
+                max(np.linalg.norm(v[i] - v[b]), np.linalg.norm(v[j] - v[a])),
+            )
+            >= sep
+            for a, b in taken
+        )
+        if far:
+            taken.append((i, j))
+            out.append((i, j, float(qs[k])))
+    return out
+
+
 def _tabu_region(v: np.ndarray, i: int, j: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """The pairs near the pair (i, j) of vertices ``v`` (n, 3): two (n,) bool masks, the vertices within
     ``radius`` metres of ``v[i]`` and of ``v[j]`` (each contact itself always in)."""
@@ -668,6 +730,7 @@ def tabu_search(
         if seeds is None and anti is not None and params.seeds:
             seeds = _Seeds(mesh, anti, prep, params.seeds, restart_rng)
         return _fresh_start(mesh, regions, anti, restart_rng, seeds, set(forbidden))
+
     vertex_visits = np.zeros(n, dtype=np.float64)
     state_visits: dict[int, int] = {}
     forbidden: list[int] = []  # keys of refused (and accepted) optima
@@ -694,6 +757,7 @@ def tabu_search(
     n_iter = n_down = n_optima = 0
     states = [(a, b)]
     qs = [q_cur]
+    basin_from = 0  # index into states of the current basin's first state
     visit(a, b)
     seen.append(np.array([min(a, b) * n + max(a, b)], dtype=np.int64))
 
@@ -813,6 +877,37 @@ def tabu_search(
             verdict = check(mesh, i_b, j_b)
         else:
             verdict = Verdict(True)
+        if (
+            not verdict.ok
+            and params.basin_checks
+            and check is not None
+            and verdict.reason in ("collision", "unreachable")
+        ):
+            for x, y, qx in _basin_alternatives(
+                v,
+                states[basin_from:],
+                qs[basin_from:],
+                (i_b, j_b),
+                params,
+                forbidden,
+                regions,
+                lo_open,
+                hi_open,
+            ):
+                alt = check(mesh, x, y)
+                if alt.ok:
+                    rejected[verdict.reason] += 1  # the optimum itself stays refused
+                    forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
+                    if params.refused_radius > 0:
+                        regions.append(_tabu_region(v, i_b, j_b, params.refused_radius))
+                    i_b, j_b, q_best, verdict = x, y, qx, alt
+                    break
+                # a refused alternative is never offered again, and its surroundings turn tabu with the
+                # optimum's below
+                forbidden.append(min(x, y) * n + max(x, y))
+                if params.refused_radius > 0 and alt.reason in ("collision", "unreachable"):
+                    regions.append(_tabu_region(v, x, y, params.refused_radius))
+            region_a = region_b = None
         if verdict.ok:
             accepted.append(Accepted(i_b, j_b, q_best, verdict.placement))
             last_accept = it
@@ -832,6 +927,7 @@ def tabu_search(
         forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
         forbidden_arr = np.array(forbidden, dtype=np.int64)
         q_best = 0.0
+        basin_from = len(states)
         if (verdict.reason in params.restart_on and not verdict.ok) or (
             verdict.ok and params.restart_after_accept
         ):

@@ -125,7 +125,7 @@ def test_refused_optima_are_tabu_counted_by_reason_and_the_placement_is_kept():
         placements.append(Placement(pose, pose.copy(), 0.05, np.zeros(6), np.zeros(6), -pose[:3, 2]))
         return Verdict(True, placement=placements[-1])
 
-    res = tabu_search(mesh, check=check)
+    res = tabu_search(mesh, params=TabuParams(basin_checks=0), check=check)  # one check per optimum
     assert res.status == "ok" and len(calls) == 3
     assert res.rejected["collision"] == 2 and res.rejected["unreachable"] == 0
     assert sum(res.rejected.values()) == res.stats.n_optima - 1
@@ -309,7 +309,7 @@ def test_the_surroundings_of_an_optimum_the_hand_cannot_take_are_tabu():
         offered.append((i, j))
         return Verdict(False, "collision")
 
-    p = TabuParams(max_iter=400)
+    p = TabuParams(max_iter=400, basin_checks=0)  # one check per optimum
     res = tabu_search(mesh, PQ, p, check=refuse, rng=np.random.default_rng(0))
     assert res.status == "not_graspable" and len(offered) >= 5
     for x, (i, j) in enumerate(offered):
@@ -317,6 +317,11 @@ def test_the_surroundings_of_an_optimum_the_hand_cannot_take_are_tabu():
             near = max(np.linalg.norm(v[i] - v[a]), np.linalg.norm(v[j] - v[b]))
             swap = max(np.linalg.norm(v[i] - v[b]), np.linalg.norm(v[j] - v[a]))
             assert min(near, swap) >= p.refused_radius
+    # with a basin's alternatives checked too (each optimum counted once), still no pair is offered twice
+    offered.clear()
+    res = tabu_search(mesh, PQ, replace(p, basin_checks=2), check=refuse, rng=np.random.default_rng(0))
+    assert res.status == "not_graspable" and len(offered) > res.rejected["collision"]
+    assert len({frozenset(c) for c in offered}) == len(offered)
 
 
 def test_the_antipodal_start_is_the_vertex_nearest_the_cog_and_its_antipode():
@@ -344,6 +349,39 @@ def test_patience_ends_a_search_for_more_grasps_that_finds_none():
     calls.clear()  # the same: one grasp, then refusals; without patience the budget is spent
     long = tabu_search(mesh, PQ, replace(p, patience=0), check=only_first, rng=np.random.default_rng(0))
     assert len(long.accepted) == 1 and long.n_iter == 1000
+
+
+def test_a_refused_optimum_s_basin_offers_its_next_best_visited_pairs_before_turning_tabu():
+    mesh = MESHES["box"]
+    v = mesh.vertices
+    calls = []
+
+    def all_but_first(m, i, j):  # the hand cannot take the first optimum, but anything else
+        calls.append((i, j))
+        return Verdict(len(calls) > 1, "" if len(calls) > 1 else "collision")
+
+    p = TabuParams(k=1, init="cog", restart_on=())
+    res = tabu_search(mesh, PQ, p, check=all_but_first, rng=np.random.default_rng(0))
+    assert res.status == "ok" and res.stats.n_optima == 1 and res.rejected["collision"] == 1
+    (i0, j0), (i1, j1) = calls[0], calls[1]
+    g = res.accepted[0]
+    assert (g.i, g.j) == (i1, j1) and g.q >= p.q_min
+    # a pair the search visited in that basin, each contact at least basin_separation from the optimum's
+    visited = {tuple(sorted(s)) for s in res.states.tolist()}
+    assert tuple(sorted((i1, j1))) in visited
+    sep = min(
+        max(np.linalg.norm(v[i1] - v[i0]), np.linalg.norm(v[j1] - v[j0])),
+        max(np.linalg.norm(v[i1] - v[j0]), np.linalg.norm(v[j1] - v[i0])),
+    )
+    assert sep >= p.basin_separation
+    # the paper's single check per optimum: the grasp comes from a later optimum
+    calls.clear()
+    once = tabu_search(
+        mesh, PQ, replace(p, basin_checks=0), check=all_but_first, rng=np.random.default_rng(0)
+    )
+    assert once.status == "ok" and once.stats.n_optima == 2
+    with pytest.raises(ValueError, match="basin_checks"):
+        TabuParams(basin_checks=-1)
 
 
 def test_antipodes_in_one_batch_are_those_found_one_by_one():
@@ -384,7 +422,7 @@ def test_a_search_that_is_refused_goes_on_from_the_best_opposed_pairs():
         offered.append((i, j))
         return Verdict(False, "collision")
 
-    p = TabuParams(max_iter=300, seeds=mesh.n_vertices)
+    p = TabuParams(max_iter=300, seeds=mesh.n_vertices, basin_checks=0)  # one check per optimum
     res = tabu_search(mesh, PQ, p, check=refuse, rng=np.random.default_rng(0))
     # every basin entered from a seed (an opposed pair of the ASO) reaches q_min: no optimum is refused
     # for want of quality, each is offered to the check, and each lies outside the earlier surroundings
