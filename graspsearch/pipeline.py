@@ -56,6 +56,7 @@ __all__ = [
     "fitted_normals",
     "ring_cones",
     "UNTRIED",
+    "PART_TABU",
 ]
 
 STAGES: tuple[str, ...] = ("triangulate", "merge", "segment", "search", "constraints", "total")
@@ -63,6 +64,14 @@ STAGES: tuple[str, ...] = ("triangulate", "merge", "segment", "search", "constra
 #: The words a plan's reason carries when free objects were left untried for want of time (such a plan
 #: answers its own request; with more time another object might have been grasped).
 UNTRIED = "not tried within the time budget"
+
+#: How :meth:`Planner.plan_mesh` searches a part's own mesh, as changes to the planner's tabu parameters
+#: (its ``part_tabu`` unless given). A part's exact surface has many more prominent optima the hand cannot
+#: take than the paper's objects (the part's own bumps under a finger; the band a millimetre or two high
+#: that a flat part leaves the finger tips above the table): ``l = 10`` checks about twice as many of them
+#: within the budget; later grasps keep their contacts 5 mm from earlier ones (10 mm left many 40-80 mm
+#: parts without a third grasp).
+PART_TABU: dict = {"l": 10, "distinct": 0.005}
 
 
 @dataclass(frozen=True)
@@ -404,6 +413,8 @@ class Planner:
         default) tries every free object, within the time budget of :meth:`plan_scene`
     part_collision : the collision margins of :meth:`plan_mesh` (a part's own mesh: exact, smaller
         margins; :data:`graspsearch.collision.PART_COLLISION`)
+    part_tabu : the tabu search's parameters in :meth:`plan_mesh`; default ``tabu`` with the changes of
+        :data:`PART_TABU`
     quality, tabu, constraints, collision, ik, resample, merge, segment : each stage's parameters; the
         quality's opening range is always taken from the gripper (``[min_opening, max_opening -
         clearance]``), and so is the finger clearance its height feature asks for above the base plane
@@ -430,6 +441,7 @@ class Planner:
         constraints: ConstraintParams | None = None,
         collision: CollisionParams | None = None,
         part_collision: CollisionParams | None = None,
+        part_tabu: TabuParams | None = None,
         ik: IKParams | None = None,
         resample: ResampleParams | None = None,
         fallback: int | None = None,
@@ -444,6 +456,7 @@ class Planner:
         self.constraint_params = constraints if constraints is not None else ConstraintParams()
         self.collision_params = collision if collision is not None else CollisionParams()
         self.part_collision_params = part_collision if part_collision is not None else PART_COLLISION
+        self.part_tabu = part_tabu if part_tabu is not None else replace(self.tabu, **PART_TABU)
         c = self.collision_params
         self.quality = replace(
             q,
@@ -501,6 +514,7 @@ class Planner:
         free=None,
         resample: bool = True,
         quality_params: QualityParams | None = None,
+        tabu: TabuParams | None = None,
     ):
         """Tabu search on ``mesh`` (resampled, unless ``resample`` is false: a part's surface already
         prepared for the search) with the constraints as step (E).
@@ -513,8 +527,9 @@ class Planner:
         )
         p = self.resample
         qp = self.quality if quality_params is None else quality_params
+        tp = replace(self.tabu if tabu is None else tabu, k=int(k))
         smesh = search_mesh(mesh, p) if resample else mesh
-        res = tabu_search(smesh, qp, replace(self.tabu, k=int(k)), check=check, rng=rng)
+        res = tabu_search(smesh, qp, tp, check=check, rng=rng)
         rejected = {r: int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         fine = replace(p, vertices=p.retry_vertices)
         retry = resample and p.retry_vertices > p.vertices > 0 and mesh.n_vertices > 1.25 * p.vertices
@@ -522,7 +537,7 @@ class Planner:
             # pairs reaching q_min are rare on the objects that fail (0-22 of ~350 000 on simulated heaps,
             # most of them colliding): a finer grid of contacts has pairs the coarse one lacks
             smesh = search_mesh(mesh, fine)
-            res = tabu_search(smesh, qp, replace(self.tabu, k=int(k)), check=check, rng=rng)
+            res = tabu_search(smesh, qp, tp, check=check, rng=rng)
             rejected = {r: rejected[r] + int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         grasps = []
         for i, j, qv, placement in res.accepted:
@@ -577,8 +592,9 @@ class Planner:
         free=None,
         resample=True,
         quality_params=None,
+        tabu=None,
     ) -> Plan:
-        out = self._search(mesh, collider, obj_id, k, away, rng, free, resample, quality_params)
+        out = self._search(mesh, collider, obj_id, k, away, rng, free, resample, quality_params, tabu)
         timings.update(out.ms)
         timings["total"] = _ms(t_start)
         ok = len(out.grasps) > 0
@@ -761,6 +777,7 @@ class Planner:
         obstacles: Sequence | None = None,
         rng: np.random.Generator | None = None,
         resample: bool = False,
+        surface=None,
     ) -> Plan:
         """Grasps for one object given as a mesh resting on its base plane ``mesh.base_z`` (world frame).
 
@@ -768,7 +785,10 @@ class Planner:
         normal cones their normals (a part from :func:`graspsearch.meshfile.load_part` is prepared for
         that); ``resample=True`` thins and refits it first as range data is (:func:`search_mesh`).
         Collision is checked against the object itself (exactly, not simplified), the base plane and
-        ``obstacles`` (meshes with ``vertices`` and ``faces``, world frame).
+        ``obstacles`` (meshes with ``vertices`` and ``faces``, world frame); ``surface`` (``vertices``,
+        ``faces``), when given, is the object's same surface in fewer triangles to check it against
+        (:class:`graspsearch.meshfile.LoadedMesh` ``surface``: the file's own triangles, whose edges the
+        search's mesh split).
         """
         if not isinstance(mesh, Mesh):
             raise ValueError(f"mesh must be a graspsearch.mesh.Mesh, got {type(mesh).__name__}")
@@ -805,13 +825,15 @@ class Planner:
 
         def collider() -> SceneCollider:  # built once, for the second search too
             if not built:
-                built.append(SceneCollider.from_meshes([mesh, *obs], mesh.base_z, exact, crop=crop))
+                own = mesh if surface is None else surface
+                built.append(SceneCollider.from_meshes([own, *obs], mesh.base_z, exact, crop=crop))
             return built[0]
 
         away = _away(mesh, obs)
         info = (object_info(mesh),)
+        tp = self.part_tabu
         plan = self._plan_object(
-            mesh, collider, 0, info, k, away, rng, timings, t_start, resample=resample, quality_params=qp
+            mesh, collider, 0, info, k, away, rng, timings, t_start, None, resample, qp, tabu=tp
         )
         edge = self.resample.part_retry_edge
         if plan.status != "not_graspable" or resample or edge <= 0:
@@ -821,7 +843,7 @@ class Planner:
 
         fine = refine_part(mesh, edge * float(mesh.mean_edge))
         second = self._plan_object(
-            fine, collider, 0, info, k, away, rng, dict(timings), t_start, resample=False, quality_params=qp
+            fine, collider, 0, info, k, away, rng, dict(timings), t_start, None, False, qp, tabu=tp
         )
         rejected = {r: plan.rejected[r] + second.rejected[r] for r in REJECT_REASONS}
         ms = dict(second.timings_ms)
