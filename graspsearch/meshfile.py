@@ -43,6 +43,7 @@ import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -53,6 +54,7 @@ from .mesh import Mesh, edge_counts, face_normals, normal_cones, vertex_adjacenc
 __all__ = [
     "MeshFileParams",
     "LoadedMesh",
+    "Surface",
     "UNITS",
     "AUTO_UNIT_LIMIT",
     "MESH_SUFFIXES",
@@ -130,6 +132,13 @@ class MeshFileParams:
                 raise ValueError(f"meshfile.{name} must be a finite number > 0, got {v!r}")
 
 
+class Surface(NamedTuple):
+    """Triangles: vertices (n, 3) float64 metres and faces (m, 3) int64."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+
+
 @dataclass(frozen=True, eq=False)
 class LoadedMesh:
     """A part loaded from a file, ready for the search.
@@ -144,6 +153,10 @@ class LoadedMesh:
     n_vertices_file, n_faces_file : counts in the file (after merging duplicate vertices)
     resampled : whether the surface was resampled
     notes : what was done and every warning, one sentence each
+    surface : the same surface as ``mesh`` in fewer triangles, in the same frame: the file's own (united)
+        triangles when resampling only split their edges, for the collision check
+        (:meth:`graspsearch.pipeline.Planner.plan_mesh` ``surface``: a tenth of the triangles builds its
+        bounding-volume tree in a tenth of the time); None when ``mesh`` is no larger or not the same surface
     """
 
     mesh: Mesh
@@ -155,6 +168,7 @@ class LoadedMesh:
     n_faces_file: int
     resampled: bool
     notes: tuple[str, ...]
+    surface: Surface | None = None
 
     def to_world(self, points: np.ndarray) -> np.ndarray:
         """(..., 3) points in file units -> (..., 3) metres in the part's world frame."""
@@ -391,6 +405,14 @@ def resample(
     Returns the (possibly unchanged) vertices (n, 3) float64 and faces (m, 3) int64, and a sentence
     saying what was done and why (``None`` when nothing was).
     """
+    v, f, msg, _ = _resample(vertices, faces, params)
+    return v, f, msg
+
+
+def _resample(
+    vertices: np.ndarray, faces: np.ndarray, params: MeshFileParams
+) -> tuple[np.ndarray, np.ndarray, str | None, bool]:
+    """:func:`resample`, and whether the result is the same surface (nothing done, or edges split only)."""
     n = len(vertices)
     spacing = _target_spacing(vertices, faces, params.target_vertices)
     edges, _ = _unique_edges(faces, n)
@@ -405,7 +427,7 @@ def resample(
             f"{params.max_edge_factor:g} x the target spacing {spacing:.4f} m)"
         )
     else:
-        return vertices, faces, None
+        return vertices, faces, None, True
     v, f = vertices, faces
     if n > params.max_vertices:
         # keep the shape with about half the target's vertices, then even it out by splitting
@@ -423,7 +445,7 @@ def resample(
                     f"{factor * spacing:.4f} m, every vertex on the file's surface): "
                     f"the file was {why}"
                 )
-                return vs, fs, msg
+                return vs, fs, msg, True
     # even out, as isotropic remeshing does: split edges longer than 4/3 l, collapse those shorter than
     # 4/5 l; then correct l by the square root of the count's ratio to the target (keep the closest try)
     ell, best = spacing, None
@@ -440,7 +462,7 @@ def resample(
         ell *= math.sqrt(ratio)
     vs, fs, ell = best
     msg = f"resampled from {n} to {len(vs)} vertices (edges of about {ell:.4f} m): the file was {why}"
-    return vs, fs, msg
+    return vs, fs, msg, False
 
 
 # -- contact normals -----------------------------------------------------------------------------------
@@ -958,11 +980,13 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
             f"warning: the surface is open ({int((counts == 1).sum())} boundary edges); its centre of "
             "gravity is estimated from the surface and the base plane"
         )
-    v2, f2, msg = resample(v, f, params)
+    v2, f2, msg, same = _resample(v, f, params)
     if msg:
         notes.append(msg)
     offset_z = -float(v2[:, 2].min())
     v2 = v2 + np.array([0.0, 0.0, offset_z])
+    # the file's triangles, when the search's surface only split them: the same surface to collide with
+    surface = Surface(v + np.array([0.0, 0.0, offset_z]), f) if same and len(f) < len(f2) else None
     try:
         nrm = vertex_normals(v2, f2)
         dropped = 0
@@ -997,4 +1021,5 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
         n_faces_file=n_f_file,
         resampled=msg is not None,
         notes=tuple(notes),
+        surface=surface,
     )

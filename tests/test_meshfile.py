@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -349,3 +351,53 @@ def test_ascii_and_short_stl_are_left_to_trimesh(tmp_path):
     box.export(binary)
     binary.write_bytes(binary.read_bytes()[:-10])  # the length no longer matches the count
     assert mf._read_binary_stl(binary) is None
+
+
+def test_plan_mesh_searches_a_part_with_the_part_tabu(tmp_path, monkeypatch):
+    import graspsearch.pipeline as pipeline
+    from graspsearch.search import TabuParams
+
+    _box().export(tmp_path / "b.obj")
+    part = load_part(tmp_path / "b.obj")
+    default = Planner(arm=False)
+    assert default.part_tabu == replace(default.tabu, **pipeline.PART_TABU)
+    assert (default.part_tabu.l, default.part_tabu.distinct) == (10, 0.005) and default.tabu.l == 20
+    seen = []
+    real = pipeline.tabu_search
+
+    def spy(mesh, quality, params, **kw):
+        seen.append(params)
+        return real(mesh, quality, params, **kw)
+
+    monkeypatch.setattr(pipeline, "tabu_search", spy)
+    own = TabuParams(l=7, seeds=50, distinct=0.002)
+    plan = Planner(arm=False, part_tabu=own).plan_mesh(part.mesh, k=2, rng=np.random.default_rng(0))
+    assert plan.status == "ok" and len(plan.grasps) == 2
+    assert seen == [replace(own, k=2)]
+
+
+def test_a_split_part_keeps_its_file_triangles_to_collide_with(tmp_path):
+    b = _box()
+    b.export(tmp_path / "b.obj")
+    part = load_part(tmp_path / "b.obj")
+    s, m = part.surface, part.mesh
+    assert part.resampled and len(s.faces) == 12 and len(m.faces) > 20 * len(s.faces)
+    # the file's own triangles, in the part's frame: the same box the search's mesh covers
+    np.testing.assert_allclose(s.vertices, part.to_world(b.vertices), atol=1e-9)
+    np.testing.assert_array_equal(s.vertices.min(axis=0), m.vertices.min(axis=0))
+    np.testing.assert_array_equal(s.vertices.max(axis=0), m.vertices.max(axis=0))
+    planner = Planner(arm=False)
+    walls = [
+        trimesh.creation.box((0.01, 0.2, 0.1), transform=trimesh.transformations.translation_matrix(x))
+        for x in ([0.072, -0.02, 0.05], [-0.052, -0.02, 0.05])
+    ]
+    for obstacles in ([], walls):
+        one = planner.plan_mesh(m, k=2, rng=np.random.default_rng(1), obstacles=obstacles)
+        other = planner.plan_mesh(m, k=2, rng=np.random.default_rng(1), obstacles=obstacles, surface=s)
+        assert one.status == "ok" and one.rejected == other.rejected
+        assert one.rejected["collision"] >= len(obstacles) // 2  # the walls refuse a grasp
+        assert [g.pose.tolist() for g in one.grasps] == [g.pose.tolist() for g in other.grasps]
+    # a part whose surface is not split (a dense one is decimated) has none
+    dense = trimesh.creation.icosphere(subdivisions=5, radius=0.03)
+    dense.export(tmp_path / "d.obj")
+    assert load_part(tmp_path / "d.obj").surface is None

@@ -4,7 +4,7 @@ For each part of the object set (:mod:`graspsearch.bench.objectset`): the part i
 stable face (:func:`~graspsearch.bench.objectset.rest_stable`), its true mesh (every piece, one file) is
 written to a temporary ``.obj`` in metres, and that file goes through exactly what the CLI does with its
 defaults: ``load_part(path, units="m")`` then ``Planner(None, arm=True).plan_mesh(part.mesh, k=3,
-rng=default_rng(0))``. Every returned grasp is judged by the independent judge
+rng=default_rng(0), surface=part.surface)``. Every returned grasp is judged by the independent judge
 (:mod:`graspsearch.bench.judge`) against the TRUE mesh mapped into the planner's world frame
 (``LoadedMesh.to_world``) and the table at ``z = 0``; the judge's oracle says whether any valid grasp
 exists for the hand. On every 10th part (at least 5) the CLI itself runs as a subprocess, timed.
@@ -168,7 +168,7 @@ def _one_part(part: Part, path: Path, planner, judge_api) -> dict:
         rec["notes"] = list(loaded.notes)
         stage = "plan"
         t0 = time.perf_counter()
-        plan = planner.plan_mesh(loaded.mesh, k=K, rng=np.random.default_rng(0))
+        plan = planner.plan_mesh(loaded.mesh, k=K, rng=np.random.default_rng(0), surface=loaded.surface)
         rec["ms_plan"] = 1e3 * (time.perf_counter() - t0)
         rec.update(
             status=plan.status,
@@ -417,7 +417,6 @@ def _print_extras(res: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ._report import progress as tqdm
-
 
     if args.limit is not None and args.limit < 1:
         print("bench parts: --limit must be >= 1")

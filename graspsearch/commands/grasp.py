@@ -22,7 +22,9 @@ from graspsearch.commands.options import add_local_plan_arguments
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("part", metavar="PART", help="mesh file: .obj .stl .ply .off .glb .gltf .3mf .dae")
     parser.add_argument(
-        "--units", default="auto", choices=["auto", "m", "cm", "mm", "in"],
+        "--units",
+        default="auto",
+        choices=["auto", "m", "cm", "mm", "in"],
         help="unit of the file (default auto: the unit the file declares (glTF, 3MF, COLLADA, a unit word in "
         "an STL or PLY header), else metres for a part at most 1 unit across and millimetres above)",
     )
@@ -49,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
         part = load_part(args.part, units=args.units)
         load_ms = 1e3 * (time.perf_counter() - t0)
         planner = Planner(args.gripper, arm=not args.no_arm)
-        plan = planner.plan_mesh(part.mesh, k=args.k, rng=np.random.default_rng(args.seed))
+        rng = np.random.default_rng(args.seed)
+        plan = planner.plan_mesh(part.mesh, k=args.k, rng=rng, surface=part.surface)
     except ValueError as e:
         print(f"graspsearch grasp: {e}", file=sys.stderr)
         return BAD_INPUT
