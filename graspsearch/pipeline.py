@@ -237,9 +237,8 @@ class ResampleParams:
     #: when the search finds no grasp, search once more on a finer resampling of about this many vertices
     #: (the full mesh when it has fewer); 0 for no second search
     retry_vertices: int = 2400
-    #: give each vertex of the searched surface the normal cone of its 1-ring (:func:`ring_cones`); off
-    #: by default: on 30 settled heaps of real parts it turned 4 invalid grasps away but lost more valid
-    #: ones (heaps with a valid grasp 0.50 without, 0.37 with it, 0.20 with the full angle)
+    #: give each vertex of the searched surface the normal cone of its 1-ring (:func:`ring_cones`) in
+    #: every round over a scene's objects; see ``cone_rounds`` for the first rounds only
     ring_cones: bool = False
     #: when a part given as its own mesh (:meth:`Planner.plan_mesh`) has no grasp, search it once more
     #: with every edge longer than this times its mean edge split (about 2.7 times the vertices, each on
@@ -251,7 +250,15 @@ class ResampleParams:
     #: starts (a new random sample of opposed pairs, :class:`graspsearch.search.TabuParams` ``seeds``)
     #: while the budget lasts; 1 for one round. The search is random, so an object missed in one round
     #: is often found in the next (on 30 settled heaps of real parts, see the README)
-    scene_rounds: int = 2
+    scene_rounds: int = 3
+    #: the first this many rounds search with the 1-ring normal cones (``ring_cones``), the later ones
+    #: without. A contact where the fitted normals turn within a few millimetres often lies on a facet or
+    #: an edge tilted from the fit, which the finger touches instead; with the cones the search prefers
+    #: flat contacts and returns fewer grasps that do not hold, and the later rounds still find a grasp
+    #: where only curved contacts are left. On 30 settled heaps of real parts (``bench heaps``): cones in
+    #: no round 24 valid of 27 grasps returned; in every round 21 of 21 but grasps on only 21 heaps; in the
+    #: first of three rounds 26 of 27 (README, Measured)
+    cone_rounds: int = 1
 
     def __post_init__(self) -> None:
         if isinstance(self.vertices, bool) or not isinstance(self.vertices, int) or self.vertices < 0:
@@ -267,6 +274,9 @@ class ResampleParams:
         r = self.scene_rounds
         if isinstance(r, bool) or not isinstance(r, int) or r < 1:
             raise ValueError(f"resample.scene_rounds must be an integer >= 1, got {r!r}")
+        c = self.cone_rounds
+        if isinstance(c, bool) or not isinstance(c, int) or c < 0:
+            raise ValueError(f"resample.cone_rounds must be an integer >= 0, got {c!r}")
         e = self.part_retry_edge
         if isinstance(e, bool) or not (isinstance(e, int | float) and math.isfinite(e) and e >= 0):
             raise ValueError(f"resample.part_retry_edge must be a finite number >= 0, got {e!r}")
@@ -515,9 +525,11 @@ class Planner:
         resample: bool = True,
         quality_params: QualityParams | None = None,
         tabu: TabuParams | None = None,
+        cones: bool = False,
     ):
         """Tabu search on ``mesh`` (resampled, unless ``resample`` is false: a part's surface already
-        prepared for the search) with the constraints as step (E).
+        prepared for the search, with the 1-ring normal cones when ``cones``) with the constraints as
+        step (E).
 
         Returns a :class:`SearchOutcome`.
         """
@@ -525,7 +537,7 @@ class Planner:
         check = Constraints(
             self.gripper, collider, self.arm, self.constraint_params, away=away, rng=rng, free_space=free
         )
-        p = self.resample
+        p = replace(self.resample, ring_cones=True) if cones else self.resample
         qp = self.quality if quality_params is None else quality_params
         tp = replace(self.tabu if tabu is None else tabu, k=int(k))
         smesh = search_mesh(mesh, p) if resample else mesh
@@ -593,8 +605,9 @@ class Planner:
         resample=True,
         quality_params=None,
         tabu=None,
+        cones=False,
     ) -> Plan:
-        out = self._search(mesh, collider, obj_id, k, away, rng, free, resample, quality_params, tabu)
+        out = self._search(mesh, collider, obj_id, k, away, rng, free, resample, quality_params, tabu, cones)
         timings.update(out.ms)
         timings["total"] = _ms(t_start)
         ok = len(out.grasps) > 0
@@ -718,8 +731,19 @@ class Planner:
                     colliders[chosen.id] = collider
                 away = _away(chosen.mesh, [o.mesh for o in seg.objects if o is not chosen])
                 t = dict(timings)
+                cones = rnd < self.resample.cone_rounds
                 pl = self._plan_object(
-                    chosen.mesh, colliders[chosen.id], chosen.id, objects, k, away, rng, t, t_start, free
+                    chosen.mesh,
+                    colliders[chosen.id],
+                    chosen.id,
+                    objects,
+                    k,
+                    away,
+                    rng,
+                    t,
+                    t_start,
+                    free,
+                    cones=cones,
                 )
                 plans[-1].append(pl)
                 if pl.status == "ok":
@@ -732,17 +756,19 @@ class Planner:
         for key in ("search", "constraints"):
             every[-1].timings_ms[key] = sum(pl.timings_ms[key] for pl in every)
         plan = self._combine(plans[0])
-        for rnd in plans[1:]:
+        for n_round, rnd in enumerate(plans[1:], start=2):
             again = self._combine(rnd)
+            cones_off = self.resample.cone_rounds and n_round > self.resample.cone_rounds
+            how = "from fresh starts" + (", without the normal cones" if cones_off else "")
             if again.status == "ok":
-                note = f"found in round {len(plans)} from fresh starts (before: {plan.reason})"
+                note = f"found in round {n_round} {how} (before: {plan.reason})"
                 plan = replace(again, reason=f"{note}; {again.reason}" if again.reason else note)
             else:
                 rejected = {r: plan.rejected[r] + again.rejected[r] for r in REJECT_REASONS}
                 plan = replace(
                     plan,
                     rejected=rejected,
-                    reason=f"{plan.reason}; searched again from fresh starts: {again.reason}",
+                    reason=f"{plan.reason}; round {n_round} {how}: {again.reason}",
                     timings_ms=again.timings_ms,
                 )
         if untried:

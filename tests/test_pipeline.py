@@ -192,16 +192,20 @@ def test_fallback_grasps_the_next_free_object_only_when_the_selected_one_fails(h
         Planner(arm=None, fallback=-1)
 
 
-def test_arm_links_blocked_by_a_wall_make_the_grasp_unreachable(planner):
+def test_arm_links_blocked_by_a_wall_make_the_grasp_unreachable():
     from graspsearch.constraints import ConstraintParams
+    from graspsearch.search import TabuParams
 
     # a wall between the arm's base (behind -x) and the object, well above and behind the gripper's reach
     wall = _box((0.02, 1.2, 0.75), (-0.2, 0.0, 0.25 + 0.375))
     m = objects.box()
-    blocked = planner.plan_mesh(m, k=1, obstacles=[wall])
+    # one check per prominent optimum: every optimum the search offers is unreachable past the wall (the
+    # pairs of their basins a few millimetres away may still be reached)
+    single = TabuParams(basin_checks=0)
+    blocked = Planner(tabu=single, part_tabu=single).plan_mesh(m, k=1, obstacles=[wall])
     assert blocked.status == "not_graspable" and blocked.rejected["unreachable"] >= 1
-    unchecked = Planner(constraints=ConstraintParams(check_links=False)).plan_mesh(m, k=1, obstacles=[wall])
-    assert unchecked.status == "ok"
+    unchecked = Planner(tabu=single, part_tabu=single, constraints=ConstraintParams(check_links=False))
+    assert unchecked.plan_mesh(m, k=1, obstacles=[wall]).status == "ok"
 
 
 def test_independent_check_catches_a_colliding_grasp(heap_and_views):
@@ -344,7 +348,9 @@ def test_every_free_object_is_tried_in_turn_and_a_time_budget_stops_the_turns(he
         Planner(arm=None).plan(views, k=1, budget_s=0)
 
 
-def test_a_second_round_searches_every_free_object_again_from_fresh_starts(heap_and_views, monkeypatch):
+def test_later_rounds_search_every_free_object_again_from_fresh_starts_without_cones(
+    heap_and_views, monkeypatch
+):
     from dataclasses import replace
 
     import graspsearch.pipeline as pipeline
@@ -353,13 +359,25 @@ def test_a_second_round_searches_every_free_object_again_from_fresh_starts(heap_
 
     _, views = heap_and_views
     hopeless = TabuParams(q_min=1.0, max_iter=60)
-    plan = Planner(arm=None, tabu=hopeless).plan(views, k=1)
+    cones_seen = []
+    real_search_mesh = pipeline.search_mesh
+
+    def recording(mesh, params=None):
+        cones_seen.append(params.ring_cones)
+        return real_search_mesh(mesh, params)
+
+    monkeypatch.setattr(pipeline, "search_mesh", recording)
+    plan = Planner(arm=None, tabu=hopeless).plan(views, k=1)  # 3 rounds, the first with the cones
     free = [plan.objects[0].id, *(o.id for o in plan.objects[1:] if not o.supports)]
-    first, again = plan.reason.split("; searched again from fresh starts: ")
+    first, rest = plan.reason.split("; round 2 from fresh starts, without the normal cones: ")
+    second, third = rest.split("; round 3 from fresh starts, without the normal cones: ")
     for oid in free:  # every free object once in each round
-        assert first.count(f"object {oid}:") == 1 and again.count(f"object {oid}:") == 1
+        assert first.count(f"object {oid}:") == 1
+        assert second.count(f"object {oid}:") == 1 and third.count(f"object {oid}:") == 1
+    n = len(free)
+    assert len(cones_seen) >= 3 * n and cones_seen[:n] == [True] * n and not any(cones_seen[-n:])
     one = Planner(arm=None, tabu=hopeless, resample=ResampleParams(scene_rounds=1)).plan(views, k=1)
-    assert "searched again" not in one.reason
+    assert "round 2" not in one.reason
     assert sum(plan.rejected.values()) > sum(one.rejected.values())
     # the first round finds nothing (q_min 1), the second searches with the real threshold: a grasp
     objects_searched = []
@@ -375,9 +393,12 @@ def test_a_second_round_searches_every_free_object_again_from_fresh_starts(heap_
 
     monkeypatch.setattr(Planner, "_plan_object", counted)
     monkeypatch.setattr(pipeline, "tabu_search", first_round_hopeless)
-    found = Planner(arm=None, tabu=TabuParams(max_iter=300)).plan(views, k=1)
+    two = ResampleParams(scene_rounds=2, cone_rounds=0)
+    found = Planner(arm=None, tabu=TabuParams(max_iter=300), resample=two).plan(views, k=1)
     assert found.status == "ok" and found.reason.startswith("found in round 2 from fresh starts (before: ")
-    assert objects_searched[: len(free)] == free and objects_searched[len(free)] == free[0]
+    assert objects_searched[:n] == free and objects_searched[n] == free[0]
+    with pytest.raises(ValueError, match="cone_rounds"):
+        ResampleParams(cone_rounds=-1)
 
 
 def test_ring_cones_are_half_the_widest_angle_to_a_neighbour():
