@@ -117,10 +117,10 @@ def test_plan_out_saves_the_plan_with_its_scene_and_render_draws_it(
     # the scene is the one the service planned on, and render draws the plan on it
     _on_the_target(saved)
     png = tmp_path / "p.png"
-    assert main(["render", str(out), "--png", str(png), "--width", "320", "--height", "240"]) == 0
+    assert main(["render", str(out), "--png", str(png), "--width", "640", "--height", "480"]) == 0
     img = io.read_png(png)
-    assert img.shape == (240, 320, 3)
-    _shows_the_plan(img, saved, RenderParams(width=320, height=240))
+    assert img.shape == (480, 640, 3)
+    _shows_the_plan(img, saved, RenderParams(width=640, height=480))
     # a service that sends no scene (protocol 1.0): the plan alone is saved, the command says so, and
     # render refuses the file with that reason
     plan_with = GraspClient.plan
@@ -151,8 +151,8 @@ def test_demo_out_saves_the_plan_with_its_scene_and_render_draws_it(tmp_path, ca
     _on_the_target(saved)
     assert saved.gripper is not None
     png = tmp_path / "r.png"
-    assert main(["render", str(out), "--png", str(png), "--width", "320", "--height", "240"]) == 0
-    _shows_the_plan(io.read_png(png), saved, RenderParams(width=320, height=240))
+    assert main(["render", str(out), "--png", str(png), "--width", "640", "--height", "480"]) == 0
+    _shows_the_plan(io.read_png(png), saved, RenderParams(width=640, height=480))
     assert main(["demo", "--out", str(tmp_path / "x.yaml")]) == 2
     assert "--out must end in .json or .msgpack" in capsys.readouterr().err
 
