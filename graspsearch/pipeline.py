@@ -33,12 +33,12 @@ from .collision import (
     gripper_radius,
 )
 from .constraints import ConstraintParams, Constraints
-from .features import QualityParams, quality
+from .features import QualityParams, pair_energy, prepare, quality
 from .gripper import Gripper, load_gripper
 from .kinematics import Arm, IKParams
 from .mesh import Mesh, edge_counts, estimate_cog, face_normals, simplify_clustered
 from .result import REJECT_REASONS, Grasp, ObjectInfo, Plan, SearchStats
-from .search import TabuParams, tabu_search
+from .search import Accepted, Antipodes, TabuParams, tabu_search
 
 if TYPE_CHECKING:  # segmentation imports merging, which imports Open3D: only when views are planned on
     from .segment import Segmentation
@@ -57,6 +57,8 @@ __all__ = [
     "ring_cones",
     "UNTRIED",
     "PART_TABU",
+    "PART_SWEEP",
+    "opposed_pairs",
 ]
 
 STAGES: tuple[str, ...] = ("triangulate", "merge", "segment", "search", "constraints", "total")
@@ -72,6 +74,12 @@ UNTRIED = "not tried within the time budget"
 #: within the budget; later grasps keep their contacts 5 mm from earlier ones (10 mm left many 40-80 mm
 #: parts without a third grasp).
 PART_TABU: dict = {"l": 10, "distinct": 0.005}
+#: After the tabu search on a part's own mesh ends with fewer than k grasps, :meth:`Planner.plan_mesh`
+#: checks up to this many of the part's best opposed pairs at q_min (:func:`opposed_pairs`) that the
+#: search left; 0 for none. The search reaches few of the rare pairs the hand can take on an irregular
+#: part: on three development parts it missed, 9-82 of their pairs at q_min passed every check, and the
+#: 23rd-34th of the opposed pairs checked, best first, was one of them.
+PART_SWEEP = 60
 
 
 @dataclass(frozen=True)
@@ -425,6 +433,8 @@ class Planner:
         margins; :data:`graspsearch.collision.PART_COLLISION`)
     part_tabu : the tabu search's parameters in :meth:`plan_mesh`; default ``tabu`` with the changes of
         :data:`PART_TABU`
+    part_sweep : in :meth:`plan_mesh`, how many of the part's best opposed pairs at q_min to check after
+        a search that found fewer than k grasps (:data:`PART_SWEEP`; 0 for none)
     quality, tabu, constraints, collision, ik, resample, merge, segment : each stage's parameters; the
         quality's opening range is always taken from the gripper (``[min_opening, max_opening -
         clearance]``), and so is the finger clearance its height feature asks for above the base plane
@@ -452,6 +462,7 @@ class Planner:
         collision: CollisionParams | None = None,
         part_collision: CollisionParams | None = None,
         part_tabu: TabuParams | None = None,
+        part_sweep: int = PART_SWEEP,
         ik: IKParams | None = None,
         resample: ResampleParams | None = None,
         fallback: int | None = None,
@@ -467,6 +478,9 @@ class Planner:
         self.collision_params = collision if collision is not None else CollisionParams()
         self.part_collision_params = part_collision if part_collision is not None else PART_COLLISION
         self.part_tabu = part_tabu if part_tabu is not None else replace(self.tabu, **PART_TABU)
+        if isinstance(part_sweep, bool) or not isinstance(part_sweep, int) or part_sweep < 0:
+            raise ValueError(f"part_sweep must be an integer >= 0, got {part_sweep!r}")
+        self.part_sweep = part_sweep
         c = self.collision_params
         self.quality = replace(
             q,
@@ -526,10 +540,12 @@ class Planner:
         quality_params: QualityParams | None = None,
         tabu: TabuParams | None = None,
         cones: bool = False,
+        sweep: int = 0,
     ):
         """Tabu search on ``mesh`` (resampled, unless ``resample`` is false: a part's surface already
         prepared for the search, with the 1-ring normal cones when ``cones``) with the constraints as
-        step (E).
+        step (E); with fewer than ``k`` grasps, up to ``sweep`` more of its opposed pairs at q_min checked
+        (:func:`opposed_pairs`).
 
         Returns a :class:`SearchOutcome`.
         """
@@ -551,8 +567,14 @@ class Planner:
             smesh = search_mesh(mesh, fine)
             res = tabu_search(smesh, qp, tp, check=check, rng=rng)
             rejected = {r: rejected[r] + int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
+        accepted, reason = list(res.accepted), res.reason
+        if sweep > 0 and len(accepted) < k:
+            extra, n_checked = _sweep(smesh, qp, tp, check, accepted, sweep)
+            accepted += extra
+            more = f"{len(extra)} from the {n_checked} best opposed pairs at q_min checked after the search"
+            reason = f"{reason}; {more}" if len(accepted) < k else ""
         grasps = []
-        for i, j, qv, placement in res.accepted:
+        for i, j, qv, placement in accepted:
             ij = np.array([int(i), int(j)])
             _, primary, normalised = quality(smesh, ij[:1], ij[1:], qp, explain=True)
             contacts = smesh.vertices[ij]
@@ -577,7 +599,7 @@ class Planner:
         grasps.sort(key=lambda gr: -gr.quality)
         total = _ms(t0)
         ms = {"search": max(total - check.ms, 0.0), "constraints": check.ms}
-        return SearchOutcome(tuple(grasps), rejected, res.stats, res.reason, ms)
+        return SearchOutcome(tuple(grasps), rejected, res.stats, reason, ms)
 
     @staticmethod
     def _explain(rejected: dict[str, int], stats: SearchStats, search_reason: str) -> str:
@@ -606,8 +628,11 @@ class Planner:
         quality_params=None,
         tabu=None,
         cones=False,
+        sweep=0,
     ) -> Plan:
-        out = self._search(mesh, collider, obj_id, k, away, rng, free, resample, quality_params, tabu, cones)
+        out = self._search(
+            mesh, collider, obj_id, k, away, rng, free, resample, quality_params, tabu, cones, sweep=sweep
+        )
         timings.update(out.ms)
         timings["total"] = _ms(t_start)
         ok = len(out.grasps) > 0
@@ -857,9 +882,9 @@ class Planner:
 
         away = _away(mesh, obs)
         info = (object_info(mesh),)
-        tp = self.part_tabu
+        kw = {"quality_params": qp, "tabu": self.part_tabu, "sweep": self.part_sweep}
         plan = self._plan_object(
-            mesh, collider, 0, info, k, away, rng, timings, t_start, None, resample, qp, tabu=tp
+            mesh, collider, 0, info, k, away, rng, timings, t_start, resample=resample, **kw
         )
         edge = self.resample.part_retry_edge
         if plan.status != "not_graspable" or resample or edge <= 0:
@@ -869,7 +894,7 @@ class Planner:
 
         fine = refine_part(mesh, edge * float(mesh.mean_edge))
         second = self._plan_object(
-            fine, collider, 0, info, k, away, rng, dict(timings), t_start, None, False, qp, tabu=tp
+            fine, collider, 0, info, k, away, rng, dict(timings), t_start, resample=False, **kw
         )
         rejected = {r: plan.rejected[r] + second.rejected[r] for r in REJECT_REASONS}
         ms = dict(second.timings_ms)
@@ -901,6 +926,62 @@ class Planner:
             raise ValueError(f"target must be None, an int rank or a (3,) finite world point, got {target!r}")
         d = [float(np.min(np.linalg.norm(o.mesh.vertices - p, axis=1))) for o in objects]
         return objects[int(np.argmin(d))]
+
+
+def opposed_pairs(mesh: Mesh, quality_params: QualityParams, q_min: float):
+    """The opposed pairs of ``mesh`` at or above ``q_min``, best first: each vertex with an antipode
+    (:class:`graspsearch.search.Antipodes`) paired with every vertex of that antipode's 2-ring, within the
+    opening range; ``(i, j, q)``, (m,) arrays, each unordered pair once."""
+    n = mesh.n_vertices
+    b = Antipodes.of(mesh, quality_params.max_opening).many(np.arange(n))
+    a = np.flatnonzero(b >= 0)
+    adj = mesh.adjacency()
+    ring = ((adj @ adj) + adj).tocsr()[b[a]]
+    i = np.repeat(a, np.diff(ring.indptr))
+    j = ring.indices.astype(np.int64)
+    length = np.linalg.norm(mesh.vertices[j] - mesh.vertices[i], axis=1)
+    keep = (i != j) & (length >= quality_params.min_opening) & (length <= quality_params.max_opening)
+    i, j = i[keep], j[keep]
+    q = np.exp(-pair_energy(prepare(mesh, quality_params), i, j))
+    keep = q >= q_min
+    i, j, q = i[keep], j[keep], q[keep]
+    _, first = np.unique(np.minimum(i, j) * n + np.maximum(i, j), return_index=True)
+    order = first[np.argsort(-q[first], kind="stable")]
+    return i[order], j[order], q[order]
+
+
+def _sweep(mesh: Mesh, qp: QualityParams, tp: TabuParams, check, accepted, max_checks: int):
+    """Check the best opposed pairs at ``tp.q_min`` (:func:`opposed_pairs`) until ``tp.k`` grasps with the
+    ``accepted`` ones or ``max_checks`` checks: a pair is skipped when both its contacts lie within
+    ``tp.basin_separation`` (at least the mean edge) of a pair checked before, or within ``tp.distinct``
+    of an accepted grasp's. Returns the new :class:`graspsearch.search.Accepted` and how many pairs were
+    checked."""
+    i, j, q = opposed_pairs(mesh, qp, tp.q_min)
+    v = mesh.vertices
+    alive = np.ones(len(i), dtype=bool)
+
+    def drop_near(x: int, y: int, radius: float) -> None:
+        near_x = np.linalg.norm(v - v[x], axis=1) <= radius
+        near_y = np.linalg.norm(v - v[y], axis=1) <= radius
+        alive[:] &= ~((near_x[i] & near_y[j]) | (near_y[i] & near_x[j]))
+
+    for g in accepted:
+        drop_near(int(g.i), int(g.j), tp.distinct)
+    found: list[Accepted] = []
+    n_checked = 0
+    sep = max(tp.basin_separation, float(mesh.mean_edge))
+    while n_checked < max_checks and len(accepted) + len(found) < tp.k and alive.any():
+        m = int(np.argmax(alive))
+        x, y = int(i[m]), int(j[m])
+        verdict = check(mesh, x, y)
+        n_checked += 1
+        if verdict.ok:
+            found.append(Accepted(x, y, float(q[m]), verdict.placement))
+            drop_near(x, y, max(tp.distinct, sep))
+        else:
+            drop_near(x, y, sep)
+        alive[m] = False
+    return found, n_checked
 
 
 def _check_k(k) -> None:

@@ -401,3 +401,31 @@ def test_a_split_part_keeps_its_file_triangles_to_collide_with(tmp_path):
     dense = trimesh.creation.icosphere(subdivisions=5, radius=0.03)
     dense.export(tmp_path / "d.obj")
     assert load_part(tmp_path / "d.obj").surface is None
+
+
+def test_plan_mesh_checks_the_best_opposed_pairs_the_search_left(tmp_path):
+    from graspsearch.pipeline import ResampleParams, opposed_pairs
+    from graspsearch.search import TabuParams
+
+    _box().export(tmp_path / "b.obj")
+    m = load_part(tmp_path / "b.obj").mesh
+    planner = Planner(arm=False)
+    i, j, q = opposed_pairs(m, planner.quality, 0.95)
+    assert len(q) > 100 and (q >= 0.95).all() and (np.diff(q) <= 0).all()
+    keys = np.minimum(i, j) * m.n_vertices + np.maximum(i, j)
+    assert len(np.unique(keys)) == len(keys) and (i != j).all()
+    assert (np.linalg.norm(m.vertices[i] - m.vertices[j], axis=1) <= planner.quality.max_opening).all()
+    # a search stopped after one iteration finds nothing; the opposed pairs give both grasps
+    kw = {"part_tabu": TabuParams(max_iter=1), "resample": ResampleParams(part_retry_edge=0.0)}
+    rng = np.random.default_rng(0)
+    assert Planner(arm=False, part_sweep=0, **kw).plan_mesh(m, k=2, rng=rng).status == "not_graspable"
+    plan = Planner(arm=False, **kw).plan_mesh(m, k=2, rng=np.random.default_rng(0))
+    assert plan.status == "ok" and len(plan.grasps) == 2 and plan.reason == "" and plan.search.n_iter == 1
+    for g in plan.grasps:
+        assert g.quality >= 0.95 and np.dot(g.normals[0], g.normals[1]) < -0.99
+    # the second keeps a contact at least 5 mm from the first's, in either order of the contacts
+    a, b = plan.grasps
+    apart = [np.linalg.norm(a.contacts - c, axis=1).max() for c in (b.contacts, b.contacts[::-1])]
+    assert min(apart) > 0.005
+    with pytest.raises(ValueError, match="part_sweep"):
+        Planner(arm=False, part_sweep=-1)

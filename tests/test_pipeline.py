@@ -520,7 +520,8 @@ def test_a_part_without_a_grasp_is_searched_again_on_a_finer_surface(monkeypatch
     assert fine.base_z == part.base_z and np.array_equal(fine.cog, part.cog)
     assert np.allclose(np.linalg.norm(fine.normals, axis=1), 1.0)
     sizes = _first_search_refused(monkeypatch)
-    plan = Planner(arm=False).plan_mesh(part, k=1, rng=np.random.default_rng(0))
+    # without the check of the opposed pairs the search left, which would find the grasp on the part itself
+    plan = Planner(arm=False, part_sweep=0).plan_mesh(part, k=1, rng=np.random.default_rng(0))
     assert sizes == [part.n_vertices, fine.n_vertices]
     assert plan.status == "ok" and plan.rejected["collision"] >= 1, plan.reason
     assert "finer surface" in plan.reason
@@ -529,7 +530,7 @@ def test_a_part_without_a_grasp_is_searched_again_on_a_finer_surface(monkeypatch
     d = np.linalg.norm(part.vertices[g.vertices] - g.contacts, axis=1)
     assert (d <= part.mean_edge).all() and g.vertices.max() < part.n_vertices
     sizes.clear()
-    off = Planner(arm=False, resample=ResampleParams(part_retry_edge=0.0))
+    off = Planner(arm=False, part_sweep=0, resample=ResampleParams(part_retry_edge=0.0))
     assert off.plan_mesh(part, k=1, rng=np.random.default_rng(0)).status == "not_graspable"
     assert sizes == [part.n_vertices]
     with pytest.raises(ValueError, match="part_retry_edge"):
