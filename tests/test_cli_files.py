@@ -128,10 +128,15 @@ def test_publish_sends_the_file_view_over_zenoh(tmp_path, capsys):
         assert main([*argv, "--connect", f"tcp/127.0.0.1:{port}", "--wait", "0"]) == 0
         # the same through a zenoh config file alone, and with --connect repeated (a dead endpoint first)
         zfile = tmp_path / "sensor.json5"
-        zfile.write_text(json.dumps({
-            "mode": "client", "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
-            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        }))
+        zfile.write_text(
+            json.dumps(
+                {
+                    "mode": "client",
+                    "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+                    "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+                }
+            )
+        )
         assert main([*argv, "--zenoh-config", str(zfile), "--wait", "0"]) == 0
         dead = f"tcp/127.0.0.1:{free_port()}"
         assert main([*argv, "--connect", dead, "--connect", f"tcp/127.0.0.1:{port}", "--wait", "0"]) == 0
