@@ -35,7 +35,15 @@ from graspsearch.rangeview import RangeView, rotate
 from graspsearch.rangeview import row_norm as _norm
 from graspsearch.triangulate import TriangulateParams, ViewSurface, triangulate
 
-__all__ = ["DEFAULT_WORKSPACE", "MergeParams", "MergeResult", "merge_views", "check_views", "correspondences"]
+__all__ = [
+    "DEFAULT_WORKSPACE",
+    "MergeParams",
+    "MergeResult",
+    "merge_views",
+    "check_views",
+    "correspondences",
+    "dense_points",
+]
 
 
 #: The work volume of the default cell: 40 cm square around the origin (the default rig's centre),
@@ -454,3 +462,50 @@ def merge_views(views: Sequence[RangeView | ViewSurface], params: MergeParams | 
         surfaces=tuple(surfaces),
         surface_seen=tuple(n_seen),
     )
+
+
+def dense_points(
+    merged: MergeResult, vertex_ids: np.ndarray, max_step: float = 0.003, max_step_rel: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
+    """The full-resolution data behind some vertices of a merged scene: every pixel of the stride x stride
+    block of its view's depth image that each vertex was taken from (the vertex's own pixel first in its
+    block), back-projected to the world frame.
+
+    A triangulated view keeps every ``stride``-th pixel; the pixels between are measurements of the same
+    surface, and a plane fitted to all of them has a quarter of the noise variance at stride 2. A pixel
+    whose depth differs from its vertex pixel's by more than ``max_step + max_step_rel * depth`` (metres)
+    lies across a depth jump and is left out.
+
+    merged : the merge of the views; vertex_ids : (k,) int indices into ``merged.mesh.vertices``.
+    Returns ``(points (m, 3) float64 metres, owner (m,) int64)``: ``owner`` indexes ``vertex_ids``.
+    """
+    ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
+    pts, own = [], []
+    if not merged.surfaces:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    for k, surf in enumerate(merged.surfaces):  # one step per view
+        mine = np.flatnonzero(merged.source_view[ids] == k)
+        if len(mine) == 0:
+            continue
+        view, st = surf.view, int(surf.stride)
+        depth = np.nan_to_num(np.asarray(view.depth, dtype=np.float64))
+        h, w = depth.shape
+        pix = merged.source_pixel[ids[mine]]
+        r0, c0 = pix // w, pix % w
+        d0 = depth[r0, c0]
+        for dr in range(st):
+            for dc in range(st):
+                r, c = r0 + dr, c0 + dc
+                inside = (r < h) & (c < w)
+                rr, cc = np.where(inside, r, 0), np.where(inside, c, 0)
+                d = depth[rr, cc]
+                ok = inside & (d > 0) & (np.abs(d - d0) <= max_step + max_step_rel * d0)
+                x = (cc[ok] - view.cx) * d[ok] / view.fx
+                y = (rr[ok] - view.cy) * d[ok] / view.fy
+                local = np.stack([x, y, d[ok]], axis=1)
+                m = view.world_M_sensor
+                pts.append(local @ m[:3, :3].T + m[:3, 3])
+                own.append(mine[ok])
+    if not pts:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    return np.concatenate(pts), np.concatenate(own)

@@ -267,6 +267,11 @@ class ResampleParams:
     #: no round 24 valid of 27 grasps returned; in every round 21 of 21 but grasps on only 21 heaps; in the
     #: first of three rounds 26 of 27 (README, Measured)
     cone_rounds: int = 1
+    #: fit a scene object's normals to the full-resolution pixels behind its vertices (every pixel of each
+    #: vertex's stride x stride block, :func:`graspsearch.merge.dense_points`) instead of to the vertices:
+    #: four times the points at stride 2; on the steep sides of settled heaps' parts the share of normals
+    #: within 20 degrees of the true faces rose from 0.64 to 0.81
+    dense_normals: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.vertices, bool) or not isinstance(self.vertices, int) or self.vertices < 0:
@@ -348,15 +353,49 @@ def ring_cones(normals: np.ndarray, indptr: np.ndarray, indices: np.ndarray) -> 
     return 0.5 * np.arccos(worst)
 
 
-def search_mesh(mesh: Mesh, params: ResampleParams | None = None) -> Mesh:
+def search_mesh(
+    mesh: Mesh, params: ResampleParams | None = None, data: tuple[np.ndarray, np.ndarray] | None = None
+) -> Mesh:
     """The surface the search runs on: ``mesh`` clustered to about ``params.vertices`` vertices (on a grid
     of cell ``sqrt(area / vertices)``) unless it is already that small, with normals fitted to the data
-    (``params.normal_neighbours``); the centre of gravity is ``mesh.cog``, or re-estimated down to the
-    object's own lowest point when ``params.own_base``."""
+    (``params.normal_neighbours``): ``data`` ``(points (m, 3), normals (m, 3))``, the object's
+    measurements at full resolution with their outward orientation (:func:`graspsearch.merge.
+    dense_points`), else the mesh's own vertices; the centre of gravity is ``mesh.cog``, or re-estimated
+    down to the object's own lowest point when ``params.own_base``."""
     p = params if params is not None else ResampleParams()
     v, f = mesh.vertices, mesh.faces
     cog = estimate_cog(v, f, float(v[:, 2].min())) if p.own_base else mesh.cog
-    out = mesh
+    if p.normal_neighbours:
+        # the clustering and the fitted normals depend on neither the cones nor the round: kept with the
+        # mesh (and the data they were fitted to) for the next round over a scene's objects
+        key = ("pipeline", "search_mesh", p.vertices, p.min_cell, p.own_base, p.normal_neighbours)
+        key += (p.normal_same_side_cos,)
+        pts = None if data is None or len(data[0]) < 3 else data[0]
+        kept = mesh.memo(key, dict)
+        if pts is None or kept.get("data") is not pts:
+            kept.clear()
+            out = _clustered(mesh, p, cog)
+            src, orient = (v, mesh.normals) if pts is None else data
+            kept.update(
+                data=pts,
+                out=out,
+                normals=fitted_normals(
+                    out.vertices, out.normals, src, p.normal_neighbours, orient, p.normal_same_side_cos
+                ),
+            )
+        out, nrm = kept["out"], kept["normals"]
+        cone = ring_cones(nrm, out.adj_indptr, out.adj_indices) if p.ring_cones else False
+        return Mesh.from_arrays(out.vertices, out.faces, nrm, base_z=out.base_z, cog=cog, normal_cone=cone)
+    out = _clustered(mesh, p, cog)
+    if out is mesh and p.own_base:
+        return Mesh.from_arrays(v, f, mesh.normals, base_z=mesh.base_z, cog=cog)
+    return out
+
+
+def _clustered(mesh: Mesh, p: ResampleParams, cog: np.ndarray) -> Mesh:
+    """``mesh`` clustered to about ``p.vertices`` vertices, or ``mesh`` itself when it is that small (or
+    the clustering leaves too few)."""
+    v, f = mesh.vertices, mesh.faces
     if p.vertices and mesh.n_vertices > 1.25 * p.vertices:
         _, area = face_normals(v, f)
         cell = max(float(np.sqrt(area.sum() / p.vertices)), p.min_cell)
@@ -365,16 +404,8 @@ def search_mesh(mesh: Mesh, params: ResampleParams | None = None) -> Mesh:
         except ValueError:
             small = None
         if small is not None and small.n_vertices >= 0.25 * p.vertices:
-            out = small
-    if p.normal_neighbours:
-        nrm = fitted_normals(
-            out.vertices, out.normals, v, p.normal_neighbours, mesh.normals, p.normal_same_side_cos
-        )
-        cone = ring_cones(nrm, out.adj_indptr, out.adj_indices) if p.ring_cones else False
-        return Mesh.from_arrays(out.vertices, out.faces, nrm, base_z=out.base_z, cog=cog, normal_cone=cone)
-    if out is mesh and p.own_base:
-        return Mesh.from_arrays(v, f, mesh.normals, base_z=mesh.base_z, cog=cog)
-    return out
+            return small
+    return mesh
 
 
 def object_info(mesh: Mesh, id: int = 0, rank: int = 0) -> ObjectInfo:
@@ -541,10 +572,12 @@ class Planner:
         tabu: TabuParams | None = None,
         cones: bool = False,
         sweep: int = 0,
+        dense: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         """Tabu search on ``mesh`` (resampled, unless ``resample`` is false: a part's surface already
-        prepared for the search, with the 1-ring normal cones when ``cones``) with the constraints as
-        step (E); with fewer than ``k`` grasps, up to ``sweep`` more of its opposed pairs at q_min checked
+        prepared for the search, with the 1-ring normal cones when ``cones`` and normals fitted to the
+        ``dense`` data when given, see :func:`search_mesh`) with the constraints as step (E); with fewer
+        than ``k`` grasps, up to ``sweep`` more of its opposed pairs at q_min checked
         (:func:`opposed_pairs`).
 
         Returns a :class:`SearchOutcome`.
@@ -556,7 +589,7 @@ class Planner:
         p = replace(self.resample, ring_cones=True) if cones else self.resample
         qp = self.quality if quality_params is None else quality_params
         tp = replace(self.tabu if tabu is None else tabu, k=int(k))
-        smesh = search_mesh(mesh, p) if resample else mesh
+        smesh = search_mesh(mesh, p, dense) if resample else mesh
         res = tabu_search(smesh, qp, tp, check=check, rng=rng)
         rejected = {r: int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         fine = replace(p, vertices=p.retry_vertices)
@@ -564,7 +597,7 @@ class Planner:
         if not res.accepted and retry:
             # pairs reaching q_min are rare on the objects that fail (0-22 of ~350 000 on simulated heaps,
             # most of them colliding): a finer grid of contacts has pairs the coarse one lacks
-            smesh = search_mesh(mesh, fine)
+            smesh = search_mesh(mesh, fine, dense)
             res = tabu_search(smesh, qp, tp, check=check, rng=rng)
             rejected = {r: rejected[r] + int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         accepted, reason = list(res.accepted), res.reason
@@ -629,9 +662,22 @@ class Planner:
         tabu=None,
         cones=False,
         sweep=0,
+        dense=None,
     ) -> Plan:
         out = self._search(
-            mesh, collider, obj_id, k, away, rng, free, resample, quality_params, tabu, cones, sweep=sweep
+            mesh,
+            collider,
+            obj_id,
+            k,
+            away,
+            rng,
+            free,
+            resample,
+            quality_params,
+            tabu,
+            cones,
+            sweep=sweep,
+            dense=dense,
         )
         timings.update(out.ms)
         timings["total"] = _ms(t_start)
@@ -698,7 +744,7 @@ class Planner:
     ) -> ScenePlan:
         """As :meth:`plan`, and also the segmented merged scene the plan was made on (to draw or save it
         without merging and segmenting the views again). Same parameters and errors as :meth:`plan`."""
-        from .merge import merge_views
+        from .merge import dense_points, merge_views
         from .segment import segment
 
         _check_k(k)
@@ -739,6 +785,7 @@ class Planner:
         plans: list[list[Plan]] = []
         untried = 0
         colliders = {}
+        dense: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for rnd in range(self.resample.scene_rounds):  # one step per round over the candidates
             plans.append([])
             for n_tried, chosen in enumerate(candidates):
@@ -754,6 +801,9 @@ class Planner:
                         )
 
                     colliders[chosen.id] = collider
+                    if self.resample.dense_normals:
+                        pts, owner = dense_points(merged, chosen.vertex_ids)
+                        dense[chosen.id] = (pts, chosen.mesh.normals[owner])
                 away = _away(chosen.mesh, [o.mesh for o in seg.objects if o is not chosen])
                 t = dict(timings)
                 cones = rnd < self.resample.cone_rounds
@@ -769,6 +819,7 @@ class Planner:
                     t_start,
                     free,
                     cones=cones,
+                    dense=dense.get(chosen.id),
                 )
                 plans[-1].append(pl)
                 if pl.status == "ok":

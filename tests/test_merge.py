@@ -141,3 +141,24 @@ def test_a_single_view_merges_to_its_own_surface(scene):
     assert one.mesh.n_vertices == s.n_vertices and (one.n_seen == 1).all()
     assert np.allclose(one.mesh.vertices, s.vertices)
     assert (truth_labels(one, [labels[2]]) == labels[2].reshape(-1)[s.pixel]).all()
+
+
+def test_dense_points_are_the_pixels_behind_each_vertex_on_the_true_surface(scene, merged):
+    from graspsearch.merge import dense_points
+
+    heap, views, labels = scene
+    truth = truth_labels(merged, labels)
+    obj = heap.objects[0]
+    ids = np.flatnonzero(truth == obj.id)
+    pts, owner = dense_points(merged, ids)
+    # at stride 2 each vertex stands for a 2 x 2 block of pixels: up to 4 points, its own pixel included,
+    # fewer only where the block leaves the image, has no return or crosses a depth jump
+    counts = np.bincount(owner, minlength=len(ids))
+    assert counts.max() == 4 and counts.min() >= 1 and counts.mean() > 3.5
+    # every point lies on the object's true surface within the sensor noise (about 1 mm at 0.6 m), next
+    # to the vertex it belongs to
+    d = np.abs(obj.mesh.nearest.signed_distance(pts))
+    assert np.percentile(d, 99) < 0.004 and np.median(d) < 0.0012
+    assert np.linalg.norm(pts - merged.mesh.vertices[ids[owner]], axis=1).max() < 0.01
+    empty, none = dense_points(merged, np.zeros(0, dtype=np.int64))
+    assert empty.shape == (0, 3) and none.shape == (0,)

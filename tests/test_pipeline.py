@@ -362,9 +362,9 @@ def test_later_rounds_search_every_free_object_again_from_fresh_starts_without_c
     cones_seen = []
     real_search_mesh = pipeline.search_mesh
 
-    def recording(mesh, params=None):
+    def recording(mesh, params=None, data=None):
         cones_seen.append(params.ring_cones)
-        return real_search_mesh(mesh, params)
+        return real_search_mesh(mesh, params, data)
 
     monkeypatch.setattr(pipeline, "search_mesh", recording)
     plan = Planner(arm=None, tabu=hopeless).plan(views, k=1)  # 3 rounds, the first with the cones
@@ -399,6 +399,55 @@ def test_later_rounds_search_every_free_object_again_from_fresh_starts_without_c
     assert objects_searched[:n] == free and objects_searched[n] == free[0]
     with pytest.raises(ValueError, match="cone_rounds"):
         ResampleParams(cone_rounds=-1)
+
+
+def test_normals_fitted_to_the_full_resolution_pixels_lean_less_near_edges(monkeypatch):
+    import dataclasses
+
+    import graspsearch.pipeline as pipeline
+    from graspsearch.bench.scene import truth_labels
+    from graspsearch.heap import Heap, HeapObject
+    from graspsearch.merge import dense_points, merge_views
+    from graspsearch.pipeline import ResampleParams, search_mesh
+    from graspsearch.segment import segment
+    from graspsearch.sensors import simulate_views
+
+    # a box turned on the table: its steep sides are what a two-finger grasp touches
+    box = trimesh.creation.box(extents=(0.05, 0.035, 0.04))
+    box.apply_transform(trimesh.transformations.rotation_matrix(0.5, (0, 0, 1)))
+    box.apply_translation((0.0, 0.0, 0.02))
+    heap = Heap(objects=(HeapObject(id=1, mesh=box, kind="box"),))
+    rendered = simulate_views(heap, np.random.default_rng(11))
+    merged = merge_views([v for v, _ in rendered])
+    truth = truth_labels(merged, [lab for _, lab in rendered])
+    obj = max(segment(merged.mesh).objects, key=lambda o: (truth[o.vertex_ids] == 1).sum())
+    pts, owner = dense_points(merged, obj.vertex_ids)
+    dense = (pts, obj.mesh.normals[owner])
+    p = ResampleParams()
+
+    def side_errors(sm):
+        _, _, face = trimesh.proximity.closest_point(box, sm.vertices)
+        true = box.face_normals[face]
+        side = np.abs(true[:, 2]) < 0.5
+        return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", sm.normals, true), -1, 1)))[side]
+
+    sparse_err = side_errors(search_mesh(obj.mesh, p))
+    calls = []
+    real = pipeline.fitted_normals
+    monkeypatch.setattr(pipeline, "fitted_normals", lambda *a: calls.append(len(a[2])) or real(*a))
+    fine = search_mesh(obj.mesh, p, dense)
+    dense_err = side_errors(fine)
+    # the same 32 neighbours span a smaller patch: near the edges (the worst tenth) the fits lean much
+    # less over them, inside a face they are a little noisier (3 degrees against 2)
+    assert np.percentile(dense_err, 90) < 0.8 * np.percentile(sparse_err, 90)
+    assert np.median(dense_err) < 4.0
+    assert calls == [len(pts)]  # fitted to the dense points
+    # the next round reuses the fit (cones or not); other data is fitted anew
+    again = search_mesh(obj.mesh, dataclasses.replace(p, ring_cones=True), dense)
+    np.testing.assert_array_equal(again.normals, fine.normals)
+    assert calls == [len(pts)] and again.normal_cone.max() > 0 and fine.normal_cone.max() == 0
+    search_mesh(obj.mesh, p, (pts[::2].copy(), dense[1][::2].copy()))
+    assert calls == [len(pts), len(pts[::2])]
 
 
 def test_ring_cones_are_half_the_widest_angle_to_a_neighbour():
