@@ -195,7 +195,8 @@ class SearchOutcome:
 
     grasps : accepted grasps, best first; rejected : prominent optima refused, by reason (every key of
     :data:`~graspsearch.result.REJECT_REASONS`); stats : the search's counters; reason : the search's
-    own reason in words ("" when it found k grasps); ms : {"search": ms, "constraints": ms}.
+    own reason in words ("" when it found k grasps); ms : {"search": ms, "constraints": ms}; swept : what
+    the check of the best opposed pairs after the search gave, in words ("" when none were checked).
     """
 
     grasps: tuple[Grasp, ...]
@@ -203,6 +204,7 @@ class SearchOutcome:
     stats: SearchStats
     reason: str
     ms: dict[str, float]
+    swept: str = ""
 
 
 @dataclass(frozen=True)
@@ -600,7 +602,7 @@ class Planner:
             smesh = search_mesh(mesh, fine, dense)
             res = tabu_search(smesh, qp, tp, check=check, rng=rng)
             rejected = {r: rejected[r] + int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
-        accepted, reason = list(res.accepted), res.reason
+        accepted, reason, more = list(res.accepted), res.reason, ""
         if sweep > 0 and len(accepted) < k:
             extra, n_checked = _sweep(smesh, qp, tp, check, accepted, sweep)
             accepted += extra
@@ -632,7 +634,7 @@ class Planner:
         grasps.sort(key=lambda gr: -gr.quality)
         total = _ms(t0)
         ms = {"search": max(total - check.ms, 0.0), "constraints": check.ms}
-        return SearchOutcome(tuple(grasps), rejected, res.stats, reason, ms)
+        return SearchOutcome(tuple(grasps), rejected, res.stats, reason, ms, more)
 
     @staticmethod
     def _explain(rejected: dict[str, int], stats: SearchStats, search_reason: str) -> str:
@@ -682,15 +684,19 @@ class Planner:
         timings.update(out.ms)
         timings["total"] = _ms(t_start)
         ok = len(out.grasps) > 0
+        if ok:
+            reason = "" if len(out.grasps) >= k else out.reason
+        else:
+            reason = self._explain(out.rejected, out.stats, out.reason)
+            if out.swept and out.swept not in reason:
+                reason = f"{reason}; {out.swept}"  # the pairs checked after the search found none either
         return Plan(
             status="ok" if ok else "not_graspable",
             grasps=out.grasps,
             objects=objects,
             target=int(obj_id),
             rejected=out.rejected,
-            reason=self._explain(out.rejected, out.stats, out.reason)
-            if not ok
-            else ("" if len(out.grasps) >= k else out.reason),
+            reason=reason,
             search=out.stats,
             timings_ms=timings,
         )

@@ -584,3 +584,27 @@ def test_a_part_without_a_grasp_is_searched_again_on_a_finer_surface(monkeypatch
     assert sizes == [part.n_vertices]
     with pytest.raises(ValueError, match="part_retry_edge"):
         ResampleParams(part_retry_edge=-1.0)
+
+
+def test_a_part_with_no_grasp_says_the_opposed_pairs_were_checked_too():
+    from graspsearch.search import TabuParams
+
+    # a box in a closed case 3 mm around it: no finger fits in, every pair the search or the sweep offers
+    # collides
+    m = objects.box()
+    lo, hi = m.vertices.min(axis=0), m.vertices.max(axis=0)
+    c, e, gap, t = (lo + hi) / 2, hi - lo, 0.003, 0.005
+    case = [_box((e[0] + 2 * (gap + t), e[1] + 2 * (gap + t), t), (c[0], c[1], hi[2] + gap + t / 2))]
+    for ax in (0, 1):
+        for side in (-1, 1):
+            ext = [e[0] + 2 * (gap + t), e[1] + 2 * (gap + t), e[2] + gap]
+            ext[ax] = t
+            pos = [c[0], c[1], lo[2] + (e[2] + gap) / 2]
+            pos[ax] = c[ax] + side * (e[ax] / 2 + gap + t / 2)
+            case.append(_box(tuple(ext), tuple(pos)))
+    quick = TabuParams(max_iter=150)
+    plan = Planner(arm=None, part_tabu=quick).plan_mesh(m, k=1, obstacles=case)
+    assert plan.status == "not_graspable" and plan.rejected["collision"] >= 1
+    assert plan.reason.count("0 from the 60 best opposed pairs at q_min checked after the search") == 2
+    none = Planner(arm=None, part_tabu=quick, part_sweep=0).plan_mesh(m, k=1, obstacles=case)
+    assert none.status == "not_graspable" and "opposed pairs" not in none.reason
