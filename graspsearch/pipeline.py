@@ -292,6 +292,9 @@ class ResampleParams:
         c = self.cone_rounds
         if isinstance(c, bool) or not isinstance(c, int) or c < 0:
             raise ValueError(f"resample.cone_rounds must be an integer >= 0, got {c!r}")
+        cs = self.normal_same_side_cos
+        if isinstance(cs, bool) or not (isinstance(cs, int | float) and 0 <= cs < 1):
+            raise ValueError(f"resample.normal_same_side_cos must be a number in [0, 1), got {cs!r}")
         e = self.part_retry_edge
         if isinstance(e, bool) or not (isinstance(e, int | float) and math.isfinite(e) and e >= 0):
             raise ValueError(f"resample.part_retry_edge must be a finite number >= 0, got {e!r}")
@@ -374,7 +377,7 @@ def search_mesh(
         key += (p.normal_same_side_cos,)
         pts = None if data is None or len(data[0]) < 3 else data[0]
         kept = mesh.memo(key, dict)
-        if pts is None or kept.get("data") is not pts:
+        if "out" not in kept or kept["data"] is not pts:
             kept.clear()
             out = _clustered(mesh, p, cog)
             src, orient = (v, mesh.normals) if pts is None else data

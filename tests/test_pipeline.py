@@ -448,6 +448,12 @@ def test_normals_fitted_to_the_full_resolution_pixels_lean_less_near_edges(monke
     assert calls == [len(pts)] and again.normal_cone.max() > 0 and fine.normal_cone.max() == 0
     search_mesh(obj.mesh, p, (pts[::2].copy(), dense[1][::2].copy()))
     assert calls == [len(pts), len(pts[::2])]
+    # without dense data the fit to the vertices is kept too
+    search_mesh(obj.mesh, p)
+    search_mesh(obj.mesh, p)
+    assert calls == [len(pts), len(pts[::2]), obj.mesh.n_vertices]
+    with pytest.raises(ValueError, match="normal_same_side_cos"):
+        ResampleParams(normal_same_side_cos=1.0)
 
 
 def test_ring_cones_are_half_the_widest_angle_to_a_neighbour():
