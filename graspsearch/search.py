@@ -27,8 +27,10 @@ Departures from the paper, for parts that are not the paper's smooth objects (ea
 - antipodal moves: once the search stalls below q_min, the neighbourhood also holds each contact's
   antipode (:class:`Antipodes`: the surface point the line along its inward normal leaves the part at),
   which reaches other pieces and components that no edge joins;
-- a refused optimum's surroundings: when the hand cannot take an optimum (collision, reach), the pairs
-  within ``refused_radius`` of its contacts are tabu too, since they collide alike;
+- a refused optimum's basin: when the hand cannot take an optimum (collision, reach), up to
+  ``basin_checks`` other pairs the search visited in its basin at q_min, a few millimetres away, are
+  checked first (the hand often clears the scene a little higher or to the side); then the pairs within
+  ``refused_radius`` of the refused contacts are tabu too, since they collide alike;
 - fresh starts: after a refused optimum the search goes on from a random vertex and its antipode (the
   reasons in ``restart_on``), and when no move is left (a search around accepted grasps) it starts afresh
   elsewhere rather than stopping short of ``k``.
