@@ -38,7 +38,7 @@ from .gripper import Gripper, load_gripper
 from .kinematics import Arm, IKParams
 from .mesh import Mesh, edge_counts, estimate_cog, face_normals, simplify_clustered
 from .result import REJECT_REASONS, Grasp, ObjectInfo, Plan, SearchStats
-from .search import Accepted, Antipodes, TabuParams, tabu_search
+from .search import Accepted, Antipodes, TabuParams, in_region, pair_region, tabu_search
 
 if TYPE_CHECKING:  # segmentation imports merging, which imports Open3D: only when views are planned on
     from .segment import Segmentation
@@ -616,12 +616,11 @@ class Planner:
             ij = np.array([int(i), int(j)])
             _, primary, normalised = quality(smesh, ij[:1], ij[1:], qp, explain=True)
             contacts = smesh.vertices[ij]
-            # the data points of the object nearest to the searched contacts
-            near = np.argmin(np.linalg.norm(mesh.vertices[None] - contacts[:, None], axis=2), axis=1)
+            near = _nearest_vertices(mesh, contacts)  # the object's data points nearest the contacts
             grasps.append(
                 Grasp(
                     object_id=int(object_id),
-                    vertices=near.astype(np.int64),
+                    vertices=near,
                     contacts=contacts.copy(),
                     normals=smesh.normals[ij].copy(),
                     quality=float(qv),
@@ -962,7 +961,7 @@ class Planner:
             ms[key] = plan.timings_ms[key] + second.timings_ms[key]
         # the contact vertices named in the part's own mesh (the refined one is the planner's)
         grasps = tuple(
-            replace(g, vertices=np.linalg.norm(mesh.vertices[None] - g.contacts[:, None], axis=2).argmin(1))
+            replace(g, vertices=_nearest_vertices(mesh, g.contacts))
             for g in second.grasps
         )
         again = f"again on a finer surface of {fine.n_vertices} vertices"
@@ -986,6 +985,11 @@ class Planner:
             raise ValueError(f"target must be None, an int rank or a (3,) finite world point, got {target!r}")
         d = [float(np.min(np.linalg.norm(o.mesh.vertices - p, axis=1))) for o in objects]
         return objects[int(np.argmin(d))]
+
+
+def _nearest_vertices(mesh: Mesh, points: np.ndarray) -> np.ndarray:
+    """(k,) int64: the index of the vertex of ``mesh`` nearest to each of ``points`` (k, 3)."""
+    return np.linalg.norm(mesh.vertices[None] - points[:, None], axis=2).argmin(axis=1).astype(np.int64)
 
 
 def opposed_pairs(mesh: Mesh, quality_params: QualityParams, q_min: float):
@@ -1021,9 +1025,7 @@ def _sweep(mesh: Mesh, qp: QualityParams, tp: TabuParams, check, accepted, max_c
     alive = np.ones(len(i), dtype=bool)
 
     def drop_near(x: int, y: int, radius: float) -> None:
-        near_x = np.linalg.norm(v - v[x], axis=1) <= radius
-        near_y = np.linalg.norm(v - v[y], axis=1) <= radius
-        alive[:] &= ~((near_x[i] & near_y[j]) | (near_y[i] & near_x[j]))
+        alive[:] &= ~in_region(pair_region(v, x, y, radius), i, j)
 
     for g in accepted:
         drop_near(int(g.i), int(g.j), tp.distinct)

@@ -74,6 +74,8 @@ __all__ = [
     "JumpPoints",
     "jump_points",
     "tabu_search",
+    "pair_region",
+    "in_region",
     "exhaustive_search",
     "initial_state",
 ]
@@ -500,12 +502,11 @@ def _basin_alternatives(
 ) -> list[tuple[int, int, float]]:
     """Up to ``params.basin_checks`` pairs ``(i, j, q)`` of a basin's visited ``states`` (with their ``qs``)
     at or above ``q_min``, best first, within the opening range, neither ``forbidden`` nor in a tabu
-    region (the masks of :func:`_tabu_region`), each contact at least ``params.basin_separation``
+    region (the masks of :func:`pair_region`), each contact at least ``params.basin_separation``
     (metres) from those of ``optimum`` and of the pairs already taken (vertex positions ``v`` (n, 3)); in
     either order of the contacts."""
     n = len(v)
-    sep = params.basin_separation
-    taken = [optimum]
+    taken = [pair_region(v, *optimum, params.basin_separation)]
     out: list[tuple[int, int, float]] = []
     seen = set(forbidden)
     for k in np.argsort(-np.asarray(qs, dtype=np.float64), kind="stable").tolist():
@@ -518,29 +519,27 @@ def _basin_alternatives(
         seen.add(key)
         if not lo_open <= float(np.linalg.norm(v[j] - v[i])) <= hi_open:
             continue
-        if any((ra[i] and rb[j]) or (rb[i] and ra[j]) for ra, rb in regions):
+        if any(in_region(r, i, j) for r in regions) or any(in_region(r, i, j) for r in taken):
             continue
-        far = all(
-            min(
-                max(np.linalg.norm(v[i] - v[a]), np.linalg.norm(v[j] - v[b])),
-                max(np.linalg.norm(v[i] - v[b]), np.linalg.norm(v[j] - v[a])),
-            )
-            >= sep
-            for a, b in taken
-        )
-        if far:
-            taken.append((i, j))
-            out.append((i, j, float(qs[k])))
+        taken.append(pair_region(v, i, j, params.basin_separation))
+        out.append((i, j, float(qs[k])))
     return out
 
 
-def _tabu_region(v: np.ndarray, i: int, j: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+def pair_region(v: np.ndarray, i: int, j: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """The pairs near the pair (i, j) of vertices ``v`` (n, 3): two (n,) bool masks, the vertices within
-    ``radius`` metres of ``v[i]`` and of ``v[j]`` (each contact itself always in)."""
+    ``radius`` metres of ``v[i]`` and of ``v[j]`` (each contact itself always in). A pair (x, y) lies in
+    the region when its contacts lie in the two masks, in either order (:func:`in_region`)."""
     ra = np.linalg.norm(v - v[i], axis=1) < radius
     rb = np.linalg.norm(v - v[j], axis=1) < radius
     ra[i] = rb[j] = True
     return ra, rb
+
+
+def in_region(region: tuple[np.ndarray, np.ndarray], x, y):
+    """Whether the pair(s) (x, y) lie in a :func:`pair_region`: a bool, or an array for index arrays."""
+    ra, rb = region
+    return (ra[x] & rb[y]) | (rb[x] & ra[y])
 
 
 # -- move attributes -----------------------------------------------------------------------------------
@@ -901,14 +900,14 @@ def tabu_search(
                     rejected[verdict.reason] += 1  # the optimum itself stays refused
                     forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
                     if params.refused_radius > 0:
-                        regions.append(_tabu_region(v, i_b, j_b, params.refused_radius))
+                        regions.append(pair_region(v, i_b, j_b, params.refused_radius))
                     i_b, j_b, q_best, verdict = x, y, qx, alt
                     break
                 # a refused alternative is never offered again, and its surroundings turn tabu with the
                 # optimum's below
                 forbidden.append(min(x, y) * n + max(x, y))
                 if params.refused_radius > 0 and alt.reason in ("collision", "unreachable"):
-                    regions.append(_tabu_region(v, x, y, params.refused_radius))
+                    regions.append(pair_region(v, x, y, params.refused_radius))
             region_a = region_b = None
         if verdict.ok:
             accepted.append(Accepted(i_b, j_b, q_best, verdict.placement))
@@ -916,7 +915,7 @@ def tabu_search(
             if len(accepted) >= params.k:
                 break
             if params.distinct > 0:
-                regions.append(_tabu_region(v, i_b, j_b, params.distinct))
+                regions.append(pair_region(v, i_b, j_b, params.distinct))
                 region_a = region_b = None
         else:
             if verdict.reason not in rejected:
@@ -924,7 +923,7 @@ def tabu_search(
             rejected[verdict.reason] += 1
             if params.refused_radius > 0 and verdict.reason in ("collision", "unreachable"):
                 # the pairs around an optimum the hand cannot take collide alike: tabu too
-                regions.append(_tabu_region(v, i_b, j_b, params.refused_radius))
+                regions.append(pair_region(v, i_b, j_b, params.refused_radius))
                 region_a = region_b = None
         forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
         forbidden_arr = np.array(forbidden, dtype=np.int64)

@@ -21,7 +21,7 @@ import zenoh
 
 from client import GraspClient, keys
 from client.errors import NoServiceError
-from graspsearch.bench.cell import free_port, spawn_router
+from graspsearch.bench.cell import free_port, spawn_router, wait_until
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 PREFIX = keys.DEFAULT_PREFIX
@@ -133,14 +133,9 @@ def alive(session: zenoh.Session) -> set[str]:
     return {str(r.ok.key_expr) for r in replies if r.ok is not None}
 
 
-def settle(predicate, timeout_s: float = 5.0) -> bool:
-    """Poll ``predicate`` every 20 ms until it holds or ``timeout_s`` passes (declarations propagate)."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
+def settle(predicate) -> bool:
+    """``predicate`` polled every 20 ms for up to 5 s (declarations propagate)."""
+    return wait_until(predicate, 5.0, 0.02)
 
 
 def test_each_role_can_do_its_job(open_role):

@@ -51,6 +51,7 @@ __all__ = [
     "start_service",
     "summarise",
     "wait_revision",
+    "wait_until",
     "wait_views",
 ]
 
@@ -301,6 +302,17 @@ def start_service(
     cell's thread-capped environment; wait for it with :meth:`InstanceProcess.wait_serving`."""
     argv = ["--listen", endpoint, "--prefix", prefix, "--workers", str(workers), *extra]
     return InstanceProcess(instance, argv, dict(os.environ, **CHILD_ENV))
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float, interval_s: float = 0.05) -> bool:
+    """Poll ``predicate`` every ``interval_s`` seconds until it holds or ``timeout_s`` pass (declarations
+    and routes propagate); whether it held, asked once more at the end."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(interval_s)
+    return predicate()
 
 
 def wait_revision(client, scene: str, revision: int, timeout_s: float = 30.0) -> None:

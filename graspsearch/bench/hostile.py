@@ -47,7 +47,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from ._report import write_json
-from .cell import free_port, start_service
+from .cell import free_port, start_service, wait_until
 
 PREFIX = "bench/hostile"
 SCENE = "heap-real"
@@ -259,7 +259,7 @@ class Harness:
         # the sensors' and the attacker's sessions reconnect on their own (zenoh retries every 1-4 s):
         # wait for it, or their next puts would be lost on the way, not by the service
         for session in (self._real.session, self.session):
-            if not self.settle(lambda s=session: bool({str(z) for z in _linked(s)} - before), 30.0):
+            if not wait_until(lambda s=session: bool({str(z) for z in _linked(s)} - before), 30.0):
                 raise RuntimeError("a client session did not reconnect to the restarted service")
 
     def alive(self) -> bool:
@@ -356,13 +356,6 @@ class Harness:
         """Codes of the service's ``view_refused`` log events since log line ``start``."""
         return Counter(e.get("code") for e in self.inst.events("view_refused", start))
 
-    def settle(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            time.sleep(0.05)
-        return predicate()
 
 
 def _linked(session) -> list:
@@ -443,7 +436,7 @@ def many_scenes(h: Harness, r: AttackResult) -> None:
         counts.append(store_files(h))
         return len(counts) > 10 and len(set(counts[-10:])) == 1
 
-    h.settle(quiet, 60.0)
+    wait_until(quiet, 60.0)
     r.info.update(sent=h.args.scenes, refused=dict(h.refusals(start)), store_files=store_files(h),
                   max_views=h.budget.max_views)
     r.passed = store_files(h) <= h.budget.max_views
