@@ -791,14 +791,18 @@ class Planner:
         if self.free_space_params is not None:
             free = FreeSpace([getattr(v, "view", v) for v in views], self.free_space_params)
         plans: list[list[Plan]] = []
-        untried = 0
+        untried = 0  # free objects of the first round left for want of time
+        rounds_left = 0  # later rounds left (or cut short) for want of time
         colliders = {}
         dense: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for rnd in range(self.resample.scene_rounds):  # one step per round over the candidates
             plans.append([])
             for n_tried, chosen in enumerate(candidates):
                 if (rnd or n_tried) and budget_s is not None and time.perf_counter() - t_start > budget_s:
-                    untried = len(candidates) - n_tried if rnd == 0 else 0
+                    if rnd == 0:
+                        untried = len(candidates) - n_tried
+                    else:
+                        rounds_left = self.resample.scene_rounds - rnd
                     break
                 if chosen.id not in colliders:
                     crop = self._crop(chosen.mesh)
@@ -832,7 +836,7 @@ class Planner:
                 plans[-1].append(pl)
                 if pl.status == "ok":
                     break
-            if not plans[-1] or plans[-1][-1].status == "ok" or untried:
+            if not plans[-1] or plans[-1][-1].status == "ok" or untried or rounds_left:
                 break
         if not plans[-1]:
             plans.pop()
@@ -859,6 +863,10 @@ class Planner:
             plan = replace(
                 plan,
                 reason=f"{plan.reason}; {untried} more free object(s) {UNTRIED} of {budget_s:g} s",
+            )
+        elif rounds_left and plan.status != "ok":
+            plan = replace(
+                plan, reason=f"{plan.reason}; {rounds_left} more round(s) {UNTRIED} of {budget_s:g} s"
             )
         return ScenePlan(plan, seg)
 
@@ -960,10 +968,7 @@ class Planner:
         for key in ("search", "constraints"):
             ms[key] = plan.timings_ms[key] + second.timings_ms[key]
         # the contact vertices named in the part's own mesh (the refined one is the planner's)
-        grasps = tuple(
-            replace(g, vertices=_nearest_vertices(mesh, g.contacts))
-            for g in second.grasps
-        )
+        grasps = tuple(replace(g, vertices=_nearest_vertices(mesh, g.contacts)) for g in second.grasps)
         again = f"again on a finer surface of {fine.n_vertices} vertices"
         if second.status == "ok":
             note = f"none on the part's {mesh.n_vertices} vertices ({plan.reason}), found {again}"

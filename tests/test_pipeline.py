@@ -344,6 +344,10 @@ def test_every_free_object_is_tried_in_turn_and_a_time_budget_stops_the_turns(he
     short = Planner(arm=None, tabu=hopeless).plan(views, k=1, budget_s=1e-6)
     assert short.status == "not_graspable" and short.target == free[0]
     assert f"{len(free) - 1} more free object(s) {UNTRIED} of 1e-06 s" in short.reason
+    # one object asked for: its first round always runs, the later rounds the budget leaves out are named
+    # too (a service does not cache such a plan)
+    one = Planner(arm=None, tabu=hopeless).plan(views, k=1, target=0, budget_s=1e-6)
+    assert one.status == "not_graspable" and one.reason.endswith(f"; 2 more round(s) {UNTRIED} of 1e-06 s")
     with pytest.raises(ValueError, match="budget_s"):
         Planner(arm=None).plan(views, k=1, budget_s=0)
 
