@@ -333,29 +333,37 @@ def _jump_points(mesh: Mesh, hops: int, min_count: int, rng: np.random.Generator
     np.maximum.at(best1, rows1, prio[a1.indices])
     is_jump = prio >= best1
     rowsk = np.repeat(np.arange(n), np.diff(ak.indptr))
-    ring_size = np.diff(ak.indptr) - 1
-    need = np.minimum(min_count, ring_size)
+    cols = ak.indices
+    other = cols != rowsk
+    need = np.minimum(min_count, np.diff(ak.indptr) - 1)
+    # the short vertices (fewer than `need` jump points within hops): only their rings are looked at in
+    # the rounds below, since jump points are only ever added and a vertex once not short stays so
+    short_ids = np.flatnonzero(np.bincount(rowsk, weights=is_jump[cols] & other, minlength=n) < need)
+    short = np.zeros(n, dtype=bool)
     for _ in range(64):
-        count = np.bincount(rowsk, weights=is_jump[ak.indices] & (ak.indices != rowsk), minlength=n)
-        short = count < need
-        if not short.any():
+        if short_ids.size == 0:
             break
+        # the entries of the short vertices' rows of ak: row r (local, into short_ids) holds c
+        lens = ak.indptr[short_ids + 1] - ak.indptr[short_ids]  # >= 1: each row holds its vertex
+        offsets = np.cumsum(lens) - lens
+        r = np.repeat(np.arange(short_ids.size), lens)
+        c = cols[np.arange(int(lens.sum())) + np.repeat(ak.indptr[short_ids] - offsets, lens)]
+        mine = c != short_ids[r]
         # among short vertices, those with the highest priority in their hops-ring add their own
         # non-jump ring vertex of highest priority (one per short vertex per round)
-        p_short = np.where(short, prio, -1.0)
-        bestk = np.full(n, -1.0)
-        np.maximum.at(bestk, rowsk, p_short[ak.indices])
-        lead = short & (p_short >= bestk)
-        cand = lead[rowsk] & ~is_jump[ak.indices] & (ak.indices != rowsk)
-        pick_p = np.full(n, -1.0)
-        np.maximum.at(pick_p, rowsk[cand], prio[ak.indices[cand]])
-        chosen = cand & (prio[ak.indices] == pick_p[rowsk])
-        is_jump[ak.indices[chosen]] = True
+        short[:] = False
+        short[short_ids] = True
+        lead = prio[short_ids] >= np.maximum.reduceat(np.where(short[c], prio[c], -1.0), offsets)
+        cand = lead[r] & ~is_jump[c] & mine
+        pick_p = np.maximum.reduceat(np.where(cand, prio[c], -1.0), offsets)
+        is_jump[c[cand & (prio[c] == pick_p[r])]] = True
+        count = np.bincount(r, weights=is_jump[c] & mine, minlength=short_ids.size)
+        short_ids = short_ids[count < need[short_ids]]
     else:  # pragma: no cover - the rounds above always terminate well before
         raise RuntimeError("jump point selection did not converge")
     # each vertex keeps its min_count farthest jump points (Euclidean), the ones that move fastest
-    keep = is_jump[ak.indices] & (ak.indices != rowsk)
-    rows, cols = rowsk[keep], ak.indices[keep]
+    keep = is_jump[cols] & other
+    rows, cols = rowsk[keep], cols[keep]
     dist = np.linalg.norm(mesh.vertices[cols] - mesh.vertices[rows], axis=1)
     order = np.lexsort((-dist, rows))
     rows, cols = rows[order], cols[order]
@@ -401,6 +409,10 @@ def _jump_points(mesh: Mesh, hops: int, min_count: int, rng: np.random.Generator
     return out
 
 
+#: the most cells of the grid :class:`Antipodes` keeps to skip samples far from every vertex
+_MAX_GRID_CELLS = 8_000_000
+
+
 class Antipodes:
     """The antipode of each vertex: along the line from vertex ``a`` into the part (``-normal``), the
     vertex farthest from ``a`` within ``max_opening`` that lies within ``spacing`` of the line and whose
@@ -429,6 +441,24 @@ class Antipodes:
         self._lo = self.v.min(axis=0) - self.spacing
         self._hi = self.v.max(axis=0) + self.spacing
         self._steps = np.arange(1, int(math.ceil(self.max_opening / self.spacing)) + 1) * self.spacing
+        # the cells (of a grid slightly coarser than the spacing) within one cell of a vertex's: only a
+        # sample in one of them can have a vertex within the spacing, about a third of the samples in
+        # the box on the development parts; None when the grid would be too large
+        self._cell = 1.001 * self.spacing
+        dims = np.floor((self._hi - self._lo) / self._cell).astype(np.int64) + 1
+        self._near_cells = None
+        if int(np.prod(dims + 2)) <= _MAX_GRID_CELLS:
+            occ = np.zeros(tuple(dims + 2), dtype=bool)  # one cell of padding on each side
+            vc = np.floor((self.v - self._lo) / self._cell).astype(np.int64) + 1
+            occ[vc[:, 0], vc[:, 1], vc[:, 2]] = True
+            for axis in range(3):  # dilate by one cell along each axis in turn: the 3 x 3 x 3 block
+                grown = occ.copy()
+                lo, hi = [slice(None)] * 3, [slice(None)] * 3
+                lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+                grown[tuple(lo)] |= occ[tuple(hi)]
+                grown[tuple(hi)] |= occ[tuple(lo)]
+                occ = grown
+            self._near_cells = occ
         self._known = np.full(mesh.n_vertices, -2, dtype=np.int64)  # -2: not looked for yet
         # a vertex on a crease (its normal cone wider than max_cone) is no contact to start a squeeze from
         self._known[mesh.normal_cone > max_cone] = -1
@@ -447,6 +477,10 @@ class Antipodes:
         # only samples within the part's box grown by the spacing can have a vertex that near: about 40 %
         # of them on the development parts, and the query is most of the time
         near = ((pts >= self._lo) & (pts <= self._hi)).all(axis=2)
+        if self._near_cells is not None:
+            k, s = np.nonzero(near)
+            cell = np.floor((pts[k, s] - self._lo) / self._cell).astype(np.int64) + 1
+            near[k, s] = self._near_cells[cell[:, 0], cell[:, 1], cell[:, 2]]
         dist = np.full(pts.shape[:2], np.inf)
         idx = np.zeros(pts.shape[:2], dtype=np.int64)
         dist[near], idx[near] = self._tree.query(pts[near], k=1, distance_upper_bound=self.spacing)

@@ -431,3 +431,55 @@ def test_a_search_that_is_refused_goes_on_from_the_best_opposed_pairs():
     assert len(set(offered)) == len(offered)
     with pytest.raises(ValueError, match="tabu.seeds"):
         TabuParams(seeds=-1)
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+def test_antipodes_skip_only_samples_with_no_vertex_within_the_spacing(name, monkeypatch):
+    import graspsearch.search as search
+
+    mesh = MESHES[name]
+    for opening in (PQ.max_opening, 0.03):
+        grid = Antipodes(mesh, opening)
+        assert grid._near_cells is not None and not grid._near_cells.all()
+        monkeypatch.setattr(search, "_MAX_GRID_CELLS", 0)
+        plain = Antipodes(mesh, opening)
+        monkeypatch.undo()
+        assert plain._near_cells is None
+        idx = np.arange(mesh.n_vertices)
+        np.testing.assert_array_equal(grid.many(idx), plain.many(idx))
+
+
+def _jump_rounds_over_every_vertex(mesh, hops, min_count):
+    """The jump points' is_jump by the rounds over every vertex (the rounds' plain form)."""
+    import scipy.sparse as sp
+
+    n = mesh.n_vertices
+    a1 = (mesh.adjacency() + sp.eye_array(n, dtype=bool, format="csr")).astype(np.int32).tocsr()
+    ak = a1
+    for _ in range(hops - 1):
+        ak = (ak @ a1).tocsr()
+    prio = np.random.default_rng(0).permutation(n).astype(np.float64)
+    best1 = np.full(n, -1.0)
+    np.maximum.at(best1, np.repeat(np.arange(n), np.diff(a1.indptr)), prio[a1.indices])
+    is_jump = prio >= best1
+    rows, cols = np.repeat(np.arange(n), np.diff(ak.indptr)), ak.indices
+    need = np.minimum(min_count, np.diff(ak.indptr) - 1)
+    while True:
+        short = np.bincount(rows, weights=is_jump[cols] & (cols != rows), minlength=n) < need
+        if not short.any():
+            return is_jump
+        p_short = np.where(short, prio, -1.0)
+        bestk = np.full(n, -1.0)
+        np.maximum.at(bestk, rows, p_short[cols])
+        cand = (short & (p_short >= bestk))[rows] & ~is_jump[cols] & (cols != rows)
+        pick = np.full(n, -1.0)
+        np.maximum.at(pick, rows[cand], prio[cols[cand]])
+        is_jump[cols[cand & (prio[cols] == pick[rows])]] = True
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+def test_jump_point_rounds_over_the_short_vertices_alone_choose_as_rounds_over_all(name):
+    mesh = MESHES[name]
+    for hops, min_count in ((3, 4), (2, 3), (3, 8)):
+        jp = jump_points(mesh, hops=hops, min_count=min_count, rng=np.random.default_rng(0))
+        np.testing.assert_array_equal(jp.is_jump, _jump_rounds_over_every_vertex(mesh, hops, min_count))
