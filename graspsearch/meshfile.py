@@ -47,7 +47,6 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .mesh import Mesh, edge_counts, face_normals, normal_cones, vertex_adjacency, vertex_normals
 
@@ -65,6 +64,7 @@ __all__ = [
     "split_long_edges",
     "refine_part",
     "collapse_short_edges",
+    "connected_labels",
 ]
 
 #: metres per file unit
@@ -537,6 +537,36 @@ def contact_cones(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, 
 # -- several bodies ------------------------------------------------------------------------------------
 
 
+def connected_labels(n: int, a: np.ndarray, b: np.ndarray) -> tuple[int, np.ndarray]:
+    """The connected components of the undirected graph of ``n`` nodes with the edges ``(a[i], b[i])``:
+    their count and each node's component, (n,) int64, numbered in the order of their lowest node (as
+    ``scipy.sparse.csgraph.connected_components`` numbers them, whose import takes about 30 ms of every
+    command that loads a part).
+
+    Min-label propagation in numpy: each round hooks the larger label of every edge's ends onto the
+    smaller, then follows the labels to their fixed point; a component ends labelled with its lowest node.
+    A few rounds on a part's surface (at most 7 on the 127 parts of ``bench parts``)."""
+    a = np.asarray(a, dtype=np.int64).ravel()
+    b = np.asarray(b, dtype=np.int64).ravel()
+    label = np.arange(n, dtype=np.int64)
+    while True:
+        la, lb = label[a], label[b]
+        low = np.minimum(la, lb)
+        new = label.copy()
+        np.minimum.at(new, la, low)
+        np.minimum.at(new, lb, low)
+        while True:  # every label a root: each node's label's label, until nothing moves
+            nxt = new[new]
+            if np.array_equal(nxt, new):
+                break
+            new = nxt
+        if np.array_equal(new, label):
+            break
+        label = new
+    roots, comp = np.unique(label, return_inverse=True)
+    return len(roots), comp.astype(np.int64).ravel()
+
+
 def _body_labels(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
     """The bodies of a triangle mesh: faces joined across edges that exactly two faces share.
 
@@ -555,9 +585,8 @@ def _body_labels(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
     pair = size[group] == 2
     first = start & pair  # the first of the two faces of a manifold edge; the next entry is the second
     a, b = face[first], face[np.flatnonzero(first) + 1]
-    graph = sp.coo_array((np.ones(len(a)), (a, b)), shape=(m, m))
-    k, label = connected_components(graph, directed=False)
-    return int(k), label.astype(np.int64)
+    k, label = connected_labels(m, a, b)
+    return k, label
 
 
 def unite_bodies(
@@ -777,8 +806,7 @@ def _file_bodies(f_raw: np.ndarray, n_raw: int) -> np.ndarray | None:
     int64, when that gives several bodies of more than a few faces each (an OBJ or PLY of separate
     bodies); None for a triangle soup (STL: every face its own vertices) or a single body."""
     e = f_raw[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    graph = sp.coo_array((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_raw, n_raw))
-    k, label = connected_components(graph, directed=False)
+    k, label = connected_labels(n_raw, e[:, 0], e[:, 1])
     if k < 2 or k > len(f_raw) / 4:
         return None
     return label[f_raw[:, 0]].astype(np.int64)

@@ -55,10 +55,10 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .features import QualityParams, pair_energy, prepare
 from .mesh import Mesh
+from .meshfile import connected_labels
 from .result import REJECT_REASONS, SearchStats
 
 _QUALITY = QualityParams()
@@ -373,7 +373,7 @@ def _jump_points(mesh: Mesh, hops: int, min_count: int, rng: np.random.Generator
     rows, cols = rows[sel], cols[sel]
     # bridges: a surface of several components (the pieces of a part that no edge joins) gives each vertex
     # the nearest jump point of another component within the same Euclidean reach as well
-    n_comp, comp = connected_components(a1, directed=False)
+    n_comp, comp = connected_labels(n, rows1, a1.indices)
     if n_comp > 1:
         from scipy.spatial import cKDTree
 

@@ -193,3 +193,25 @@ def test_version_license_and_type_markers_are_shipped():
     assert (root / "LICENSE").read_text().startswith("MIT License")
     for package in ("graspsearch", "client", "service"):
         assert (root / package / "py.typed").is_file()
+
+
+def test_grasp_loads_only_what_it_plans_with(box_file):
+    """`graspsearch grasp` on an STL: no Open3D, trimesh, zenoh, graph algorithms or benchmarks (each
+    tens of milliseconds of every run's start), and the numerics, collision and arm it plans with."""
+    import subprocess
+    import sys
+
+    heavy = ("open3d", "trimesh", "zenoh", "tqdm", "matplotlib", "scipy.sparse.csgraph")
+    heavy += ("scipy.sparse.linalg",)
+    heavy += ("graspsearch.bench", "graspsearch.segment", "graspsearch.merge")
+    used = ("numpy", "scipy.sparse", "scipy.spatial", "fcl", "pinocchio")
+    code = (
+        "import contextlib, io, sys\nfrom graspsearch.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        f"    code = main(['grasp', {str(box_file)!r}, '--json'])\n"
+        f"print(code, sorted(m for m in sys.modules if m.startswith({heavy!r})))\n"
+        f"print(sorted(m for m in {used!r} if m in sys.modules))"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.splitlines()[-2:] == ["0 []", str(sorted(used))]

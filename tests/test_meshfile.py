@@ -429,3 +429,27 @@ def test_plan_mesh_checks_the_best_opposed_pairs_the_search_left(tmp_path):
     assert min(apart) > 0.005
     with pytest.raises(ValueError, match="part_sweep"):
         Planner(arm=False, part_sweep=-1)
+
+
+def test_connected_labels_are_scipys_components_numbered_alike():
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from graspsearch.meshfile import connected_labels
+
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        n = int(rng.integers(1, 400))
+        if trial % 3 == 0:  # a long path cut in a few places: many rounds of hooking
+            order = rng.permutation(n)
+            a, b = order[:-1], order[1:]
+            keep = rng.random(len(a)) > 0.02
+            a, b = a[keep], b[keep]
+        else:
+            m = int(rng.integers(0, 2 * n))
+            a, b = rng.integers(0, n, m), rng.integers(0, n, m)
+        k, label = connected_components(sp.coo_array((np.ones(len(a)), (a, b)), shape=(n, n)), directed=False)
+        got_k, got = connected_labels(n, a, b)
+        assert got_k == k
+        np.testing.assert_array_equal(got, label)
+    assert connected_labels(3, np.zeros(0, np.int64), np.zeros(0, np.int64))[0] == 3
