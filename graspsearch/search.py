@@ -459,6 +459,7 @@ class Antipodes:
                 grown[tuple(hi)] |= occ[tuple(lo)]
                 occ = grown
             self._near_cells = occ
+            self._cells_max = dims + 1
         self._known = np.full(mesh.n_vertices, -2, dtype=np.int64)  # -2: not looked for yet
         # a vertex on a crease (its normal cone wider than max_cone) is no contact to start a squeeze from
         self._known[mesh.normal_cone > max_cone] = -1
@@ -474,13 +475,17 @@ class Antipodes:
         """Antipodes of the vertices ``a`` (k,), as (k,) int64 (-1: none)."""
         d = -self.nrm[a]  # (k, 3)
         pts = self.v[a][:, None, :] + self._steps[None, :, None] * d[:, None, :]  # (k, s, 3)
-        # only samples within the part's box grown by the spacing can have a vertex that near: about 40 %
-        # of them on the development parts, and the query is most of the time
-        near = ((pts >= self._lo) & (pts <= self._hi)).all(axis=2)
+        # only samples within the part's box grown by the spacing can have a vertex that near (about 40 %
+        # of them on the development parts), and of those only the ones in a cell next to a vertex's
+        # (about 60 % of those); the query is most of the time
         if self._near_cells is not None:
-            k, s = np.nonzero(near)
-            cell = np.floor((pts[k, s] - self._lo) / self._cell).astype(np.int64) + 1
-            near[k, s] = self._near_cells[cell[:, 0], cell[:, 1], cell[:, 2]]
+            # a sample outside the grid goes to the cell of the border beside it: kept only when that is
+            # next to a vertex's, and then found to have no vertex that near
+            cell = np.floor((pts - self._lo) / self._cell).astype(np.int64) + 1
+            np.clip(cell, 0, self._cells_max, out=cell)
+            near = self._near_cells[cell[..., 0], cell[..., 1], cell[..., 2]]
+        else:
+            near = ((pts >= self._lo) & (pts <= self._hi)).all(axis=2)
         dist = np.full(pts.shape[:2], np.inf)
         idx = np.zeros(pts.shape[:2], dtype=np.int64)
         dist[near], idx[near] = self._tree.query(pts[near], k=1, distance_upper_bound=self.spacing)
@@ -500,9 +505,10 @@ class Antipodes:
         k, c, t = k[good], c[good], t[good]
         # per row the vertex farthest along the line (the first of equals, as argmax over the samples)
         order = np.lexsort((-t, k))
-        first = np.r_[True, k[order][1:] != k[order][:-1]][: len(k)]
+        ko = k[order]
+        first = np.concatenate(([True], ko[1:] != ko[:-1]))[: len(k)]
         out = np.full(len(a), -1, dtype=np.int64)
-        out[k[order][first]] = c[order][first]
+        out[ko[first]] = c[order][first]
         return out
 
     def many(self, a: np.ndarray) -> np.ndarray:
