@@ -316,16 +316,31 @@ def jump_points(mesh: Mesh, *, hops: int = 3, min_count: int = 4, rng: np.random
     return _jump_points(mesh, hops, min_count, rng)
 
 
+def _rings(mesh: Mesh) -> tuple[sp.csr_array, sp.csr_array]:
+    """The 1-ring and the 2-ring of every vertex, itself included, as int32 CSR arrays of ones: ``A + I``
+    (indices sorted) and ``(A + I) @ (A + I)`` of the mesh's adjacency ``A``, kept with the mesh (the jump
+    points and the antipodes' batches both use them)."""
+
+    def make():
+        a1 = (mesh.adjacency() + sp.eye_array(mesh.n_vertices, dtype=bool, format="csr")).astype(np.int32)
+        a1 = a1.tocsr()
+        a1.sort_indices()
+        a2 = (a1 @ a1).tocsr()
+        a2.data[:] = 1
+        return a1, a2
+
+    return mesh.memo(("search", "rings"), make)
+
+
 def _jump_points(mesh: Mesh, hops: int, min_count: int, rng: np.random.Generator | None) -> JumpPoints:
     if hops < 1 or min_count < 1:
         raise ValueError(f"hops and min_count must be >= 1, got {hops}, {min_count}")
     rng = np.random.default_rng(0) if rng is None else rng
     n = mesh.n_vertices
-    a1 = (mesh.adjacency() + sp.eye_array(n, dtype=bool, format="csr")).astype(np.int32).tocsr()
-    a1.sort_indices()
+    a1, a2 = _rings(mesh)
     ak = a1
-    for _ in range(hops - 1):
-        ak = (ak @ a1).tocsr()
+    for h in range(hops - 1):
+        ak = a2 if h == 0 else (ak @ a1).tocsr()
         ak.data[:] = 1
     prio = rng.permutation(n).astype(np.float64)
     rows1 = np.repeat(np.arange(n), np.diff(a1.indptr))
@@ -463,8 +478,7 @@ class Antipodes:
         self._known = np.full(mesh.n_vertices, -2, dtype=np.int64)  # -2: not looked for yet
         # a vertex on a crease (its normal cone wider than max_cone) is no contact to start a squeeze from
         self._known[mesh.normal_cone > max_cone] = -1
-        a1 = mesh.adjacency()
-        self._ring2 = ((a1 @ a1) + a1).tocsr()
+        self._ring2 = _rings(mesh)[1]  # the vertices within two edges, itself included
 
     @classmethod
     def of(cls, mesh: Mesh, max_opening: float) -> Antipodes:
