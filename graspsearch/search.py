@@ -790,8 +790,10 @@ def tabu_search(
     state_visits: dict[int, int] = {}
     forbidden: list[int] = []  # keys of refused (and accepted) optima
     forbidden_arr = np.zeros(0, dtype=np.int64)
+    forbidden_v = np.zeros(n, dtype=bool)  # the vertices of forbidden pairs
     regions: list[tuple[np.ndarray, np.ndarray]] = []  # surroundings of accepted grasps (k > 1)
     region_a = region_b = None  # the regions stacked (R, n), made again when one is added
+    region_v = None  # (n,) bool: the vertices in either half of some region
     recent: deque[int] = deque(maxlen=max(params.t, 1))
     seen: list[np.ndarray] = []
     rejected = dict.fromkeys(REJECT_REASONS, 0)
@@ -847,7 +849,9 @@ def tabu_search(
         for x, y in ((a, b), (b, a)):  # the current state, in either order (N(p) holds no repeats)
             if x in around_a_list and y in around_b_list:
                 valid[around_a_list.index(x) * n_cols + around_b_list.index(y)] = False
-        if forbidden:
+        # a forbidden pair, or one in a tabu surrounding, has a contact of it on either side of the grid:
+        # looked for only when both sides hold a vertex of one (most iterations lie away from them all)
+        if forbidden and forbidden_v[around_a].any() and forbidden_v[around_b].any():
             keys = (np.minimum(ii, jj) * n + np.maximum(ii, jj)).ravel()
             valid &= ~(keys[:, None] == forbidden_arr[None, :]).any(axis=1)
         if regions:
@@ -856,9 +860,11 @@ def tabu_search(
             if region_a is None:
                 region_a = np.array([r[0] for r in regions], dtype=np.float64)
                 region_b = np.array([r[1] for r in regions], dtype=np.float64)
-            ra_a, rb_b = region_a[:, around_a], region_b[:, around_b]
-            rb_a, ra_b = region_b[:, around_a], region_a[:, around_b]
-            valid &= ((ra_a.T @ rb_b) + (rb_a.T @ ra_b) == 0).ravel()
+                region_v = (region_a + region_b).any(axis=0)  # the vertices in some region's half
+            if region_v[around_a].any() and region_v[around_b].any():
+                ra_a, rb_b = region_a[:, around_a], region_b[:, around_b]
+                rb_a, ra_b = region_b[:, around_a], region_a[:, around_b]
+                valid &= ((ra_a.T @ rb_b) + (rb_a.T @ ra_b) == 0).ravel()
         qv = np.where(valid, q, -1.0)
         m = int(qv.argmax())
         if qv[m] > q_best:
@@ -981,6 +987,7 @@ def tabu_search(
                 region_a = region_b = None
         forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
         forbidden_arr = np.array(forbidden, dtype=np.int64)
+        forbidden_v[forbidden_arr // n] = forbidden_v[forbidden_arr % n] = True
         q_best = 0.0
         basin_from = len(states)
         if (verdict.reason in params.restart_on and not verdict.ok) or (
