@@ -151,6 +151,16 @@ def test_free_space_from_range_views():
         ]
     )
     assert fs.unknown(pts).tolist() == [True, False, False, True, False]
+    # on the ray of view 0 to the centre: 1 mm behind the surface it measured there is within the
+    # tolerance (the mesh check's business), 1 mm in front is seen free
+    v0 = views[0]
+    m = v0.world_M_sensor
+    ray = obj.center_mass - m[:3, 3]
+    ps = m[:3, :3].T @ ray
+    u, r = (int(round(v0.fx * ps[0] / ps[2] + v0.cx)), int(round(v0.fy * ps[1] / ps[2] + v0.cy)))
+    surface = m[:3, 3] + ray * (float(v0.depth[r, u]) / ps[2])
+    unit = ray / np.linalg.norm(ray)
+    assert fs.unknown(np.stack([surface + 0.001 * unit, surface - 0.001 * unit])).tolist() == [False, False]
     g = Gripper()
     inside = _down(obj.center_mass)
     above = _down((*obj.center_mass[:2], top + 0.02))
