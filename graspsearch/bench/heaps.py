@@ -182,8 +182,10 @@ def measure(
         row["free_objects"] = [heap.objects[i].name for i in free]
         row["oracle_graspable"] = False
         row["oracle_object"] = None
+        # the oracle's own generator: its samples do not depend on how many numbers the planner drew
+        orng = np.random.default_rng([bp.seed, h, 1])
         for i in free:  # one oracle per free object, until one is graspable
-            orc = oracle(judge, i, rng=rng, n_points=bp.oracle_points, n_approach=bp.oracle_approach)
+            orc = oracle(judge, i, rng=orng, n_points=bp.oracle_points, n_approach=bp.oracle_approach)
             if orc.graspable:
                 row["oracle_graspable"] = True
                 row["oracle_object"] = heap.objects[i].name
