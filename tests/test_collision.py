@@ -130,6 +130,22 @@ def test_capsules_for_arm_links():
     assert (through, beside, grazing, low, bad) == (True, False, True, True, True)
 
 
+def test_capsules_clear_of_the_scene_box_are_answered_as_fcl_answers_them():
+    sc = SceneCollider.from_meshes([_box((0.1, 0.06, 0.08), (0, 0, 0.3))], 0.0)
+    every = SceneCollider.from_meshes([_box((0.1, 0.06, 0.08), (0, 0, 0.3))], 0.0)
+    every._box = (np.full(3, -np.inf), np.full(3, np.inf))  # no capsule skipped: each one goes to fcl
+    rng = np.random.default_rng(5)
+    hits = 0
+    for _ in range(400):  # links of 2-4 segments around the box, some through it, most beside it
+        k = int(rng.integers(2, 5))
+        pts = np.array([0.0, 0.0, 0.3]) + rng.uniform(-0.12, 0.12, (k + 1, 3))
+        radius = float(rng.uniform(0.005, 0.05))
+        got = sc.capsules_hit(pts[:-1], pts[1:], radius)
+        assert got == every.capsules_hit(pts[:-1], pts[1:], radius)
+        hits += got
+    assert 50 < hits < 350
+
+
 def test_free_space_from_range_views():
     from graspsearch.collision import FreeSpace
     from graspsearch.heap import make_heap
