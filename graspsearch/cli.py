@@ -144,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # before numpy, Open3D or OpenBLAS load: spinning OpenMP threads make every stage slow and noisy
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    if argv[:1] == ["bench"]:
+    if argv[:1] in (["bench"], ["grasp"]):
+        # one part's arrays are small: OpenBLAS's threads only slow numpy's import by about 50 ms
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = build_parser(argv).parse_args(argv)
     missing = getattr(args, "_missing", None)

@@ -197,7 +197,9 @@ def test_version_license_and_type_markers_are_shipped():
 
 def test_grasp_loads_only_what_it_plans_with(box_file):
     """`graspsearch grasp` on an STL: no Open3D, trimesh, zenoh, graph algorithms or benchmarks (each
-    tens of milliseconds of every run's start), and the numerics, collision and arm it plans with."""
+    tens of milliseconds of every run's start), the numerics, collision and arm it plans with, and
+    OpenBLAS asked for one thread before numpy loads."""
+    import os
     import subprocess
     import sys
 
@@ -210,8 +212,10 @@ def test_grasp_loads_only_what_it_plans_with(box_file):
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         f"    code = main(['grasp', {str(box_file)!r}, '--json'])\n"
         f"print(code, sorted(m for m in sys.modules if m.startswith({heavy!r})))\n"
-        f"print(sorted(m for m in {used!r} if m in sys.modules))"
+        f"print(sorted(m for m in {used!r} if m in sys.modules))\n"
+        "import os\nprint(os.environ.get('OPENBLAS_NUM_THREADS'))"
     )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.splitlines()[-2:] == ["0 []", str(sorted(used))]
+    assert p.stdout.splitlines()[-3:] == ["0 []", str(sorted(used)), "1"]
