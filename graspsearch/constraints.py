@@ -151,9 +151,10 @@ class Constraints:
     params : :class:`ConstraintParams`
     away : (3,) direction from the other objects towards the target (free side), or None
     rng : generator for the IK restarts
-    free_space : the space the range views saw empty, or None; a gripper (with its approach) reaching
-        into space no view saw free is refused as a collision (occluded gaps between touching objects
-        have no triangles)
+    free_space : the space the range views saw, or None; a gripper (with its approach) reaching into
+        occluded space (behind every view's measured surface by more than its tolerance,
+        :meth:`graspsearch.collision.FreeSpace.unknown`) is refused as a collision: the occluded gaps
+        between touching objects have no triangles
 
     ``detail`` of an accepted verdict is a dict with ``pose`` and ``pregrasp`` (4, 4), ``width`` (metres),
     ``joints`` and ``pregrasp_joints`` ((dof,) radians, empty without an arm), ``approach`` (3,) and

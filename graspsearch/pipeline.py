@@ -460,7 +460,7 @@ class Planner:
         well inside the reach)
     arm : True to build the arm from ``urdf``/``tool_frame``/``world_M_base``, an :class:`Arm` (its tool
         frame must already be the gripper's), or None / False to skip reachability
-    free_space : with range views, refuse grippers reaching into space no view saw free (occlusions);
+    free_space : with range views, refuse grippers reaching into occluded space (behind what the views saw);
         True for the default :class:`FreeSpaceParams`, False to skip
     fallback : with ``target=None``, when the selected object is not graspable, how many of the next
         objects that nothing rests on to try (in rank order), grasping the first graspable one; None (the
