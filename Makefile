@@ -6,7 +6,10 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: setup demo test lint bench clean sysdeps
 
+# The project's bytecode is compiled here: where PYTHONDONTWRITEBYTECODE is set, Python never writes it
+# on import, and each command would compile the modules it loads anew (about 60 ms of a CLI run).
 setup: sysdeps $(STAMP)
+	$(BIN)/python -m compileall -q graspsearch client service >/dev/null
 
 # System packages: Open3D's wheels link libusb-1.0.so.0 (the one library a fresh machine lacks);
 # deploy/make-dev-certs and its tests need openssl.
