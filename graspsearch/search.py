@@ -316,6 +316,17 @@ def jump_points(mesh: Mesh, *, hops: int = 3, min_count: int = 4, rng: np.random
     return _jump_points(mesh, hops, min_count, rng)
 
 
+def _kd_tree(mesh: Mesh):
+    """A ``cKDTree`` of the mesh's vertices, kept with the mesh (the antipodes and the tabu regions)."""
+
+    def make():
+        from scipy.spatial import cKDTree
+
+        return cKDTree(mesh.vertices)
+
+    return mesh.memo(("search", "kd_tree"), make)
+
+
 def _rings(mesh: Mesh) -> tuple[sp.csr_array, sp.csr_array]:
     """The 1-ring and the 2-ring of every vertex, itself included, as int32 CSR arrays of ones: ``A + I``
     (indices sorted) and ``(A + I) @ (A + I)`` of the mesh's adjacency ``A``, kept with the mesh (the jump
@@ -445,14 +456,12 @@ class Antipodes:
     def __init__(
         self, mesh: Mesh, max_opening: float, *, min_cos: float = 0.7, max_cone: float = math.radians(20.0)
     ) -> None:
-        from scipy.spatial import cKDTree
-
         self.v = mesh.vertices
         self.nrm = mesh.normals
         self.spacing = max(float(mesh.mean_edge), 1e-6)
         self.max_opening = float(max_opening)
         self.min_cos = float(min_cos)
-        self._tree = cKDTree(self.v)
+        self._tree = _kd_tree(mesh)
         self._lo = self.v.min(axis=0) - self.spacing
         self._hi = self.v.max(axis=0) + self.spacing
         self._steps = np.arange(1, int(math.ceil(self.max_opening / self.spacing)) + 1) * self.spacing
@@ -553,6 +562,7 @@ def _basin_alternatives(
     regions: list[tuple[np.ndarray, np.ndarray]],
     lo_open: float,
     hi_open: float,
+    tree=None,
 ) -> list[tuple[int, int, float]]:
     """Up to ``params.basin_checks`` pairs ``(i, j, q)`` of a basin's visited ``states`` (with their ``qs``)
     at or above ``q_min``, best first, within the opening range, neither ``forbidden`` nor in a tabu
@@ -560,7 +570,7 @@ def _basin_alternatives(
     (metres) from those of ``optimum`` and of the pairs already taken (vertex positions ``v`` (n, 3)); in
     either order of the contacts."""
     n = len(v)
-    taken = [pair_region(v, *optimum, params.basin_separation)]
+    taken = [pair_region(v, *optimum, params.basin_separation, tree)]
     out: list[tuple[int, int, float]] = []
     seen = set(forbidden)
     for k in np.argsort(-np.asarray(qs, dtype=np.float64), kind="stable").tolist():
@@ -575,17 +585,25 @@ def _basin_alternatives(
             continue
         if any(in_region(r, i, j) for r in regions) or any(in_region(r, i, j) for r in taken):
             continue
-        taken.append(pair_region(v, i, j, params.basin_separation))
+        taken.append(pair_region(v, i, j, params.basin_separation, tree))
         out.append((i, j, float(qs[k])))
     return out
 
 
-def pair_region(v: np.ndarray, i: int, j: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+def pair_region(v: np.ndarray, i: int, j: int, radius: float, tree=None) -> tuple[np.ndarray, np.ndarray]:
     """The pairs near the pair (i, j) of vertices ``v`` (n, 3): two (n,) bool masks, the vertices within
     ``radius`` metres of ``v[i]`` and of ``v[j]`` (each contact itself always in). A pair (x, y) lies in
-    the region when its contacts lie in the two masks, in either order (:func:`in_region`)."""
-    ra = np.linalg.norm(v - v[i], axis=1) < radius
-    rb = np.linalg.norm(v - v[j], axis=1) < radius
+    the region when its contacts lie in the two masks, in either order (:func:`in_region`). ``tree``, a
+    ``cKDTree`` of ``v``, finds the few vertices to measure (the same masks, sooner)."""
+    if tree is None:
+        ra = np.linalg.norm(v - v[i], axis=1) < radius
+        rb = np.linalg.norm(v - v[j], axis=1) < radius
+    else:
+        ra, rb = np.zeros(len(v), dtype=bool), np.zeros(len(v), dtype=bool)
+        for mask, c in ((ra, i), (rb, j)):
+            # a ball a little larger than the radius, then the same distance test as above on it alone
+            near = np.asarray(tree.query_ball_point(v[c], radius * (1.0 + 1e-6)), dtype=np.int64)
+            mask[near] = np.linalg.norm(v[near] - v[c], axis=1) < radius
     ra[i] = rb[j] = True
     return ra, rb
 
@@ -769,6 +787,7 @@ def tabu_search(
         raise ValueError(f"jump points are for a mesh of {len(jp.is_jump)} vertices, this one has {n}")
     prep = prepare(mesh, quality_params)
     v = mesh.vertices
+    tree = _kd_tree(mesh)  # for the tabu regions' vertices
     vl = mesh.memo(("search", "vertex_list"), v.tolist)
     nb_ptr, nb_idx = jp.nb_indptr, jp.nb_indices
     ring_ptr, ring_idx = jp.ring_indptr, jp.ring_indices
@@ -954,20 +973,21 @@ def tabu_search(
                 regions,
                 lo_open,
                 hi_open,
+                tree,
             ):
                 alt = check(mesh, x, y)
                 if alt.ok:
                     rejected[verdict.reason] += 1  # the optimum itself stays refused
                     forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
                     if params.refused_radius > 0:
-                        regions.append(pair_region(v, i_b, j_b, params.refused_radius))
+                        regions.append(pair_region(v, i_b, j_b, params.refused_radius, tree))
                     i_b, j_b, q_best, verdict = x, y, qx, alt
                     break
                 # a refused alternative is never offered again, and its surroundings turn tabu with the
                 # optimum's below
                 forbidden.append(min(x, y) * n + max(x, y))
                 if params.refused_radius > 0 and alt.reason in ("collision", "unreachable"):
-                    regions.append(pair_region(v, x, y, params.refused_radius))
+                    regions.append(pair_region(v, x, y, params.refused_radius, tree))
             region_a = region_b = None
         if verdict.ok:
             accepted.append(Accepted(i_b, j_b, q_best, verdict.placement))
@@ -975,7 +995,7 @@ def tabu_search(
             if len(accepted) >= params.k:
                 break
             if params.distinct > 0:
-                regions.append(pair_region(v, i_b, j_b, params.distinct))
+                regions.append(pair_region(v, i_b, j_b, params.distinct, tree))
                 region_a = region_b = None
         else:
             if verdict.reason not in rejected:
@@ -983,7 +1003,7 @@ def tabu_search(
             rejected[verdict.reason] += 1
             if params.refused_radius > 0 and verdict.reason in ("collision", "unreachable"):
                 # the pairs around an optimum the hand cannot take collide alike: tabu too
-                regions.append(pair_region(v, i_b, j_b, params.refused_radius))
+                regions.append(pair_region(v, i_b, j_b, params.refused_radius, tree))
                 region_a = region_b = None
         forbidden.append(min(i_b, j_b) * n + max(i_b, j_b))
         forbidden_arr = np.array(forbidden, dtype=np.int64)

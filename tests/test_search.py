@@ -483,3 +483,22 @@ def test_jump_point_rounds_over_the_short_vertices_alone_choose_as_rounds_over_a
     for hops, min_count in ((3, 4), (2, 3), (3, 8)):
         jp = jump_points(mesh, hops=hops, min_count=min_count, rng=np.random.default_rng(0))
         np.testing.assert_array_equal(jp.is_jump, _jump_rounds_over_every_vertex(mesh, hops, min_count))
+
+
+def test_pair_regions_found_through_the_tree_are_the_measured_ones():
+    from scipy.spatial import cKDTree
+
+    from graspsearch.search import pair_region
+
+    mesh = MESHES["aso"]
+    v = mesh.vertices
+    tree = cKDTree(v)
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        i, j = (int(x) for x in rng.integers(mesh.n_vertices, size=2))
+        exact = float(np.linalg.norm(v[mesh.neighbours(i)[0]] - v[i]))  # a vertex at the radius: left out
+        for radius in (0.002, 0.004, 0.01, exact):
+            plain, fast = pair_region(v, i, j, radius), pair_region(v, i, j, radius, tree)
+            np.testing.assert_array_equal(plain[0], fast[0])
+            np.testing.assert_array_equal(plain[1], fast[1])
+            assert plain[0][i] and plain[1][j] and plain[0].sum() < mesh.n_vertices
