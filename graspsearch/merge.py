@@ -488,22 +488,26 @@ def dense_points(
         if len(mine) == 0:
             continue
         view, st = surf.view, int(surf.stride)
-        depth = np.nan_to_num(np.asarray(view.depth, dtype=np.float64))
-        h, w = depth.shape
+        h, w = view.depth.shape
+        m = view.world_M_sensor
+
+        def depth_at(r: np.ndarray, c: np.ndarray, depth=view.depth) -> np.ndarray:
+            # only the pixels asked for, in metres (NaN, no return, as 0): not the whole image per object
+            return np.nan_to_num(depth[r, c].astype(np.float64))
+
         pix = merged.source_pixel[ids[mine]]
         r0, c0 = pix // w, pix % w
-        d0 = depth[r0, c0]
+        d0 = depth_at(r0, c0)
         for dr in range(st):
             for dc in range(st):
                 r, c = r0 + dr, c0 + dc
                 inside = (r < h) & (c < w)
                 rr, cc = np.where(inside, r, 0), np.where(inside, c, 0)
-                d = depth[rr, cc]
+                d = depth_at(rr, cc)
                 ok = inside & (d > 0) & (np.abs(d - d0) <= max_step + max_step_rel * d0)
                 x = (cc[ok] - view.cx) * d[ok] / view.fx
                 y = (rr[ok] - view.cy) * d[ok] / view.fy
                 local = np.stack([x, y, d[ok]], axis=1)
-                m = view.world_M_sensor
                 pts.append(local @ m[:3, :3].T + m[:3, 3])
                 own.append(mine[ok])
     if not pts:

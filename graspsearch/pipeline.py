@@ -793,7 +793,8 @@ class Planner:
         plans: list[list[Plan]] = []
         untried = 0  # free objects of the first round left for want of time
         rounds_left = 0  # later rounds left (or cut short) for want of time
-        colliders = {}
+        colliders = {}  # per object, what does not change between the rounds
+        aways: dict[int, np.ndarray | None] = {}
         dense: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for rnd in range(self.resample.scene_rounds):  # one step per round over the candidates
             plans.append([])
@@ -813,10 +814,10 @@ class Planner:
                         )
 
                     colliders[chosen.id] = collider
+                    aways[chosen.id] = _away(chosen.mesh, [o.mesh for o in seg.objects if o is not chosen])
                     if self.resample.dense_normals:
                         pts, owner = dense_points(merged, chosen.vertex_ids)
                         dense[chosen.id] = (pts, chosen.mesh.normals[owner])
-                away = _away(chosen.mesh, [o.mesh for o in seg.objects if o is not chosen])
                 t = dict(timings)
                 cones = rnd < self.resample.cone_rounds
                 pl = self._plan_object(
@@ -825,7 +826,7 @@ class Planner:
                     chosen.id,
                     objects,
                     k,
-                    away,
+                    aways[chosen.id],
                     rng,
                     t,
                     t_start,

@@ -357,7 +357,6 @@ class Harness:
         return Counter(e.get("code") for e in self.inst.events("view_refused", start))
 
 
-
 def _linked(session) -> list:
     """The zenoh ids of the peers and routers ``session`` is connected to."""
     return [*session.info.peers_zid(), *session.info.routers_zid()]
