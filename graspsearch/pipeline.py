@@ -196,7 +196,8 @@ class SearchOutcome:
     grasps : accepted grasps, best first; rejected : prominent optima refused, by reason (every key of
     :data:`~graspsearch.result.REJECT_REASONS`); stats : the search's counters; reason : the search's
     own reason in words ("" when it found k grasps); ms : {"search": ms, "constraints": ms}; swept : what
-    the check of the best opposed pairs after the search gave, in words ("" when none were checked).
+    the check of the best opposed pairs after the search gave, or that a finer surface has no pair at
+    q_min, in words ("" when neither applies).
     """
 
     grasps: tuple[Grasp, ...]
@@ -599,18 +600,24 @@ class Planner:
         rejected = {r: int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
         fine = replace(p, vertices=p.retry_vertices)
         retry = resample and p.retry_vertices > p.vertices > 0 and mesh.n_vertices > 1.25 * p.vertices
+        finer = ""
         if not res.accepted and retry:
             # pairs reaching q_min are rare on the objects that fail (0-22 of ~350 000 on simulated heaps,
             # most of them colliding): a finer grid of contacts has pairs the coarse one lacks
-            smesh = search_mesh(mesh, fine, dense)
-            res = tabu_search(smesh, qp, tp, check=check, rng=rng)
-            rejected = {r: rejected[r] + int(res.rejected.get(r, 0)) for r in REJECT_REASONS}
-        accepted, reason, more = list(res.accepted), res.reason, ""
-        if sweep > 0 and len(accepted) < k:
+            fine_mesh = search_mesh(mesh, fine, dense)
+            res_fine = tabu_search(fine_mesh, qp, tp, check=check, rng=rng)
+            rejected = {r: rejected[r] + int(res_fine.rejected.get(r, 0)) for r in REJECT_REASONS}
+            if res_fine.screened and not res.screened:  # the coarse search's account stands
+                finer = f"none on a finer surface of {fine_mesh.n_vertices} vertices: {res_fine.reason}"
+            else:
+                smesh, res = fine_mesh, res_fine
+        accepted, reason, more = list(res.accepted), res.reason, finer
+        if sweep > 0 and len(accepted) < k and not res.screened:  # screened: no pair at q_min to sweep
             extra, n_checked = _sweep(smesh, qp, tp, check, accepted, sweep)
             accepted += extra
-            more = f"{len(extra)} from the {n_checked} best opposed pairs at q_min checked after the search"
-            reason = f"{reason}; {more}" if len(accepted) < k else ""
+            swept = f"{len(extra)} from the {n_checked} best opposed pairs at q_min checked after the search"
+            more = f"{more}; {swept}" if more else swept
+            reason = f"{reason}; {swept}" if len(accepted) < k else ""
         grasps = []
         for i, j, qv, placement in accepted:
             ij = np.array([int(i), int(j)])
@@ -641,6 +648,8 @@ class Planner:
     @staticmethod
     def _explain(rejected: dict[str, int], stats: SearchStats, search_reason: str) -> str:
         n = sum(rejected.values())
+        if n == 0 and stats.n_iter == 0 and search_reason:  # screened: no pair reaches q_min at all
+            return search_reason
         if n == 0:
             return f"no prominent optimum within the search budget ({stats.n_iter} iterations)" + (
                 f": {search_reason}" if search_reason else ""

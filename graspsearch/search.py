@@ -33,7 +33,10 @@ Departures from the paper, for parts that are not the paper's smooth objects (ea
   ``refused_radius`` of the refused contacts are tabu too, since they collide alike;
 - fresh starts: after a refused optimum the search goes on from a random vertex and its antipode (the
   reasons in ``restart_on``), and when no move is left (a search around accepted grasps) it starts afresh
-  elsewhere rather than stopping short of ``k``.
+  elsewhere rather than stopping short of ``k``;
+- the screen: before step (A) an exact bound (:func:`reaches_q_min`) says whether any vertex pair reaches
+  q_min at all; when none does, the search ends "not graspable" at once instead of spending its budget
+  (``screen``). Where some pair does, the search runs exactly as without it.
 
 Move attributes. A move from state S to S' has two attributes: the axis of the translation of the pair's
 centre ``C' - C`` and the axis of the contact line of S'. Each axis is quantised, sign-folded so a
@@ -131,6 +134,11 @@ class TabuParams:
     #: single check per optimum)
     basin_checks: int = 2
     basin_separation: float = 0.002  #: metres
+    #: before the first iteration, check exactly whether any vertex pair reaches q_min
+    #: (:func:`reaches_q_min`, about 1 ms); when none does, end at once "not graspable" with that reason,
+    #: instead of spending the budget to find no optimum at q_min (a quarter of the searches on the
+    #: development parts and of those on scanned heaps; False: the paper's search, budget and all)
+    screen: bool = True
 
     def __post_init__(self) -> None:
         for name in ("q_min", "r_state", "r_vertex", "distinct", "basin_separation"):
@@ -239,6 +247,7 @@ class SearchResult:
     stats : the Table-1 numbers (n_iter, n_down, n_pairs, pairs_fraction, n_optima, q_best, ms)
     states : (T, 2) int64, the current state after each iteration (row 0: the initial state)
     q : (T,) float64, q of those states
+    screened : True when no vertex pair reaches q_min (:attr:`TabuParams.screen`): no iteration was run
     """
 
     status: str
@@ -248,6 +257,7 @@ class SearchResult:
     stats: SearchStats
     states: np.ndarray = field(repr=False)
     q: np.ndarray = field(repr=False)
+    screened: bool = False
 
     @property
     def trajectory(self) -> list[tuple[int, int, float]]:
@@ -786,6 +796,24 @@ def tabu_search(
     if len(jp.is_jump) != n:
         raise ValueError(f"jump points are for a mesh of {len(jp.is_jump)} vertices, this one has {n}")
     prep = prepare(mesh, quality_params)
+    if params.screen and not reaches_q_min(mesh, quality_params, params.q_min):
+        n_cand = len(contact_candidates(mesh, quality_params, params.q_min))
+        reason = (
+            f"no vertex pair reaches q_min={params.q_min} ({n_cand} of the {n} vertices could be a contact "
+            "by their own features, and none of their pairs reaches it; checked before the search)"
+        )
+        q0 = float(np.exp(-pair_energy(prep, np.array([a]), np.array([b])))[0])
+        stats = SearchStats(ms=1000.0 * (time.perf_counter() - t0))
+        return SearchResult(
+            status="not_graspable",
+            reason=reason,
+            accepted=(),
+            rejected=dict.fromkeys(REJECT_REASONS, 0),
+            stats=stats,
+            states=np.array([(a, b)], dtype=np.int64),
+            q=np.array([q0]),
+            screened=True,
+        )
     v = mesh.vertices
     tree = _kd_tree(mesh)  # for the tabu regions' vertices
     vl = mesh.memo(("search", "vertex_list"), v.tolist)
@@ -1080,3 +1108,91 @@ def exhaustive_search(
             best_e = float(en.flat[k])
             bi, bj = int(i[k // en.shape[1], 0]), int(j[0, k % en.shape[1]])
     return float(np.exp(-best_e)), bi, bj
+
+
+def contact_candidates(
+    mesh: Mesh, quality_params: QualityParams = _QUALITY, q_min: float = 0.95
+) -> np.ndarray:
+    """The vertices (sorted ids) that can be a contact of a pair reaching ``q_min``, by their own features.
+
+    Each energy term of :func:`graspsearch.features.pair_energy` is >= 0, and for every pair holding vertex
+    ``a`` the sum is at least ``a``'s share alone: its normal cone in the opposite term (``alpha >=
+    cone``), in the friction term (the worse contact's ``alpha`` is at least ``a``'s) and its concavity,
+    and the height term of a contact ``a``'s height (the lower contact is no higher; the finger's need is
+    at least ``min(clear_tip, clear_side) + clear_margin`` whatever the axis's tilt). A vertex whose share
+    alone exceeds ``-log q_min`` is in no such pair.
+    """
+    p = prepare(mesh, quality_params)
+    qp = quality_params
+    e_max = -math.log(q_min) if q_min > 0 else math.inf
+    cone = p.table_i[15]
+    floor = 1.0 / math.sqrt(1.0 + (qp.friction_cap * qp.mu) ** 2)  # the friction cap (see pair_energy)
+    c = np.maximum(np.cos(np.minimum(cone, 0.5 * math.pi)), floor)
+    friction = (1.0 / (c * c) - 1.0) / (qp.mu * qp.sigma_friction) ** 2
+    need = min(qp.clear_tip, qp.clear_side) + qp.clear_margin
+    short = np.maximum(max(need, p.h_ref) - p.h, 0.0)
+    share = cone * cone / qp.sigma_opposite**2 + friction + p.e_conc + short * short / qp.sigma_height**2
+    return np.flatnonzero(share <= e_max * (1.0 + 1e-9) + 1e-12)
+
+
+def reaches_q_min(
+    mesh: Mesh, quality_params: QualityParams = _QUALITY, q_min: float = 0.95, *, chunk: int = 1 << 16
+) -> bool:
+    """Whether some vertex pair of ``mesh`` has ``q >= q_min``: exact, without evaluating every pair.
+
+    Only the :func:`contact_candidates` can be contacts, and of their pairs only those whose axis lies
+    within ``beta = alpha_max - cone`` of each contact's inward normal, where ``alpha_max`` is the largest
+    contact angle the friction and opposite terms allow on their own, and whose length the opening term
+    allows. :func:`graspsearch.features.pair_energy` then decides on those few pairs, in both orders,
+    as the search evaluates them. The candidates are taken best first in blocks of rows (growing from
+    32), so on a mesh that has such a pair the answer comes from the first block: about 1 ms on the
+    development parts and scan objects, against the 1 000 iterations (~100 ms) a search spends to learn
+    that none exists.
+    """
+    if q_min <= 0:
+        return mesh.n_vertices >= 2
+    qp = quality_params
+    p = prepare(mesh, qp)
+    cand = contact_candidates(mesh, qp, q_min)
+    if cand.size < 2:
+        return False
+    e_max = -math.log(q_min)
+    slack = 1e-9
+    a_max = qp.sigma_opposite * math.sqrt(e_max)
+    if e_max < (qp.friction_cap / qp.sigma_friction) ** 2:  # else the capped friction term allows any angle
+        a_max = min(a_max, math.atan(qp.mu * qp.sigma_friction * math.sqrt(e_max)))
+    cone = p.table_i[15]
+    # best first (the smallest share of the energy), so a mesh with such a pair answers in the first block
+    share_order = np.argsort(cone[cand] + 1e-3 * p.e_conc[cand], kind="stable")
+    cand = cand[share_order]
+    v, nrm = p.v[cand], p.nrm[cand]
+    cos_beta = np.cos(np.clip(a_max + slack - cone[cand], 0.0, math.pi))
+    reach = qp.max_opening + qp.sigma_opening * math.sqrt(e_max) + slack
+    low = qp.min_opening - qp.sigma_opening * math.sqrt(e_max) - slack if qp.min_opening > 0 else 0.0
+    v2 = np.einsum("ij,ij->i", v, v)
+    nv = np.einsum("ij,ij->i", nrm, v)
+    m = cand.size
+    start, rows = 0, 32
+    while start < m:
+        stop = min(start + rows, m)
+        vi, ni = v[start:stop], nrm[start:stop]
+        # d = v_j - v_i for the block's rows i against the candidates j from the block on (the pairs with
+        # an earlier j were taken, in both orders, with that j's block)
+        vj, nj = v[start:], nrm[start:]
+        l2 = v2[start:stop, None] + v2[None, start:] - 2.0 * (vi @ vj.T)
+        length = np.sqrt(np.maximum(l2, 0.0))
+        ci = np.einsum("ij,ij->i", ni, vi)[:, None] - ni @ vj.T  # -n_i . d
+        cj = nv[None, start:] - vi @ nj.T  # n_j . d
+        tol = 1e-9 * (1.0 + length)
+        ok = (length <= reach) & (length >= low)
+        ok &= ci >= cos_beta[start:stop, None] * length - tol
+        ok &= cj >= cos_beta[None, start:] * length - tol
+        ok[:, : stop - start] &= ~np.eye(stop - start, dtype=bool)
+        ia, jb = np.nonzero(ok)
+        if ia.size:
+            i, j = cand[start + ia], cand[start + jb]
+            e = np.minimum(pair_energy(p, i, j), pair_energy(p, j, i))
+            if bool((np.exp(-e) >= q_min).any()):
+                return True
+        start, rows = stop, min(2 * rows, max(32, chunk // m))
+    return False

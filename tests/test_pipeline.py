@@ -340,6 +340,10 @@ def test_every_free_object_is_tried_in_turn_and_a_time_budget_stops_the_turns(he
     for oid in free:  # each free object's own reason, in order
         assert f"object {oid}:" in plan.reason
     assert UNTRIED not in plan.reason
+    # q = 1 needs exactly opposed normals: no pair of these scans has them, as the screen says of every
+    # object before its search (nothing was searched, so no optimum was refused)
+    assert plan.reason.count("no vertex pair reaches q_min=1.0") >= len(free)
+    assert sum(plan.rejected.values()) == 0 and plan.search.n_iter == 0
     # a budget that has run out once the first object is searched: the others are named as untried
     short = Planner(arm=None, tabu=hopeless).plan(views, k=1, budget_s=1e-6)
     assert short.status == "not_graspable" and short.target == free[0]
@@ -362,7 +366,7 @@ def test_later_rounds_search_every_free_object_again_from_fresh_starts_without_c
     from graspsearch.search import TabuParams
 
     _, views = heap_and_views
-    hopeless = TabuParams(q_min=1.0, max_iter=60)
+    hopeless = TabuParams(q_min=1.0, max_iter=60, screen=False)  # every round searches, and refuses
     cones_seen = []
     real_search_mesh = pipeline.search_mesh
 

@@ -20,6 +20,7 @@ from graspsearch.search import (
     exhaustive_search,
     initial_state,
     jump_points,
+    reaches_q_min,
     tabu_search,
 )
 
@@ -103,8 +104,8 @@ def test_n_pairs_counts_the_distinct_unordered_pairs_the_search_scored():
 
 def test_a_mesh_without_a_valid_pair_is_not_graspable_with_a_reason():
     huge = box(size=(0.2, 0.2, 0.2))  # every opposite pair is wider than the 8 cm opening
-    res = tabu_search(huge, params=TabuParams(max_iter=300))
-    assert res.status == "not_graspable" and res.accepted == ()
+    res = tabu_search(huge, params=TabuParams(max_iter=300, screen=False))  # the paper's search
+    assert res.status == "not_graspable" and res.accepted == () and not res.screened
     assert res.n_iter == 300 and res.q_best == 0.0
     assert res.rejected["below_q_min"] >= 1 and res.rejected["below_q_min"] == res.stats.n_optima
     assert "q_min=0.95" in res.reason and "300 iterations" in res.reason
@@ -502,3 +503,57 @@ def test_pair_regions_found_through_the_tree_are_the_measured_ones():
             np.testing.assert_array_equal(plain[0], fast[0])
             np.testing.assert_array_equal(plain[1], fast[1])
             assert plain[0][i] and plain[1][j] and plain[0].sum() < mesh.n_vertices
+
+
+def _screen_meshes():
+    """Meshes with and without pairs at q_min: the paper's objects; a box too wide for the hand; the
+    cylinder with its normals turned at random (up to about 35 degrees) and with normal cones, so that
+    only a few pairs or none reach q_min."""
+    rng = np.random.default_rng(3)
+    out = dict(MESHES)
+    out["huge box"] = box(size=(0.2, 0.2, 0.2))
+    base = cylinder(scale=0.6)
+    for amount, cone in ((0.15, 0.0), (0.35, 0.0), (0.15, 0.2), (0.6, 0.1)):
+        n = base.normals + amount * rng.normal(size=base.normals.shape)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        cones = np.full(base.n_vertices, cone) * rng.random(base.n_vertices)
+        out[f"cylinder {amount} {cone}"] = type(base).from_arrays(
+            base.vertices, base.faces, n, base_z=base.base_z, normal_cone=cones
+        )
+    return out
+
+
+def test_the_screen_says_whether_some_pair_reaches_q_min_exactly_as_the_exhaustive_maximum():
+    seen = set()
+    for name, mesh in _screen_meshes().items():
+        for qp in (QualityParams(), PQ, QualityParams(clear_tip=0.01, clear_side=0.004, clear_margin=0.002)):
+            q_max = exhaustive_search(mesh, qp)[0]
+            # at the maximum itself and just above it (1e-9: the two orders of a pair may differ in their
+            # last bit, and the search scores both)
+            for q_min in (0.5, 0.9, 0.95, 0.99, 0.999, q_max, q_max + 1e-9):
+                if q_min > 1:
+                    continue
+                got = reaches_q_min(mesh, qp, q_min)
+                assert got == (q_max >= q_min), (name, qp, q_min, q_max)
+                seen.add(got)
+    assert seen == {True, False}  # both answers were put to the test
+
+
+def test_a_mesh_with_no_pair_at_q_min_is_screened_before_the_search_with_the_same_answer():
+    huge = box(size=(0.2, 0.2, 0.2))
+    res = tabu_search(huge, params=TabuParams(max_iter=300))
+    assert res.screened and res.status == "not_graspable" and res.accepted == ()
+    assert res.n_iter == 0 and res.stats.n_optima == 0 and sum(res.rejected.values()) == 0
+    assert "no vertex pair reaches q_min=0.95" in res.reason and "before the search" in res.reason
+    paper = tabu_search(huge, params=TabuParams(max_iter=300, screen=False))
+    assert paper.status == "not_graspable" and paper.rejected["below_q_min"] == paper.stats.n_optima >= 1
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+def test_where_some_pair_reaches_q_min_the_screen_changes_nothing(name):
+    mesh = MESHES[name]
+    a = tabu_search(mesh, PQ, params=replace(RANDOM, k=3), rng=np.random.default_rng(5))
+    b = tabu_search(mesh, PQ, params=replace(RANDOM, k=3, screen=False), rng=np.random.default_rng(5))
+    assert not a.screened and a.n_iter > 0
+    assert a.states.tolist() == b.states.tolist() and a.q.tolist() == b.q.tolist()
+    assert [(g.i, g.j, g.q) for g in a.accepted] == [(g.i, g.j, g.q) for g in b.accepted]

@@ -127,8 +127,16 @@ def publish_views(cell: Cell, scene: str, views) -> None:
 @pytest.fixture(scope="module")
 def cell(heap_views):
     """A service with small budgets (6 scenes, 10 views, 12 MB; a stuck worker killed 0.5 s after the
-    deadline) holding the real heap "keep" (3 views)."""
-    c = Cell(max_scenes=6, max_views=10, max_view_bytes=12 << 20, view_max_age_s=3600.0, job_grace_s=0.5)
+    deadline) holding the real heap "keep" (3 views). Its search runs without the screen, so a request
+    no pair can satisfy (q_min 1) spends its whole budget: the stuck worker of the deadline test."""
+    c = Cell(
+        max_scenes=6,
+        max_views=10,
+        max_view_bytes=12 << 20,
+        view_max_age_s=3600.0,
+        job_grace_s=0.5,
+        planner={"tabu": {"screen": False}},
+    )
     publish_views(c, "keep", heap_views[1][1])
     yield c
     c.close()
@@ -295,7 +303,8 @@ def test_abandoned_requests_are_dropped_and_the_next_plan_runs_at_once(cell):
 def test_a_worker_still_busy_past_the_deadline_is_killed_and_replaced(cell):
     c = cell.svc.counters
     pids, killed = cell.svc.worker_pids(), c["workers_killed"]
-    # q_min 1 is reached by no pair: the search runs its 5000 iterations, seconds past the 0.3 s deadline
+    # q_min 1 is reached by no pair: the unscreened search runs its 5000 iterations, seconds past the
+    # 0.3 s deadline
     slow = PlanRequest("keep", seed=77, deadline_s=0.3, constraints={"q_min": 1.0, "max_iter": 5000.0})
     (r,) = list(
         cell.z.get(keys.plan_key(PREFIX, cell.svc.instance, "keep"), payload=encode(slow), timeout=10)
