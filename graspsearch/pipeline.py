@@ -33,12 +33,12 @@ from .collision import (
     gripper_radius,
 )
 from .constraints import ConstraintParams, Constraints
-from .features import QualityParams, pair_energy, prepare, quality
+from .features import QualityParams, quality
 from .gripper import Gripper, load_gripper
 from .kinematics import Arm, IKParams
 from .mesh import Mesh, edge_counts, estimate_cog, face_normals, simplify_clustered
 from .result import REJECT_REASONS, Grasp, ObjectInfo, Plan, SearchStats
-from .search import Accepted, Antipodes, TabuParams, in_region, pair_region, tabu_search
+from .search import Accepted, TabuParams, in_region, pair_region, pairs_at_q_min, tabu_search
 
 if TYPE_CHECKING:  # segmentation imports merging, which imports Open3D: only when views are planned on
     from .segment import Segmentation
@@ -58,7 +58,6 @@ __all__ = [
     "UNTRIED",
     "PART_TABU",
     "PART_SWEEP",
-    "opposed_pairs",
 ]
 
 STAGES: tuple[str, ...] = ("triangulate", "merge", "segment", "search", "constraints", "total")
@@ -75,10 +74,11 @@ UNTRIED = "not tried within the time budget"
 #: parts without a third grasp).
 PART_TABU: dict = {"l": 10, "distinct": 0.005}
 #: After the tabu search on a part's own mesh ends with fewer than k grasps, :meth:`Planner.plan_mesh`
-#: checks up to this many of the part's best opposed pairs at q_min (:func:`opposed_pairs`) that the
-#: search left; 0 for none. The search reaches few of the rare pairs the hand can take on an irregular
-#: part: on three development parts it missed, 9-82 of their pairs at q_min passed every check, and the
-#: 23rd-34th of the opposed pairs checked, best first, was one of them.
+#: checks up to this many of the part's best pairs at q_min (every one there is:
+#: :func:`graspsearch.search.pairs_at_q_min`) that the search left; 0 for none. The search reaches few of
+#: the rare pairs the hand can take on an irregular part: on three development parts it missed, 9-82 of
+#: their pairs at q_min passed every check, and the 23rd-34th of the opposed pairs checked, best first,
+#: was one of them.
 PART_SWEEP = 60
 
 
@@ -196,7 +196,7 @@ class SearchOutcome:
     grasps : accepted grasps, best first; rejected : prominent optima refused, by reason (every key of
     :data:`~graspsearch.result.REJECT_REASONS`); stats : the search's counters; reason : the search's
     own reason in words ("" when it found k grasps); ms : {"search": ms, "constraints": ms}; swept : what
-    the check of the best opposed pairs after the search gave, or that a finer surface has no pair at
+    the check of the best pairs at q_min after the search gave, or that a finer surface has no pair at
     q_min, in words ("" when neither applies).
     """
 
@@ -470,7 +470,7 @@ class Planner:
         margins; :data:`graspsearch.collision.PART_COLLISION`)
     part_tabu : the tabu search's parameters in :meth:`plan_mesh`; default ``tabu`` with the changes of
         :data:`PART_TABU`
-    part_sweep : in :meth:`plan_mesh`, how many of the part's best opposed pairs at q_min to check after
+    part_sweep : in :meth:`plan_mesh`, how many of the part's best pairs at q_min to check after
         a search that found fewer than k grasps (:data:`PART_SWEEP`; 0 for none)
     quality, tabu, constraints, collision, ik, resample, merge, segment : each stage's parameters; the
         quality's opening range is always taken from the gripper (``[min_opening, max_opening -
@@ -583,8 +583,8 @@ class Planner:
         """Tabu search on ``mesh`` (resampled, unless ``resample`` is false: a part's surface already
         prepared for the search, with the 1-ring normal cones when ``cones`` and normals fitted to the
         ``dense`` data when given, see :func:`search_mesh`) with the constraints as step (E); with fewer
-        than ``k`` grasps, up to ``sweep`` more of its opposed pairs at q_min checked
-        (:func:`opposed_pairs`).
+        than ``k`` grasps, up to ``sweep`` more of its pairs at q_min checked
+        (:func:`graspsearch.search.pairs_at_q_min`).
 
         Returns a :class:`SearchOutcome`.
         """
@@ -615,7 +615,7 @@ class Planner:
         if sweep > 0 and len(accepted) < k and not res.screened:  # screened: no pair at q_min to sweep
             extra, n_checked = _sweep(smesh, qp, tp, check, accepted, sweep)
             accepted += extra
-            swept = f"{len(extra)} from the {n_checked} best opposed pairs at q_min checked after the search"
+            swept = f"{len(extra)} from the {n_checked} best pairs at q_min checked after the search"
             more = f"{more}; {swept}" if more else swept
             reason = f"{reason}; {swept}" if len(accepted) < k else ""
         grasps = []
@@ -1007,36 +1007,17 @@ def _nearest_vertices(mesh: Mesh, points: np.ndarray) -> np.ndarray:
     return np.linalg.norm(mesh.vertices[None] - points[:, None], axis=2).argmin(axis=1).astype(np.int64)
 
 
-def opposed_pairs(mesh: Mesh, quality_params: QualityParams, q_min: float):
-    """The opposed pairs of ``mesh`` at or above ``q_min``, best first: each vertex with an antipode
-    (:class:`graspsearch.search.Antipodes`) paired with every vertex of that antipode's 2-ring, within the
-    opening range; ``(i, j, q)``, (m,) arrays, each unordered pair once."""
-    n = mesh.n_vertices
-    b = Antipodes.of(mesh, quality_params.max_opening).many(np.arange(n))
-    a = np.flatnonzero(b >= 0)
-    adj = mesh.adjacency()
-    ring = ((adj @ adj) + adj).tocsr()[b[a]]
-    i = np.repeat(a, np.diff(ring.indptr))
-    j = ring.indices.astype(np.int64)
-    length = np.linalg.norm(mesh.vertices[j] - mesh.vertices[i], axis=1)
-    keep = (i != j) & (length >= quality_params.min_opening) & (length <= quality_params.max_opening)
-    i, j = i[keep], j[keep]
-    q = np.exp(-pair_energy(prepare(mesh, quality_params), i, j))
-    keep = q >= q_min
-    i, j, q = i[keep], j[keep], q[keep]
-    _, first = np.unique(np.minimum(i, j) * n + np.maximum(i, j), return_index=True)
-    order = first[np.argsort(-q[first], kind="stable")]
-    return i[order], j[order], q[order]
-
-
 def _sweep(mesh: Mesh, qp: QualityParams, tp: TabuParams, check, accepted, max_checks: int):
-    """Check the best opposed pairs at ``tp.q_min`` (:func:`opposed_pairs`) until ``tp.k`` grasps with the
-    ``accepted`` ones or ``max_checks`` checks: a pair is skipped when both its contacts lie within
-    ``tp.basin_separation`` (at least the mean edge) of a pair checked before, or within ``tp.distinct``
-    of an accepted grasp's. Returns the new :class:`graspsearch.search.Accepted` and how many pairs were
-    checked."""
-    i, j, q = opposed_pairs(mesh, qp, tp.q_min)
+    """Check the best pairs at ``tp.q_min`` (all of them, :func:`graspsearch.search.pairs_at_q_min`,
+    within the opening range) until ``tp.k`` grasps with the ``accepted`` ones or ``max_checks`` checks:
+    a pair is skipped when both its contacts lie within ``tp.basin_separation`` (at least the mean edge)
+    of a pair checked before, or within ``tp.distinct`` of an accepted grasp's. Returns the new
+    :class:`graspsearch.search.Accepted` and how many pairs were checked."""
+    i, j, q = pairs_at_q_min(mesh, qp, tp.q_min)
     v = mesh.vertices
+    length = np.linalg.norm(v[j] - v[i], axis=1)
+    fits = (length >= qp.min_opening) & (length <= qp.max_opening)
+    i, j, q = i[fits], j[fits], q[fits]
     alive = np.ones(len(i), dtype=bool)
 
     def drop_near(x: int, y: int, radius: float) -> None:

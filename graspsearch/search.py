@@ -1135,6 +1135,50 @@ def contact_candidates(
     return np.flatnonzero(share <= e_max * (1.0 + 1e-9) + 1e-12)
 
 
+def _bounded_pairs(mesh: Mesh, qp: QualityParams, q_min: float, chunk: int):
+    """Blocks ``(i, j)`` of the vertex pairs the bounds of :func:`reaches_q_min` leave (each unordered
+    pair once, in no particular order of its contacts): the only pairs that can reach ``q_min > 0``."""
+    p = prepare(mesh, qp)
+    cand = contact_candidates(mesh, qp, q_min)
+    if cand.size < 2:
+        return
+    e_max = -math.log(q_min)
+    slack = 1e-9
+    a_max = qp.sigma_opposite * math.sqrt(e_max)
+    if e_max < (qp.friction_cap / qp.sigma_friction) ** 2:  # else the capped friction term allows any angle
+        a_max = min(a_max, math.atan(qp.mu * qp.sigma_friction * math.sqrt(e_max)))
+    cone = p.table_i[15]
+    # best first (the smallest share of the energy), so a mesh with such a pair answers in the first block
+    cand = cand[np.argsort(cone[cand] + 1e-3 * p.e_conc[cand], kind="stable")]
+    v, nrm = p.v[cand], p.nrm[cand]
+    cos_beta = np.cos(np.clip(a_max + slack - cone[cand], 0.0, math.pi))
+    reach = qp.max_opening + qp.sigma_opening * math.sqrt(e_max) + slack
+    low = qp.min_opening - qp.sigma_opening * math.sqrt(e_max) - slack if qp.min_opening > 0 else 0.0
+    v2 = np.einsum("ij,ij->i", v, v)
+    nv = np.einsum("ij,ij->i", nrm, v)
+    m = cand.size
+    start, rows = 0, 32
+    while start < m:
+        stop = min(start + rows, m)
+        vi, ni = v[start:stop], nrm[start:stop]
+        # d = v_j - v_i for the block's rows i against the candidates j after them (the pairs with an
+        # earlier j were taken with that j's block)
+        vj, nj = v[start:], nrm[start:]
+        l2 = v2[start:stop, None] + v2[None, start:] - 2.0 * (vi @ vj.T)
+        length = np.sqrt(np.maximum(l2, 0.0))
+        ci = np.einsum("ij,ij->i", ni, vi)[:, None] - ni @ vj.T  # -n_i . d
+        cj = nv[None, start:] - vi @ nj.T  # n_j . d
+        tol = 1e-9 * (1.0 + length)
+        ok = (length <= reach) & (length >= low)
+        ok &= ci >= cos_beta[start:stop, None] * length - tol
+        ok &= cj >= cos_beta[None, start:] * length - tol
+        ok[:, : stop - start] &= np.triu(np.ones((stop - start, stop - start), dtype=bool), 1)
+        ia, jb = np.nonzero(ok)
+        if ia.size:
+            yield cand[start + ia], cand[start + jb]
+        start, rows = stop, min(2 * rows, max(32, chunk // m))
+
+
 def reaches_q_min(
     mesh: Mesh, quality_params: QualityParams = _QUALITY, q_min: float = 0.95, *, chunk: int = 1 << 16
 ) -> bool:
@@ -1151,48 +1195,34 @@ def reaches_q_min(
     """
     if q_min <= 0:
         return mesh.n_vertices >= 2
-    qp = quality_params
-    p = prepare(mesh, qp)
-    cand = contact_candidates(mesh, qp, q_min)
-    if cand.size < 2:
-        return False
-    e_max = -math.log(q_min)
-    slack = 1e-9
-    a_max = qp.sigma_opposite * math.sqrt(e_max)
-    if e_max < (qp.friction_cap / qp.sigma_friction) ** 2:  # else the capped friction term allows any angle
-        a_max = min(a_max, math.atan(qp.mu * qp.sigma_friction * math.sqrt(e_max)))
-    cone = p.table_i[15]
-    # best first (the smallest share of the energy), so a mesh with such a pair answers in the first block
-    share_order = np.argsort(cone[cand] + 1e-3 * p.e_conc[cand], kind="stable")
-    cand = cand[share_order]
-    v, nrm = p.v[cand], p.nrm[cand]
-    cos_beta = np.cos(np.clip(a_max + slack - cone[cand], 0.0, math.pi))
-    reach = qp.max_opening + qp.sigma_opening * math.sqrt(e_max) + slack
-    low = qp.min_opening - qp.sigma_opening * math.sqrt(e_max) - slack if qp.min_opening > 0 else 0.0
-    v2 = np.einsum("ij,ij->i", v, v)
-    nv = np.einsum("ij,ij->i", nrm, v)
-    m = cand.size
-    start, rows = 0, 32
-    while start < m:
-        stop = min(start + rows, m)
-        vi, ni = v[start:stop], nrm[start:stop]
-        # d = v_j - v_i for the block's rows i against the candidates j from the block on (the pairs with
-        # an earlier j were taken, in both orders, with that j's block)
-        vj, nj = v[start:], nrm[start:]
-        l2 = v2[start:stop, None] + v2[None, start:] - 2.0 * (vi @ vj.T)
-        length = np.sqrt(np.maximum(l2, 0.0))
-        ci = np.einsum("ij,ij->i", ni, vi)[:, None] - ni @ vj.T  # -n_i . d
-        cj = nv[None, start:] - vi @ nj.T  # n_j . d
-        tol = 1e-9 * (1.0 + length)
-        ok = (length <= reach) & (length >= low)
-        ok &= ci >= cos_beta[start:stop, None] * length - tol
-        ok &= cj >= cos_beta[None, start:] * length - tol
-        ok[:, : stop - start] &= ~np.eye(stop - start, dtype=bool)
-        ia, jb = np.nonzero(ok)
-        if ia.size:
-            i, j = cand[start + ia], cand[start + jb]
-            e = np.minimum(pair_energy(p, i, j), pair_energy(p, j, i))
-            if bool((np.exp(-e) >= q_min).any()):
-                return True
-        start, rows = stop, min(2 * rows, max(32, chunk // m))
+    p = prepare(mesh, quality_params)
+    for i, j in _bounded_pairs(mesh, quality_params, q_min, chunk):
+        e = np.minimum(pair_energy(p, i, j), pair_energy(p, j, i))
+        if bool((np.exp(-e) >= q_min).any()):
+            return True
     return False
+
+
+def pairs_at_q_min(
+    mesh: Mesh, quality_params: QualityParams = _QUALITY, q_min: float = 0.95, *, chunk: int = 1 << 16
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every vertex pair of ``mesh`` with ``q >= q_min > 0``, best first: ``(i, j, q)``, (m,) arrays with
+    ``i < j`` and ``q`` of that order, ties in the order of the pairs' keys ``i * n + j``.
+
+    Exact, as :func:`reaches_q_min`, whose bounds leave few pairs to score: on the development parts
+    about as fast as finding every vertex's antipode."""
+    if not q_min > 0:
+        raise ValueError(f"q_min must be > 0 (every pair reaches 0), got {q_min!r}")
+    n = mesh.n_vertices
+    p = prepare(mesh, quality_params)
+    keep_i, keep_j, keep_q = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)], [np.zeros(0)]
+    for a, b in _bounded_pairs(mesh, quality_params, q_min, chunk):
+        i, j = np.minimum(a, b), np.maximum(a, b)
+        q = np.exp(-pair_energy(p, i, j))
+        ok = q >= q_min
+        keep_i.append(i[ok])
+        keep_j.append(j[ok])
+        keep_q.append(q[ok])
+    i, j, q = np.concatenate(keep_i), np.concatenate(keep_j), np.concatenate(keep_q)
+    order = np.lexsort((i * n + j, -q))
+    return i[order], j[order], q[order]

@@ -403,19 +403,19 @@ def test_a_split_part_keeps_its_file_triangles_to_collide_with(tmp_path):
     assert load_part(tmp_path / "d.obj").surface is None
 
 
-def test_plan_mesh_checks_the_best_opposed_pairs_the_search_left(tmp_path):
-    from graspsearch.pipeline import ResampleParams, opposed_pairs
-    from graspsearch.search import TabuParams
+def test_plan_mesh_checks_the_best_pairs_at_q_min_the_search_left(tmp_path):
+    from graspsearch.features import quality
+    from graspsearch.pipeline import ResampleParams
+    from graspsearch.search import TabuParams, pairs_at_q_min
 
     _box().export(tmp_path / "b.obj")
     m = load_part(tmp_path / "b.obj").mesh
     planner = Planner(arm=False)
-    i, j, q = opposed_pairs(m, planner.quality, 0.95)
-    assert len(q) > 100 and (q >= 0.95).all() and (np.diff(q) <= 0).all()
-    keys = np.minimum(i, j) * m.n_vertices + np.maximum(i, j)
-    assert len(np.unique(keys)) == len(keys) and (i != j).all()
-    assert (np.linalg.norm(m.vertices[i] - m.vertices[j], axis=1) <= planner.quality.max_opening).all()
-    # a search stopped after one iteration finds nothing; the opposed pairs give both grasps
+    i, j, q = pairs_at_q_min(m, planner.quality, 0.95)
+    assert len(q) > 100 and (q >= 0.95).all() and (np.diff(q) <= 0).all() and (i < j).all()
+    assert len(np.unique(i * m.n_vertices + j)) == len(q)
+    assert np.array_equal(q, quality(m, i, j, planner.quality))
+    # a search stopped after one iteration finds nothing; the pairs at q_min give both grasps
     kw = {"part_tabu": TabuParams(max_iter=1), "resample": ResampleParams(part_retry_edge=0.0)}
     rng = np.random.default_rng(0)
     assert Planner(arm=False, part_sweep=0, **kw).plan_mesh(m, k=2, rng=rng).status == "not_graspable"

@@ -619,6 +619,6 @@ def test_a_part_with_no_grasp_says_the_opposed_pairs_were_checked_too():
     quick = TabuParams(max_iter=150)
     plan = Planner(arm=None, part_tabu=quick).plan_mesh(m, k=1, obstacles=case)
     assert plan.status == "not_graspable" and plan.rejected["collision"] >= 1
-    assert plan.reason.count("0 from the 60 best opposed pairs at q_min checked after the search") == 2
+    assert plan.reason.count("0 from the 60 best pairs at q_min checked after the search") == 2
     none = Planner(arm=None, part_tabu=quick, part_sweep=0).plan_mesh(m, k=1, obstacles=case)
-    assert none.status == "not_graspable" and "opposed pairs" not in none.reason
+    assert none.status == "not_graspable" and "pairs at q_min checked" not in none.reason

@@ -20,6 +20,7 @@ from graspsearch.search import (
     exhaustive_search,
     initial_state,
     jump_points,
+    pairs_at_q_min,
     reaches_q_min,
     tabu_search,
 )
@@ -557,3 +558,18 @@ def test_where_some_pair_reaches_q_min_the_screen_changes_nothing(name):
     assert not a.screened and a.n_iter > 0
     assert a.states.tolist() == b.states.tolist() and a.q.tolist() == b.q.tolist()
     assert [(g.i, g.j, g.q) for g in a.accepted] == [(g.i, g.j, g.q) for g in b.accepted]
+
+
+def test_the_pairs_at_q_min_are_every_pair_the_exhaustive_scores_give_best_first():
+    for name, mesh in _screen_meshes().items():
+        i_all, j_all = np.triu_indices(mesh.n_vertices, 1)
+        for qp in (QualityParams(), PQ):
+            q_all = quality(mesh, i_all, j_all, qp)
+            for q_min in (0.5, 0.95, 0.99):
+                i, j, q = pairs_at_q_min(mesh, qp, q_min)
+                want = np.flatnonzero(q_all >= q_min)
+                order = want[np.lexsort((want, -q_all[want]))]  # best first, ties by the pairs' keys
+                assert np.array_equal(i, i_all[order]) and np.array_equal(j, j_all[order]), (name, q_min)
+                assert np.array_equal(q, q_all[order])
+    with pytest.raises(ValueError, match="q_min must be > 0"):
+        pairs_at_q_min(MESHES["box"], QualityParams(), 0.0)
