@@ -78,8 +78,9 @@ PART_TABU: dict = {"l": 10, "distinct": 0.005}
 #: :func:`graspsearch.search.pairs_at_q_min`) that the search left; 0 for none. The search reaches few of
 #: the rare pairs the hand can take on an irregular part: on three development parts it missed, 9-82 of
 #: their pairs at q_min passed every check, and the 23rd-34th of the opposed pairs checked, best first,
-#: was one of them.
-PART_SWEEP = 60
+#: was one of them. On the 127 parts of ``bench parts``, three generator seeds each, 120 checks instead of
+#: 60 gave 3 more parts a valid grasp and 14 more valid grasps in all, for 5 % more mean plan time.
+PART_SWEEP = 120
 
 
 @dataclass(frozen=True)

@@ -600,7 +600,8 @@ def test_a_part_without_a_grasp_is_searched_again_on_a_finer_surface(monkeypatch
         ResampleParams(part_retry_edge=-1.0)
 
 
-def test_a_part_with_no_grasp_says_the_opposed_pairs_were_checked_too():
+def test_a_part_with_no_grasp_says_the_pairs_at_q_min_were_checked_too():
+    from graspsearch.pipeline import PART_SWEEP
     from graspsearch.search import TabuParams
 
     # a box in a closed case 3 mm around it: no finger fits in, every pair the search or the sweep offers
@@ -619,6 +620,6 @@ def test_a_part_with_no_grasp_says_the_opposed_pairs_were_checked_too():
     quick = TabuParams(max_iter=150)
     plan = Planner(arm=None, part_tabu=quick).plan_mesh(m, k=1, obstacles=case)
     assert plan.status == "not_graspable" and plan.rejected["collision"] >= 1
-    assert plan.reason.count("0 from the 60 best pairs at q_min checked after the search") == 2
+    assert plan.reason.count(f"0 from the {PART_SWEEP} best pairs at q_min checked after the search") == 2
     none = Planner(arm=None, part_tabu=quick, part_sweep=0).plan_mesh(m, k=1, obstacles=case)
     assert none.status == "not_graspable" and "pairs at q_min checked" not in none.reason
