@@ -329,7 +329,7 @@ def test_a_finer_resampling_is_searched_when_the_coarse_one_has_no_grasp(monkeyp
 
 
 def test_every_free_object_is_tried_in_turn_and_a_time_budget_stops_the_turns(heap_and_views):
-    from graspsearch.pipeline import UNTRIED
+    from graspsearch.pipeline import UNTRIED, ResampleParams
     from graspsearch.search import TabuParams
 
     _, views = heap_and_views
@@ -351,7 +351,9 @@ def test_every_free_object_is_tried_in_turn_and_a_time_budget_stops_the_turns(he
     # one object asked for: its first round always runs, the later rounds the budget leaves out are named
     # too (a service does not cache such a plan)
     one = Planner(arm=None, tabu=hopeless).plan(views, k=1, target=0, budget_s=1e-6)
-    assert one.status == "not_graspable" and one.reason.endswith(f"; 2 more round(s) {UNTRIED} of 1e-06 s")
+    left = ResampleParams().scene_rounds - 1
+    assert one.status == "not_graspable"
+    assert one.reason.endswith(f"; {left} more round(s) {UNTRIED} of 1e-06 s")
     with pytest.raises(ValueError, match="budget_s"):
         Planner(arm=None).plan(views, k=1, budget_s=0)
 
@@ -375,15 +377,22 @@ def test_later_rounds_search_every_free_object_again_from_fresh_starts_without_c
         return real_search_mesh(mesh, params, data)
 
     monkeypatch.setattr(pipeline, "search_mesh", recording)
-    plan = Planner(arm=None, tabu=hopeless).plan(views, k=1)  # 3 rounds, the first with the cones
+    rounds = ResampleParams().scene_rounds
+    assert rounds >= 3
+    plan = Planner(arm=None, tabu=hopeless).plan(views, k=1)  # every round, the first with the cones
     free = [plan.objects[0].id, *(o.id for o in plan.objects[1:] if not o.supports)]
-    first, rest = plan.reason.split("; round 2 from fresh starts, without the normal cones: ")
-    second, third = rest.split("; round 3 from fresh starts, without the normal cones: ")
-    for oid in free:  # every free object once in each round
-        assert first.count(f"object {oid}:") == 1
-        assert second.count(f"object {oid}:") == 1 and third.count(f"object {oid}:") == 1
+    later = [f"; round {r} from fresh starts, without the normal cones: " for r in range(2, rounds + 1)]
+    assert f"; round {rounds + 1} " not in plan.reason and all(plan.reason.count(w) == 1 for w in later)
+    texts, rest = [], plan.reason
+    for w in later:
+        head, rest = rest.split(w)
+        texts.append(head)
+    texts.append(rest)
+    for text in texts:  # every free object once in each round
+        for oid in free:
+            assert text.count(f"object {oid}:") == 1
     n = len(free)
-    assert len(cones_seen) >= 3 * n and cones_seen[:n] == [True] * n and not any(cones_seen[-n:])
+    assert len(cones_seen) >= rounds * n and cones_seen[:n] == [True] * n and not any(cones_seen[-n:])
     one = Planner(arm=None, tabu=hopeless, resample=ResampleParams(scene_rounds=1)).plan(views, k=1)
     assert "round 2" not in one.reason
     assert sum(plan.rejected.values()) > sum(one.rejected.values())
