@@ -37,6 +37,11 @@ def test_three_parts_every_key_and_consistent_counts(three):
     assert res["false_not_graspable"] <= 1.0 - res["planned_fraction"] + 1e-12
     assert 0.0 <= res["k3_valid_mean"] <= 3.0
     assert res["k3_valid_mean"] >= res["valid_fraction"]  # the best grasp is one of the three
+    # the oracle's distinct valid grasps, up to 3 a part: at least one on each part it can grasp
+    assert res["oracle_graspable_fraction"] <= res["oracle_k3_mean"] <= 3.0 * res["oracle_graspable_fraction"]
+    assert list(res).index("oracle_k3_mean") >= len(bench.KEYS)
+    n = [r["oracle"]["n_valid"] for r in res["per_part"]]
+    assert all(0 <= x <= bench.K for x in n) and res["oracle_k3_mean"] == pytest.approx(sum(n) / 3)
     if res["planned_fraction"] > 0:
         vr = res["valid_of_returned"]
         assert 0.0 <= vr <= 1.0

@@ -421,6 +421,22 @@ def test_oracle_finds_a_grasp_on_simple_solids(name, mesh):
     )
 
 
+def test_oracle_counts_distinct_grasps_up_to_max_valid():
+    judge = Judge([cube40()], HAND)
+    one = oracle(judge, rng=np.random.default_rng(0))
+    three = oracle(judge, rng=np.random.default_rng(0), max_valid=3, distinct=0.005)
+    assert one.n_valid == len(one.counted) == 1 and three.n_valid == len(three.counted) == 3
+    np.testing.assert_array_equal(three.pose, one.pose)  # the first grasp found is the same
+    for m, a in enumerate(three.counted):
+        for b in three.counted[:m]:  # in neither order are both contacts within 5 mm of the other's
+            assert min(np.linalg.norm(a - c, axis=1).max() for c in (b, b[::-1])) >= 0.005
+    # without the rule, grasps a hair apart count alike
+    loose = oracle(judge, rng=np.random.default_rng(0), max_valid=3)
+    assert loose.n_valid == 3
+    with pytest.raises(ValueError, match="distinct"):
+        oracle(judge, rng=np.random.default_rng(0), distinct=-1.0)
+
+
 def test_oracle_finds_none_on_a_part_wider_than_the_hand():
     wide = box((0.1, 0.1, 0.1), (0.0, 0.0, 0.05))
     res = oracle(Judge([wide], HAND), rng=np.random.default_rng(0))

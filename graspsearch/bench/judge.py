@@ -108,6 +108,8 @@ class OracleResult:
     best: Judgement | None
     pose: np.ndarray | None
     width: float | None
+    #: the first-touch contacts (2, 3) of each valid grasp counted, in the order found
+    counted: tuple[np.ndarray, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -569,6 +571,7 @@ def oracle(
     max_valid: int = 1,
     n_tilt: int = 6,
     tilt_deg: float = 12.0,
+    distinct: float = 0.0,
 ) -> OracleResult:
     """Whether any valid grasp of ``judge``'s hand exists on mesh ``target``, by dense antipodal sampling
     of its true outer surface (no arm).
@@ -583,6 +586,9 @@ def oracle(
        about 6 degrees skipped), width = distance + clearance clipped to the hand's range.
     4. Those whose swept boxes stay above the table go, least friction and then the most downward
        approaches first, to :meth:`Judge.judge_many`; the search stops at ``max_valid`` valid grasps.
+       With ``distinct`` > 0 (metres) a valid grasp counts only when it is distinct from every grasp
+       counted before: in neither order of its first-touch contacts do both lie within ``distinct`` of
+       the other grasp's (so ``n_valid`` says how many such grasps exist, up to ``max_valid``).
     """
     if not isinstance(judge, Judge):
         raise ValueError(f"judge must be a Judge, got {type(judge).__name__}")
@@ -604,6 +610,8 @@ def oracle(
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
     if not (isinstance(tilt_deg, int | float) and 0 <= tilt_deg < 90):
         raise ValueError(f"tilt_deg must be in [0, 90) degrees, got {tilt_deg!r}")
+    if not (isinstance(distinct, int | float) and math.isfinite(distinct) and distinct >= 0):
+        raise ValueError(f"distinct must be a finite number of metres >= 0, got {distinct!r}")
     h = judge.hand
     points, normals = _sample_outer(judge, target, n_points, rng)
     # closing directions: the inward normal, then a ring around it with a random phase per point
@@ -675,10 +683,20 @@ def oracle(
     order = np.lexsort((zz + 0.2 * rng.random(len(zz)), lmu))
     poses, widths = poses[order], widths[order]
     found: list[tuple[Judgement, np.ndarray, float]] = []
+
+    def apart(jd: Judgement) -> bool:  # from every grasp found so far, in both orders of the contacts
+        a = jd.contacts
+        for other, _, _ in found:
+            b = other.contacts
+            near = [np.linalg.norm(a - c, axis=1).max() < distinct for c in (b, b[::-1])]
+            if any(near):
+                return False
+        return True
+
     step = 16
     for s in range(0, len(poses), step):
         for j, jd in enumerate(judge.judge_many(poses[s : s + step], widths[s : s + step], target)):
-            if jd.valid:
+            if jd.valid and (distinct <= 0 or apart(jd)):
                 found.append((jd, poses[s + j], float(widths[s + j])))
                 if len(found) >= max_valid:
                     break
@@ -687,7 +705,8 @@ def oracle(
     if not found:
         return none
     best, pose, w = found[0]
-    return OracleResult(True, n_lines, n_fc, len(found), best, pose.copy(), w)
+    counted = tuple(jd.contacts.copy() for jd, _, _ in found)
+    return OracleResult(True, n_lines, n_fc, len(found), best, pose.copy(), w, counted)
 
 
 def _sample_outer(

@@ -54,6 +54,11 @@ KEYS: tuple[str, ...] = (
 #: grasps asked for, the CLI's default
 K = 3
 
+#: metres: two grasps of a part are distinct when in neither order of their first-touch contacts both lie
+#: within this of the other's (the planner keeps the grasps of a part 5 mm apart); the oracle counts up to
+#: K such grasps, so ``oracle_k3_mean`` is what ``k3_valid_mean`` can reach
+DISTINCT = 0.005
+
 
 def default_parts(objects_dir: str | Path | None = None, *, builtin: bool = True) -> tuple[Part, ...]:
     """The parts the benchmark runs on: the shared set (``objects_dir``, or
@@ -196,7 +201,7 @@ def _one_part(part: Part, path: Path, planner, judge_api) -> dict:
                 for g in plan.grasps
             ]
         stage = "oracle"
-        orc = oracle(judge, 0, rng=np.random.default_rng(0))
+        orc = oracle(judge, 0, rng=np.random.default_rng(0), max_valid=K, distinct=DISTINCT)
         rec["oracle"] = {
             "graspable": bool(orc.graspable),
             "n_candidates": int(orc.n_candidates),
@@ -281,6 +286,7 @@ def _summary(recs: Sequence[dict]) -> dict:
         "oracle_graspable_fraction": len(oracle_yes) / n,
         "false_not_graspable": false_ng / n,
         "k3_valid_mean": sum(sum(j["valid"] for j in r["judged"][:K]) for r in planned) / n,
+        "oracle_k3_mean": sum(min(K, r["oracle"]["n_valid"]) for r in recs if r["oracle"] is not None) / n,
     }
 
 
@@ -347,9 +353,11 @@ def measure(
                     )
             recs.append(rec)
     out = _summary(recs)
+    oracle_k3 = out.pop("oracle_k3_mean")
     out["ms_plan_median"] = _median([r["ms_plan"] for r in recs if "ms_plan" in r])
     out["ms_load_median"] = _median([r["ms_load"] for r in recs if "ms_load" in r])
     out["ms_cli_median"] = _median(cli_ms)
+    out["oracle_k3_mean"] = oracle_k3
     out["seconds"] = time.perf_counter() - t_start
     kinds = sorted({r["kind"] for r in recs})
     out["by_kind"] = {}
@@ -364,6 +372,7 @@ def measure(
                 "oracle_graspable_fraction",
                 "false_not_graspable",
                 "k3_valid_mean",
+                "oracle_k3_mean",
             )
         }
     out["errors"] = [
@@ -394,11 +403,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _print_extras(res: dict) -> None:
-    print("by kind (parts, planned, valid, oracle graspable, false not graspable, k3 valid mean):")
+    print(f"oracle_k3_mean {res['oracle_k3_mean']:.4g} (distinct valid grasps the oracle finds, up to {K})")
+    print("by kind (parts, planned, valid, oracle graspable, false not graspable, k3 valid mean, oracle k3):")
     for kind, v in res["by_kind"].items():
         print(
             f"  {kind:10s} {v['parts']:4d} {v['planned_fraction']:6.2f} {v['valid_fraction']:6.2f} "
-            f"{v['oracle_graspable_fraction']:6.2f} {v['false_not_graspable']:6.2f} {v['k3_valid_mean']:6.2f}"
+            f"{v['oracle_graspable_fraction']:6.2f} {v['false_not_graspable']:6.2f} "
+            f"{v['k3_valid_mean']:6.2f} {v['oracle_k3_mean']:6.2f}"
         )
     print(f"errors: {len(res['errors'])}")
     for e in res["errors"]:
