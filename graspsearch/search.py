@@ -135,7 +135,8 @@ class TabuParams:
     basin_checks: int = 2
     basin_separation: float = 0.002  #: metres
     #: before the first iteration, check exactly whether any vertex pair reaches q_min
-    #: (:func:`reaches_q_min`, about 1 ms); when none does, end at once "not graspable" with that reason,
+    #: (:func:`reaches_q_min`, about 1 ms; on a mesh too large to decide within its budget the search
+    #: runs); when none does, end at once "not graspable" with that reason,
     #: instead of spending the budget to find no optimum at q_min (a quarter of the searches on the
     #: development parts and of those on scanned heaps; False: the paper's search, budget and all)
     screen: bool = True
@@ -1136,8 +1137,9 @@ def contact_candidates(
 
 
 def _bounded_pairs(mesh: Mesh, qp: QualityParams, q_min: float, chunk: int):
-    """Blocks ``(i, j)`` of the vertex pairs the bounds of :func:`reaches_q_min` leave (each unordered
-    pair once, in no particular order of its contacts): the only pairs that can reach ``q_min > 0``."""
+    """Blocks ``(i, j, tested)`` of the vertex pairs the bounds of :func:`reaches_q_min` leave (each
+    unordered pair once, in no particular order of its contacts): the only pairs that can reach
+    ``q_min > 0``; ``tested`` counts the candidate pairs tested against the bounds so far."""
     p = prepare(mesh, qp)
     cand = contact_candidates(mesh, qp, q_min)
     if cand.size < 2:
@@ -1157,7 +1159,7 @@ def _bounded_pairs(mesh: Mesh, qp: QualityParams, q_min: float, chunk: int):
     v2 = np.einsum("ij,ij->i", v, v)
     nv = np.einsum("ij,ij->i", nrm, v)
     m = cand.size
-    start, rows = 0, 32
+    start, rows, tested = 0, 32, 0
     while start < m:
         stop = min(start + rows, m)
         vi, ni = v[start:stop], nrm[start:stop]
@@ -1173,16 +1175,24 @@ def _bounded_pairs(mesh: Mesh, qp: QualityParams, q_min: float, chunk: int):
         ok &= ci >= cos_beta[start:stop, None] * length - tol
         ok &= cj >= cos_beta[None, start:] * length - tol
         ok[:, : stop - start] &= np.triu(np.ones((stop - start, stop - start), dtype=bool), 1)
+        tested += ok.size
         ia, jb = np.nonzero(ok)
-        if ia.size:
-            yield cand[start + ia], cand[start + jb]
+        yield cand[start + ia], cand[start + jb], tested
         start, rows = stop, min(2 * rows, max(32, chunk // m))
 
 
 def reaches_q_min(
-    mesh: Mesh, quality_params: QualityParams = _QUALITY, q_min: float = 0.95, *, chunk: int = 1 << 16
+    mesh: Mesh,
+    quality_params: QualityParams = _QUALITY,
+    q_min: float = 0.95,
+    *,
+    chunk: int = 1 << 16,
+    max_tests: int = 1 << 22,
 ) -> bool:
-    """Whether some vertex pair of ``mesh`` has ``q >= q_min``: exact, without evaluating every pair.
+    """Whether some vertex pair of ``mesh`` may have ``q >= q_min``: False only when none has (exact,
+    without evaluating every pair); True when one has, or when deciding would take more than
+    ``max_tests`` candidate pairs tested against the bounds (about 80 ms; never on the development
+    parts and scan objects, whose candidates are a few hundred to a few thousand).
 
     Only the :func:`contact_candidates` can be contacts, and of their pairs only those whose axis lies
     within ``beta = alpha_max - cone`` of each contact's inward normal, where ``alpha_max`` is the largest
@@ -1196,10 +1206,13 @@ def reaches_q_min(
     if q_min <= 0:
         return mesh.n_vertices >= 2
     p = prepare(mesh, quality_params)
-    for i, j in _bounded_pairs(mesh, quality_params, q_min, chunk):
-        e = np.minimum(pair_energy(p, i, j), pair_energy(p, j, i))
-        if bool((np.exp(-e) >= q_min).any()):
-            return True
+    for i, j, tested in _bounded_pairs(mesh, quality_params, q_min, chunk):
+        if i.size:
+            e = np.minimum(pair_energy(p, i, j), pair_energy(p, j, i))
+            if bool((np.exp(-e) >= q_min).any()):
+                return True
+        if tested > max_tests:
+            return True  # not ruled out within the budget: let the search look
     return False
 
 
@@ -1216,7 +1229,9 @@ def pairs_at_q_min(
     n = mesh.n_vertices
     p = prepare(mesh, quality_params)
     keep_i, keep_j, keep_q = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)], [np.zeros(0)]
-    for a, b in _bounded_pairs(mesh, quality_params, q_min, chunk):
+    for a, b, _ in _bounded_pairs(mesh, quality_params, q_min, chunk):
+        if not a.size:
+            continue
         i, j = np.minimum(a, b), np.maximum(a, b)
         q = np.exp(-pair_energy(p, i, j))
         ok = q >= q_min

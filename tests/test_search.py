@@ -540,6 +540,14 @@ def test_the_screen_says_whether_some_pair_reaches_q_min_exactly_as_the_exhausti
     assert seen == {True, False}  # both answers were put to the test
 
 
+def test_the_screen_leaves_to_the_search_what_it_cannot_decide_within_its_budget():
+    huge = box(size=(0.2, 0.2, 0.2))  # no pair fits the opening, but every vertex is a candidate
+    assert not reaches_q_min(huge, QualityParams(), 0.95)
+    assert reaches_q_min(huge, QualityParams(), 0.95, max_tests=1000)  # not ruled out: search
+    res = tabu_search(huge, params=TabuParams(max_iter=50))
+    assert res.screened and res.n_iter == 0
+
+
 def test_a_mesh_with_no_pair_at_q_min_is_screened_before_the_search_with_the_same_answer():
     huge = box(size=(0.2, 0.2, 0.2))
     res = tabu_search(huge, params=TabuParams(max_iter=300))
