@@ -137,8 +137,8 @@ class TabuParams:
     #: before the first iteration, check exactly whether any vertex pair reaches q_min
     #: (:func:`reaches_q_min`, about 1 ms; on a mesh too large to decide within its budget the search
     #: runs); when none does, end at once "not graspable" with that reason,
-    #: instead of spending the budget to find no optimum at q_min (a quarter of the searches on the
-    #: development parts and of those on scanned heaps; False: the paper's search, budget and all)
+    #: instead of spending the budget to find no optimum at q_min (about a quarter of the searches on the
+    #: development parts, a third of those on scanned heaps; False: the paper's search, budget and all)
     screen: bool = True
 
     def __post_init__(self) -> None:
