@@ -781,8 +781,16 @@ def tabu_search(
     """
     t0 = time.perf_counter()
     n = mesh.n_vertices
-    anti = Antipodes.of(mesh, quality_params.max_opening) if params.antipodal else None
-    if init is None and params.init == "antipodal":
+    if jump is not None and len(jump.is_jump) != n:
+        raise ValueError(f"jump points are for a mesh of {len(jump.is_jump)} vertices, this one has {n}")
+    prep = prepare(mesh, quality_params)
+    # the screen first: a mesh with no pair at q_min needs none of the search's own structures (its jump
+    # points and antipodes; the antipodes only for an antipodal start)
+    screened = params.screen and not reaches_q_min(mesh, quality_params, params.q_min)
+    antipodal_start = init is None and params.init == "antipodal"
+    with_anti = params.antipodal and (not screened or antipodal_start)
+    anti = Antipodes.of(mesh, quality_params.max_opening) if with_anti else None
+    if antipodal_start:
         # the vertex closest to the centre of gravity and its antipode (the cog start when it has none)
         a, b = initial_state(mesh, "cog")
         if anti is not None and anti[a] >= 0:
@@ -793,11 +801,7 @@ def tabu_search(
         a, b = (int(x) for x in init)
         if not (0 <= a < n and 0 <= b < n and a != b):
             raise ValueError(f"init must be two distinct vertex ids in [0, {n}), got {init!r}")
-    jp = jump_points(mesh) if jump is None else jump
-    if len(jp.is_jump) != n:
-        raise ValueError(f"jump points are for a mesh of {len(jp.is_jump)} vertices, this one has {n}")
-    prep = prepare(mesh, quality_params)
-    if params.screen and not reaches_q_min(mesh, quality_params, params.q_min):
+    if screened:
         n_cand = len(contact_candidates(mesh, quality_params, params.q_min))
         reason = (
             f"no vertex pair reaches q_min={params.q_min} ({n_cand} of the {n} vertices could be a contact "
@@ -815,6 +819,7 @@ def tabu_search(
             q=np.array([q0]),
             screened=True,
         )
+    jp = jump_points(mesh) if jump is None else jump
     v = mesh.vertices
     tree = _kd_tree(mesh)  # for the tabu regions' vertices
     vl = mesh.memo(("search", "vertex_list"), v.tolist)
