@@ -784,7 +784,7 @@ class GripperMsg(_Message):
     finger_width: float = wire(_LENGTH)
     #: finger thickness along tool y
     finger_thickness: float = wire(_LENGTH)
-    #: distance from the finger tip back to the pad centre (the tool origin)
+    #: distance from the finger tips back to the contacts (the tool origin)
     pad_from_tip: float = wire(_LENGTH)
     #: palm box extents along tool x, y, z
     palm_size: tuple[float, float, float] = wire(Tuple((_LENGTH, _LENGTH, _LENGTH), "[x, y, z] extents"))

@@ -59,10 +59,11 @@ class CollisionParams:
 #: nothing is simplified and the margins only cover numerical error (the united bodies of a multi-body
 #: file already stand 0.2 mm proud of the true surface). On 50 development parts, margins of 1 mm and
 #: 0.5 mm found a grasp the judge accepts on 0.60 of them, 0.5 mm and 0.2 mm inflation on 0.64 (the
-#: oracle: 0.80). Parts 12-15 mm tall leave the finger tips, 12 mm beyond the pads, a millimetre or two
-#: above the table: of the 20 parts the oracle could grasp and the planner could not with those margins,
-#: 0.1 mm and 0.1 mm found a grasp the judge accepts on 10 (0.2 mm inflation: 8), and every grasp returned
-#: on all 127 parts of ``bench parts`` still held (README, Measured).
+#: oracle: 0.80). With the contacts 12 mm back from the finger tips (the hand's default then), parts
+#: 12-15 mm tall left the tips a millimetre or two above the table: of the 20 parts the oracle could
+#: grasp and the planner could not with those margins, 0.1 mm and 0.1 mm found a grasp the judge accepts
+#: on 10 (0.2 mm inflation: 8), and every grasp returned on all 127 parts of ``bench parts`` still held
+#: (README, Measured).
 PART_COLLISION = CollisionParams(plane_margin=0.0001, cell=0.0, inflate=0.0001)
 
 

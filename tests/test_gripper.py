@@ -60,7 +60,7 @@ def test_boxes_put_the_pads_at_the_opening():
     lo, hi = centres - sizes / 2, centres + sizes / 2
     # finger 1 at -y, finger 2 at +y, inner faces exactly at +-w/2
     assert hi[0, 1] == pytest.approx(-w / 2) and lo[1, 1] == pytest.approx(w / 2)
-    # the pad centre (tool origin) lies on the finger, pad_from_tip back from the tip
+    # the contacts (tool origin) lie on the finger, pad_from_tip back from the tip
     assert hi[0, 2] == pytest.approx(g.pad_from_tip) and lo[0, 2] < 0 < hi[0, 2]
     # the palm sits right behind the fingers and spans them; the flange is at its back
     assert hi[2, 2] == pytest.approx(lo[0, 2])

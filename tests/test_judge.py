@@ -184,12 +184,15 @@ def test_contacts_wider_than_the_hand():
 
 
 def test_fingers_below_the_table():
-    low = tool_pose((0.0, 0.0, 0.005), (1.0, 0.0, 0.0), DOWN)  # the tips 12 mm below the pads: z = -7 mm
-    j = Judge([cube40()], HAND).judge(low, 0.05)
+    deep = replace(HAND, pad_from_tip=0.012)  # the contacts 12 mm back from the finger tips
+    low = tool_pose((0.0, 0.0, 0.005), (1.0, 0.0, 0.0), DOWN)  # so the tips reach z = -7 mm
+    j = Judge([cube40()], deep).judge(low, 0.05)
     assert not j.valid and not j.collision_free and j.reason == "the hand goes below the table"
     assert j.mu == 0.1
-    # a table 8 mm lower lets the same grasp through
-    assert Judge([cube40()], HAND, base_z=-0.008).judge(low, 0.05).valid
+    # a table 8 mm lower lets the same grasp through, and so does the default hand, whose tips reach 4 mm
+    assert Judge([cube40()], deep, base_z=-0.008).judge(low, 0.05).valid
+    assert HAND.pad_from_tip == 0.004 and Judge([cube40()], HAND).judge(low, 0.05).valid
+    assert not Judge([cube40()], HAND).judge(tool_pose((0, 0, 0.003), (1, 0, 0), DOWN), 0.05).valid
 
 
 def test_palm_hits_an_object_beside():

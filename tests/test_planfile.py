@@ -214,7 +214,7 @@ def test_a_plan_file_of_the_earlier_format_loads_as_the_same_message(tmp_path, f
     m = r.scene_mesh
     assert m.vertices.dtype == np.float32 and m.vertices.shape == (4, 3)
     assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3]] and m.labels.tolist() == [1, 1, 1, 0]
-    assert convert.gripper_from_msg(r.gripper) == Gripper()
+    assert convert.gripper_from_msg(r.gripper) == Gripper(pad_from_tip=0.012)  # that file's hand
 
 
 def test_plan_json_is_the_reply_without_its_mesh_and_scene_names_are_names():

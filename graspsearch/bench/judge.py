@@ -7,8 +7,8 @@ finger_length, finger_width, finger_thickness, pad_from_tip, palm_size, pregrasp
 boxes are built here from the documented tool-frame convention:
 
 - tool z is the approach (palm towards object), tool y the closing axis, finger 1 at -y, finger 2 at +y,
-  the origin midway between the pad centres;
-- along z: ``+pad_from_tip`` finger tips, 0 pad centres, ``-(finger_length - pad_from_tip)`` finger roots =
+  the origin midway between the contacts, on the fingers' inner faces;
+- along z: ``+pad_from_tip`` finger tips, 0 the contacts, ``-(finger_length - pad_from_tip)`` finger roots =
   palm front, the palm (``palm_size`` along x, y, z) behind that;
 - opened to width ``w`` the fingers' inner faces are at ``y = -w/2`` and ``y = +w/2``;
 - the pre-grasp pose lies ``pregrasp_distance`` back along the pose's own -z, the approach is the straight
