@@ -17,7 +17,7 @@ and settled by MuJoCo (:func:`graspsearch.heap.make_heap_of`), the default rig r
   graspable. A "not graspable" answer on a heap where the oracle found one is a false "not graspable".
 
 Fractions are over heaps; times are the planner's ``timings_ms["total"]`` (views to grasps), median and
-90th percentile, milliseconds.
+90th percentile, milliseconds. Every heap is planned before the first is judged (see :func:`measure`).
 """
 
 from __future__ import annotations
@@ -132,9 +132,13 @@ def measure(
     if len(parts) < bp.n_max:
         raise ValueError(f"the object set has {len(parts)} parts, fewer than n_max = {bp.n_max}")
     planner = planner if planner is not None else Planner()
-    rows = []
+    # Every heap is planned before any is judged. Judged in between, the same plans took 1.4 times as
+    # long (median heap, 30 heaps): the judge's and the oracle's work slows the next plan, which a
+    # service worker, doing only plans, never pays. The judging draws no number from the planner's
+    # generators, so the plans are the same either way.
+    planned = []
     it = range(heaps) if progress is None else progress(range(heaps))
-    for h in it:  # one step per heap
+    for h in it:  # one step per heap: build, render, plan, score the segmentation
         rng = np.random.default_rng([bp.seed, h])
         heap, res = make_heap_of(parts, int(rng.integers(bp.n_min, bp.n_max + 1)), rng)
         rendered = simulate_views(heap, rng)
@@ -149,7 +153,6 @@ def measure(
         sc = segmentation_scores(seg.labels, truth, bp.min_visible)
         visible = np.bincount(truth[truth > 0], minlength=len(heap.objects) + 2)
         n_visible = int((visible >= bp.min_visible).sum())
-        judge = Judge([o.mesh for o in heap.objects], planner.gripper, base_z=heap.base_z)
         row = {
             "heap": h,
             "parts": [o.name for o in heap.objects],
@@ -167,9 +170,15 @@ def measure(
             "judge_reason": "",
             "target_object": None,
         }
+        target = None
+        if plan.status == "ok" and plan.grasps:
+            target = target_object(heap, seg.by_id(plan.target).vertex_ids, truth)
+        planned.append((h, heap, plan, target, row))
+    rows = []
+    for h, heap, plan, ti, row in planned:  # then judge each heap's plan and run its oracle
+        judge = Judge([o.mesh for o in heap.objects], planner.gripper, base_z=heap.base_z)
         if plan.status == "ok" and plan.grasps:
             g = plan.grasps[0]
-            ti = target_object(heap, seg.by_id(plan.target).vertex_ids, truth)
             row["target_object"] = None if ti is None else heap.objects[ti].name
             if ti is None:
                 row["judge_reason"] = "the grasped segment is no true object"
