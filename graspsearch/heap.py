@@ -321,6 +321,9 @@ def support_pairs(heap: Heap, *, tol: float = 0.002, n_samples: int = 3000, seed
 
     a rests on b when points of a's surface lie within ``tol`` metres of b's surface and above b there
     (the contact's outward normal on b points up, cosine > 0.3), and a is not lower than b overall.
+    Two objects never rest on each other: where each touches the other's upward faces so (two parts
+    side by side on the table, their sloping faces touching), neither rests on the other. Counting both
+    left heaps of parts that all lie on the table with no free object at all (2 of 30 settled heaps).
     ``n_samples`` points are sampled on each object (``seed`` makes it deterministic).
     """
     rng = np.random.default_rng(seed)
@@ -346,7 +349,7 @@ def support_pairs(heap: Heap, *, tol: float = 0.002, n_samples: int = 3000, seed
             above = near[ok, 2] >= closest[ok, 2] - tol
             if ((up > 0.3) & above).sum() >= 3 and a.mesh.bounds[0, 2] >= b.mesh.bounds[0, 2] - tol:
                 out.add((a.id, b.id))
-    return out
+    return {(a, b) for a, b in out if (b, a) not in out}
 
 
 def _vf(m: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:

@@ -169,3 +169,19 @@ def test_support_pairs_are_the_true_rests_on_relations():
     far = HeapObject(4, piece((0.03, 0.03, 0.03), (-0.2, 0, 0.015)), "box")
     heap = Heap(objects=(base, top, beside, far))
     assert support_pairs(heap) == {(2, 1)}
+
+
+def _wedge(xz) -> trimesh.Trimesh:
+    """A 30 mm deep prism over the triangle ``xz`` (3 (x, z) corners, metres)."""
+    return trimesh.convex.convex_hull(np.array([(x, y, z) for x, z in xz for y in (-0.015, 0.015)]))
+
+
+def test_two_parts_side_by_side_on_the_table_do_not_rest_on_each_other():
+    # two wedges on the table, their slopes facing each other and touching at the foot: each one's points
+    # lie on the other's upward-facing slope, yet the table carries both, so both are free
+    left = HeapObject(1, _wedge([(-0.02, 0), (0.02, 0), (-0.02, 0.03)]), "wedge")
+    right = HeapObject(2, _wedge([(0.0205, 0), (0.06, 0), (0.06, 0.03)]), "wedge")
+    assert support_pairs(Heap(objects=(left, right))) == set()
+    # a box lying across the valley of the slopes rests on each of them
+    top = HeapObject(3, piece((0.07, 0.02, 0.01), (0.02025, 0, 0.0315)), "box")  # its ends 0.1-0.4 mm up
+    assert support_pairs(Heap(objects=(left, right, top))) == {(3, 1), (3, 2)}

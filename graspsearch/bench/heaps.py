@@ -13,8 +13,9 @@ and settled by MuJoCo (:func:`graspsearch.heap.make_heap_of`), the default rig r
   majority of its vertices' true labels (each merged vertex's label is the object its pixel's ray hit,
   i.e. the true surface nearest to it).
 - The oracle (:func:`graspsearch.bench.judge.oracle`) tries every FREE true object (nothing rests on it,
-  from the settled meshes: :func:`graspsearch.heap.support_pairs`), highest first, until one is
-  graspable. A "not graspable" answer on a heap where the oracle found one is a false "not graspable".
+  from the settled meshes: :func:`graspsearch.heap.support_pairs`, where two parts touching side by
+  side rest on neither), highest first, until one is graspable. A "not graspable" answer on a heap
+  where the oracle found one is a false "not graspable".
 
 Fractions are over heaps; times are the planner's ``timings_ms["total"]`` (views to grasps), median and
 90th percentile, milliseconds. Every heap is planned before the first is judged (see :func:`measure`).
