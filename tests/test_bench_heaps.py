@@ -52,6 +52,14 @@ def test_bench_heaps_on_two_heaps_returns_every_key():
         assert (r["status"] == "ok") == bool(r["target_object"]) or r["judge_reason"]
         if not r["valid"] or r["n_segments"] != r["n_visible"]:
             assert r["heap"] in [f["heap"] for f in res["failures"]]
+        # every returned grasp judged, the best first: its verdict is the heap's
+        if r["status"] == "ok":
+            assert 1 <= len(r["grasps_valid"]) <= bp.k and r["grasps_valid"][0] == r["valid"]
+        else:
+            assert r["grasps_valid"] == [] and not r["valid"]
+    returned = [v for r in rows for v in r["grasps_valid"]]
+    assert res["returned_grasps"] == len(returned) >= sum(r["status"] == "ok" for r in rows)
+    assert res["returned_valid_fraction"] == pytest.approx(np.mean(returned) if returned else 0.0)
     json.dumps(res)  # all plain values
 
 

@@ -11,7 +11,8 @@ and settled by MuJoCo (:func:`graspsearch.heap.make_heap_of`), the default rig r
 - The best grasp is judged on the true meshes by the independent judge (:class:`graspsearch.bench.judge.
   Judge`, every true mesh and the table), with ``target`` the true object the plan's segment is: the
   majority of its vertices' true labels (each merged vertex's label is the object its pixel's ray hit,
-  i.e. the true surface nearest to it).
+  i.e. the true surface nearest to it). So is every other grasp the plan returned (up to ``k``):
+  ``returned_valid_fraction`` of all ``returned_grasps``, and each heap's ``grasps_valid``, best first.
 - The oracle (:func:`graspsearch.bench.judge.oracle`) tries every FREE true object (nothing rests on it,
   from the settled meshes: :func:`graspsearch.heap.support_pairs`, where two parts touching side by
   side rest on neither), highest first, until one is graspable. A "not graspable" answer on a heap
@@ -39,7 +40,15 @@ from ._report import print_values, write_json
 from .scene import segmentation_scores, truth_labels
 
 __all__ = [
-    "KEYS", "HeapsBenchParams", "object_set", "configure", "measure", "run", "free_objects", "target_object"
+    "KEYS",
+    "EXTRA_KEYS",
+    "HeapsBenchParams",
+    "object_set",
+    "configure",
+    "measure",
+    "run",
+    "free_objects",
+    "target_object",
 ]
 
 #: The keys of the benchmark's JSON object, in order (extra keys follow them).
@@ -56,6 +65,8 @@ KEYS: tuple[str, ...] = (
     "ms_total_median",
     "ms_total_p90",
 )
+#: Further keys the command prints: every grasp a plan returned (up to ``k``), judged as the best one is.
+EXTRA_KEYS: tuple[str, ...] = ("returned_grasps", "returned_valid_fraction")
 
 
 @dataclass(frozen=True)
@@ -178,16 +189,19 @@ def measure(
     rows = []
     for h, heap, plan, ti, row in planned:  # then judge each heap's plan and run its oracle
         judge = Judge([o.mesh for o in heap.objects], planner.gripper, base_z=heap.base_z)
+        row["grasps_valid"] = []  # every returned grasp, best first
         if plan.status == "ok" and plan.grasps:
-            g = plan.grasps[0]
             row["target_object"] = None if ti is None else heap.objects[ti].name
             if ti is None:
                 row["judge_reason"] = "the grasped segment is no true object"
+                row["grasps_valid"] = [False] * len(plan.grasps)
             else:
-                j = judge.judge(g.pose, g.width, target=ti)
+                verdicts = [judge.judge(g.pose, g.width, target=ti) for g in plan.grasps]
+                j = verdicts[0]
                 row["valid"] = bool(j.valid)
                 row["judge_reason"] = j.reason
                 row["judge_mu"] = float(j.mu)
+                row["grasps_valid"] = [bool(v.valid) for v in verdicts]
         free = free_objects(heap, support_pairs(heap))
         row["free_objects"] = [heap.objects[i].name for i in free]
         row["oracle_graspable"] = False
@@ -223,6 +237,9 @@ def _summary(rows: list[dict]) -> dict:
         "ms_total_median": float(np.median(ms)),
         "ms_total_p90": float(np.percentile(ms, 90)),
     }
+    returned = [v for r in rows for v in r["grasps_valid"]]
+    out["returned_grasps"] = len(returned)
+    out["returned_valid_fraction"] = float(np.mean(returned)) if returned else 0.0
     out["settle_at_rest_fraction"] = float(np.mean([r["settle"]["at_rest"] for r in rows]))
     out["settle_max_penetration_mm"] = float(max(r["settle"]["max_penetration_mm"] for r in rows))
     out["settle_min_height_mm"] = float(min(r["settle"]["min_height_mm"] for r in rows))
@@ -271,7 +288,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ._report import progress as tqdm
 
-
     if args.heaps < 1 or not 1 <= args.min_objects <= args.max_objects:
         print("bench heaps: need --heaps >= 1 and 1 <= --min-objects <= --max-objects")
         return BAD_INPUT
@@ -286,6 +302,6 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"bench heaps: {e}")
         return BAD_INPUT
-    print_values(res, KEYS)
+    print_values(res, KEYS + EXTRA_KEYS)
     write_json(args.json, res)
     return OK
