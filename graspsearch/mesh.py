@@ -2,7 +2,8 @@
 
 A :class:`Mesh` is a thin, immutable facade over numpy arrays: vertices are data points (metres, world
 frame: z up), faces index them, and everything the grasp search needs per vertex (outward unit normals,
-1-ring adjacency, local concavity) is computed once, vectorised, when the mesh is built.
+1-ring adjacency) is computed once, vectorised, when the mesh is built; the local concavity, which only the
+surfaces the search runs on need, when first asked for.
 
 Frames and units: world frame, z up, metres, right-handed.
 """
@@ -232,7 +233,8 @@ class Mesh(Memo):
     faces : (m, 3) int64, counter-clockwise seen from outside
     normals : (n, 3) float64, outward unit vertex normals
     adj_indptr, adj_indices : CSR arrays of the 1-ring adjacency (see :func:`vertex_adjacency`)
-    concavity : (n,) float64, 1/metre, positive where concave (see :func:`vertex_concavity`)
+    concavity : (n,) float64, 1/metre, positive where concave (see :func:`vertex_concavity`); computed
+        when first asked for (only the surfaces the search runs on need it, not the scene's or a segment's)
     cog : (3,) float64, estimated centre of gravity, metres, world frame
     base_z : float, height of the base plane the object rests on, metres
     mean_edge : float, mean edge length, metres
@@ -247,7 +249,6 @@ class Mesh(Memo):
     normals: np.ndarray
     adj_indptr: np.ndarray
     adj_indices: np.ndarray
-    concavity: np.ndarray
     cog: np.ndarray
     base_z: float
     mean_edge: float
@@ -263,7 +264,6 @@ class Mesh(Memo):
             "normals",
             "adj_indptr",
             "adj_indices",
-            "concavity",
             "cog",
             "normal_cone",
         )
@@ -348,7 +348,6 @@ class Mesh(Memo):
             normals=nrm,
             adj_indptr=indptr,
             adj_indices=indices,
-            concavity=vertex_concavity(v, nrm, indptr, indices),
             cog=c,
             base_z=bz,
             mean_edge=float(edge.mean()) if edge.size else 0.0,
@@ -361,6 +360,17 @@ class Mesh(Memo):
         return cls.from_arrays(np.asarray(mesh.vertices), np.asarray(mesh.faces), base_z=base_z, cog=cog)
 
     # -- facade -------------------------------------------------------------------------------------
+    @property
+    def concavity(self) -> np.ndarray:
+        """(n,) float64, 1/metre, read-only: :func:`vertex_concavity` of the mesh, computed once."""
+
+        def make() -> np.ndarray:
+            c = vertex_concavity(self.vertices, self.normals, self.adj_indptr, self.adj_indices)
+            c.flags.writeable = False
+            return c
+
+        return self.memo(("mesh", "concavity"), make)
+
     @property
     def n_vertices(self) -> int:
         return len(self.vertices)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from graspsearch.mesh import Mesh, edge_counts
+from graspsearch.mesh import Mesh, edge_counts, vertex_concavity
 
 
 def _sphere(r=0.03, subdivisions=3):
@@ -86,6 +86,16 @@ def test_arrays_are_read_only():
     m = _sphere(subdivisions=1)
     with pytest.raises(ValueError):
         m.vertices[0, 0] = 1.0
+    with pytest.raises(ValueError):
+        m.concavity[0] = 1.0
+
+
+def test_concavity_is_computed_once_when_first_asked_for():
+    m = _sphere(subdivisions=1)
+    assert ("mesh", "concavity") not in m._cache  # building a mesh does not pay for it
+    c = m.concavity
+    assert m.concavity is c
+    assert np.array_equal(c, vertex_concavity(m.vertices, m.normals, m.adj_indptr, m.adj_indices))
 
 
 @pytest.mark.parametrize(
