@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 from standin_parts import Part, piece
 
-from graspsearch.bench.heaps import KEYS, HeapsBenchParams, free_objects, measure, target_object
+from graspsearch.bench.heaps import (
+    HEAP_KINDS,
+    KEYS,
+    HeapsBenchParams,
+    failure_kinds,
+    free_objects,
+    measure,
+    target_object,
+)
+from graspsearch.bench.judge import KINDS
 from graspsearch.cli import main
 from graspsearch.heap import make_heap_of, support_pairs
 
@@ -60,7 +69,26 @@ def test_bench_heaps_on_two_heaps_returns_every_key():
     returned = [v for r in rows for v in r["grasps_valid"]]
     assert res["returned_grasps"] == len(returned) >= sum(r["status"] == "ok" for r in rows)
     assert res["returned_valid_fraction"] == pytest.approx(np.mean(returned) if returned else 0.0)
+    # what each heap whose best grasp is not valid failed on, counted once
+    for r in rows:
+        assert (r["judge_kind"] == "") == r["valid"]
+        assert r["judge_kind"] in ("", *HEAP_KINDS, *KINDS)
+        assert (r["judge_kind"] == "not_planned") == (r["status"] != "ok")
+    assert sum(res["failures_by_kind"].values()) == sum(not r["valid"] for r in rows)
     json.dumps(res)  # all plain values
+
+
+def test_failure_kinds_count_the_heaps_whose_best_grasp_fails():
+    rows = [
+        {"valid": True, "judge_kind": ""},
+        {"valid": False, "judge_kind": "friction"},
+        {"valid": False, "judge_kind": "not_planned"},
+        {"valid": False, "judge_kind": "friction"},
+        {"valid": False, "judge_kind": "collision"},
+    ]
+    assert failure_kinds(rows) == {"not_planned": 1, "friction": 2, "collision": 1}
+    assert list(failure_kinds(rows)) == ["not_planned", "friction", "collision"]  # the documented order
+    assert failure_kinds(rows[:1]) == {}
 
 
 def test_free_objects_and_segment_targets():

@@ -77,7 +77,7 @@ def outer_surface(meshes_bodies, point, normal, eps=1e-6) -> bool:
 
 def test_face_squeeze_of_a_cube_is_valid_at_the_lowest_friction():
     j = Judge([cube40()], HAND).judge(FACE_POSE, 0.05)
-    assert j.valid and j.reason == "" and j.collision_free
+    assert j.valid and j.reason == "" and j.kind == "" and j.collision_free
     assert j.mu == MU_GRID[0] == 0.1
     np.testing.assert_allclose(j.contacts, [[-0.02, 0.0, 0.025], [0.02, 0.0, 0.025]], atol=1e-12)
     np.testing.assert_allclose(j.normals, [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]], atol=1e-12)
@@ -87,7 +87,7 @@ def test_squeeze_across_opposite_vertical_edges_needs_friction_one():
     pose = tool_pose((0.0, 0.0, 0.025), (1.0, 1.0, 0.0), DOWN)  # the diagonal through two vertical edges
     j = Judge([cube40()], HAND).judge(pose, 0.0566 + 0.01)
     assert j.mu >= 1.0 and j.mu == 1.0  # 45 degrees from either face normal: tan = 1
-    assert not j.valid and j.reason == "needs friction 1.0 > 0.4"
+    assert not j.valid and j.reason == "needs friction 1.0 > 0.4" and j.kind == "friction"
     assert j.collision_free
     np.testing.assert_allclose(j.contacts, [[-0.02, -0.02, 0.025], [0.02, 0.02, 0.025]], atol=1e-12)
     # each normal is a true face normal (a face beside the edge), never the average across the edge
@@ -113,14 +113,14 @@ def test_friction_is_the_grid_value_at_or_above_the_tangent(tan):
     elif math.isfinite(expect):
         assert not j.valid and j.reason == f"needs friction {expect:.1f} > 0.4"
     else:
-        assert not j.valid and j.reason == "needs friction above 1.2"
+        assert not j.valid and j.reason == "needs friction above 1.2" and j.kind == "friction"
 
 
 def test_a_line_that_misses_has_no_contacts():
     pose = tool_pose((0.2, 0.0, 0.025), (1.0, 0.0, 0.0), DOWN)
     j = Judge([cube40()], HAND).judge(pose, 0.05)
     assert not j.valid and j.contacts is None and j.normals is None and j.mu == math.inf
-    assert j.reason == "the closing line misses the target" and j.collision_free
+    assert j.reason == "the closing line misses the target" and j.kind == "missed" and j.collision_free
 
 
 def test_fingers_opened_inside_the_part():
@@ -128,7 +128,7 @@ def test_fingers_opened_inside_the_part():
     inside it."""
     j = Judge([cube40()], HAND).judge(FACE_POSE, 0.03)
     assert not j.valid and j.contacts is None and not j.collision_free
-    assert j.reason == "the fingers start inside object 0"
+    assert j.reason == "the fingers start inside object 0" and j.kind == "missed"
 
 
 def test_two_overlapping_pieces_in_one_file_touch_on_the_outer_surface():
@@ -167,6 +167,7 @@ def test_contacts_on_another_object_are_refused():
     small = box((0.004, 0.01, 0.01), (-0.024, 0.0, 0.025))  # between finger 1 and the cube
     j = Judge([cube40(), small], HAND).judge(FACE_POSE, 0.06)
     assert not j.valid and j.reason == "the contacts lie on object 1, not the target"
+    assert j.kind == "other_object"
     np.testing.assert_allclose(j.contacts[0], [-0.026, 0.0, 0.025], atol=1e-12)
     # the same cube judged as the target object 1 is not: its contacts lie on object 0
     assert Judge([small, cube40()], HAND).judge(FACE_POSE, 0.06, target=1).reason.startswith(
@@ -178,6 +179,7 @@ def test_contacts_wider_than_the_hand():
     wide = box((0.095, 0.04, 0.04), (0.0, 0.0, 0.02))
     j = Judge([wide], HAND).judge(FACE_POSE, 0.1)
     assert not j.valid and j.reason == "the contacts are 95 mm apart, wider than the 85 mm opening"
+    assert j.kind == "opening"
 
 
 # -- collision -------------------------------------------------------------------------------------
@@ -188,6 +190,7 @@ def test_fingers_below_the_table():
     low = tool_pose((0.0, 0.0, 0.005), (1.0, 0.0, 0.0), DOWN)  # so the tips reach z = -7 mm
     j = Judge([cube40()], deep).judge(low, 0.05)
     assert not j.valid and not j.collision_free and j.reason == "the hand goes below the table"
+    assert j.kind == "below_table"
     assert j.mu == 0.1
     # a table 8 mm lower lets the same grasp through, and so does the default hand, whose tips reach 4 mm
     assert Judge([cube40()], deep, base_z=-0.008).judge(low, 0.05).valid
@@ -200,6 +203,7 @@ def test_palm_hits_an_object_beside():
     post = box((0.01, 0.01, 0.15), (0.055, 0.0, 0.075))
     j = Judge([cube40(), post], HAND).judge(FACE_POSE, 0.05)
     assert not j.valid and not j.collision_free and j.reason == "the hand collides with object 1"
+    assert j.kind == "collision"
     assert j.mu == 0.1
     short = box((0.01, 0.01, 0.06), (0.055, 0.0, 0.03))  # below the palm: clear
     assert Judge([cube40(), short], HAND).judge(FACE_POSE, 0.05).valid
@@ -273,7 +277,8 @@ def test_judge_many_agrees_with_judge():
     one = [judge.judge(p, w) for p, w in zip(poses, widths, strict=True)]
     assert len({j.reason for j in many}) >= 3  # the batch covers several verdicts
     for a, b in zip(many, one, strict=True):
-        assert (a.valid, a.mu, a.collision_free, a.reason) == (b.valid, b.mu, b.collision_free, b.reason)
+        fields = ("valid", "mu", "collision_free", "reason", "kind")
+        assert [getattr(a, f) for f in fields] == [getattr(b, f) for f in fields]
         assert (a.contacts is None) == (b.contacts is None)
         if a.contacts is not None:
             np.testing.assert_array_equal(a.contacts, b.contacts)

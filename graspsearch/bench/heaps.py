@@ -13,6 +13,9 @@ and settled by MuJoCo (:func:`graspsearch.heap.make_heap_of`), the default rig r
   majority of its vertices' true labels (each merged vertex's label is the object its pixel's ray hit,
   i.e. the true surface nearest to it). So is every other grasp the plan returned (up to ``k``):
   ``returned_valid_fraction`` of all ``returned_grasps``, and each heap's ``grasps_valid``, best first.
+  ``failures_by_kind`` counts what the heaps whose best grasp is not valid failed on (each row's
+  ``judge_kind``: the judge's :data:`graspsearch.bench.judge.KINDS`, or ``not_planned`` and
+  ``no_true_object``).
 - The oracle (:func:`graspsearch.bench.judge.oracle`) tries every FREE true object (nothing rests on it,
   from the settled meshes: :func:`graspsearch.heap.support_pairs`, where two parts touching side by
   side rest on neither), highest first, until one is graspable. A "not graspable" answer on a heap
@@ -49,6 +52,7 @@ __all__ = [
     "run",
     "free_objects",
     "target_object",
+    "failure_kinds",
 ]
 
 #: The keys of the benchmark's JSON object, in order (extra keys follow them).
@@ -65,8 +69,12 @@ KEYS: tuple[str, ...] = (
     "ms_total_median",
     "ms_total_p90",
 )
-#: Further keys the command prints: every grasp a plan returned (up to ``k``), judged as the best one is.
-EXTRA_KEYS: tuple[str, ...] = ("returned_grasps", "returned_valid_fraction")
+#: Further keys the command prints: every grasp a plan returned (up to ``k``), judged as the best one is;
+#: and what the heaps whose best grasp is not valid failed on (:func:`failure_kinds`).
+EXTRA_KEYS: tuple[str, ...] = ("returned_grasps", "returned_valid_fraction", "failures_by_kind")
+#: Why a heap's best grasp is not valid, besides the judge's :data:`graspsearch.bench.judge.KINDS`: no
+#: plan at all, or a plan for a segment that is no true object.
+HEAP_KINDS: tuple[str, ...] = ("not_planned", "no_true_object")
 
 
 @dataclass(frozen=True)
@@ -118,6 +126,16 @@ def target_object(heap: Heap, vertex_ids: np.ndarray, truth: np.ndarray) -> int 
     oid = int(np.bincount(lab).argmax())
     ids = [o.id for o in heap.objects]
     return ids.index(oid) if oid in ids else None
+
+
+def failure_kinds(rows: Sequence[dict]) -> dict[str, int]:
+    """How many heaps' best grasps failed on each kind (``judge_kind`` of the rows whose best grasp is not
+    valid): the judge's :data:`graspsearch.bench.judge.KINDS` and :data:`HEAP_KINDS`, only those that
+    occur, in that order."""
+    from .judge import KINDS
+
+    kinds = [r["judge_kind"] for r in rows if not r["valid"]]
+    return {k: kinds.count(k) for k in HEAP_KINDS + KINDS if k in kinds}
 
 
 def measure(
@@ -180,6 +198,7 @@ def measure(
             "settle": settle_report(res),
             "valid": False,
             "judge_reason": "",
+            "judge_kind": "" if plan.status == "ok" and plan.grasps else "not_planned",
             "target_object": None,
         }
         target = None
@@ -194,12 +213,14 @@ def measure(
             row["target_object"] = None if ti is None else heap.objects[ti].name
             if ti is None:
                 row["judge_reason"] = "the grasped segment is no true object"
+                row["judge_kind"] = "no_true_object"
                 row["grasps_valid"] = [False] * len(plan.grasps)
             else:
                 verdicts = [judge.judge(g.pose, g.width, target=ti) for g in plan.grasps]
                 j = verdicts[0]
                 row["valid"] = bool(j.valid)
                 row["judge_reason"] = j.reason
+                row["judge_kind"] = j.kind
                 row["judge_mu"] = float(j.mu)
                 row["grasps_valid"] = [bool(v.valid) for v in verdicts]
         free = free_objects(heap, support_pairs(heap))
@@ -240,6 +261,7 @@ def _summary(rows: list[dict]) -> dict:
     returned = [v for r in rows for v in r["grasps_valid"]]
     out["returned_grasps"] = len(returned)
     out["returned_valid_fraction"] = float(np.mean(returned)) if returned else 0.0
+    out["failures_by_kind"] = failure_kinds(rows)
     out["settle_at_rest_fraction"] = float(np.mean([r["settle"]["at_rest"] for r in rows]))
     out["settle_max_penetration_mm"] = float(max(r["settle"]["max_penetration_mm"] for r in rows))
     out["settle_min_height_mm"] = float(min(r["settle"]["min_height_mm"] for r in rows))
@@ -260,6 +282,7 @@ def _summary(rows: list[dict]) -> dict:
                 "planner_reason",
                 "target_object",
                 "judge_reason",
+                "judge_kind",
                 "oracle_graspable",
                 "oracle_object",
             )

@@ -50,8 +50,12 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-__all__ = ["MU_GRID", "Judgement", "Judge", "OracleResult", "oracle"]
+__all__ = ["KINDS", "MU_GRID", "Judgement", "Judge", "OracleResult", "oracle"]
 
+#: What a grasp that is not valid failed on (:attr:`Judgement.kind`), in the order the judge tests them:
+#: no contact on a surface between the fingers, contacts on another object, contacts or opening outside
+#: the hand's range, too little friction, the hand below the table, the hand colliding.
+KINDS: tuple[str, ...] = ("missed", "other_object", "opening", "friction", "below_table", "collision")
 #: Friction coefficients at which force closure is tested, in increasing order.
 MU_GRID: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(1, 13))
 _MU = np.array(MU_GRID)
@@ -89,6 +93,7 @@ class Judgement:
     contacts: np.ndarray | None
     normals: np.ndarray | None
     reason: str  #: '' when valid, else one short sentence saying why not
+    kind: str = ""  #: '' when valid, else which test failed, one of :data:`KINDS`
 
 
 @dataclass(frozen=True, eq=False)
@@ -460,42 +465,48 @@ class Judge:
         contacts = np.stack([c1, c2]) if hit else None
         normals = np.stack([n1, n2]) if hit else None
         on_target = hit and self._face_mesh[f1] == target and self._face_mesh[f2] == target
-        reason = ""
+        reason, kind = "", ""
         if not hit and g["start_in"] >= 0:
-            reason = f"the fingers start inside object {int(g['start_in'])}"
+            reason, kind = f"the fingers start inside object {int(g['start_in'])}", "missed"
         elif not hit:
-            reason = "the closing line misses the target"
+            reason, kind = "the closing line misses the target", "missed"
         elif not on_target:
             other = int(self._face_mesh[f1] if self._face_mesh[f1] != target else self._face_mesh[f2])
-            reason = f"the contacts lie on object {other}, not the target"
+            reason, kind = f"the contacts lie on object {other}, not the target", "other_object"
         elif dist > h.max_opening + 1e-12:
+            kind = "opening"
             reason = (
                 f"the contacts are {1e3 * dist:.0f} mm apart, wider than the "
                 f"{1e3 * h.max_opening:.0f} mm opening"
             )
         elif width > h.max_opening + 1e-12:
+            kind = "opening"
             reason = (
                 f"the opening of {1e3 * width:.0f} mm is wider than the hand's {1e3 * h.max_opening:.0f} mm"
             )
         elif dist < h.min_opening - 1e-12:
+            kind = "opening"
             reason = (
                 f"the contacts are {1e3 * dist:.0f} mm apart, narrower than the hand's smallest "
                 f"opening of {1e3 * h.min_opening:.0f} mm"
             )
         elif width < h.min_opening - 1e-12:
+            kind = "opening"
             reason = (
                 f"the opening of {1e3 * width:.0f} mm is narrower than the hand's smallest, "
                 f"{1e3 * h.min_opening:.0f} mm"
             )
         elif mu > self.mu_valid + _MU_TOL:
+            kind = "friction"
             reason = (
                 f"needs friction {mu:.1f} > {self.mu_valid:g}"
                 if math.isfinite(mu)
                 else f"needs friction above {MU_GRID[-1]:.1f}"
             )
         elif below:
-            reason = "the hand goes below the table"
+            reason, kind = "the hand goes below the table", "below_table"
         elif not free:
+            kind = "collision"
             reason = (
                 f"the hand collides with object {obj}" if obj >= 0 else "the hand collides with the scene"
             )
@@ -506,6 +517,7 @@ class Judge:
             contacts=contacts,
             normals=normals,
             reason=reason,
+            kind=kind,
         )
 
 
