@@ -82,8 +82,8 @@ __all__ = [
 
 #: (major, minor) written by this module.  1.1: ``PlanRequest.with_scene`` and ``PlanReply.scene_mesh``;
 #: 1.2: ``ViewMsg.session``, ``GraspMsg.position`` and ``quaternion_xyzw``, ``PlanReply.frame_id``,
-#: ``stamp``, ``gripper`` and ``meta``.
-PROTOCOL_VERSION: tuple[int, int] = (1, 2)
+#: ``stamp``, ``gripper`` and ``meta``; 1.3: ``GraspMsg.flat_contacts``.
+PROTOCOL_VERSION: tuple[int, int] = (1, 3)
 #: Default upper bound of an encoded message, bytes (a 4096 x 4096 float32 depth image plus headroom).
 MAX_MESSAGE_BYTES: int = 72 * 1024 * 1024
 #: Upper bound of a depth image's pixel count (the library's own limit).
@@ -697,6 +697,9 @@ class GraspMsg(_Message):
     position: np.ndarray | None = wire(Array("<f8", (3,)), None, since=(1, 2))
     #: (4,) float64, unit quaternion (x, y, z, w), w >= 0, of the rotation ``pose[:3, :3]``
     quaternion_xyzw: np.ndarray | None = wire(Array("<f8", (4,)), None, since=(1, 2))
+    #: True: found with every contact's normal widened by its normal cone (flat contacts); False: on
+    #: curved contacts, which hold less often (check such a pick); None: not known (a peer older than 1.3)
+    flat_contacts: bool | None = wire(Optional(Bool()), None, since=(1, 3))
 
     def __post_init__(self) -> None:
         pose = np.asarray(self.pose, dtype=np.float64)

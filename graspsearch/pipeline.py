@@ -619,6 +619,9 @@ class Planner:
             swept = f"{len(extra)} from the {n_checked} best pairs at q_min checked after the search"
             more = f"{more}; {swept}" if more else swept
             reason = f"{reason}; {swept}" if len(accepted) < k else ""
+        # flat contacts: the search widened every contact's normal by its cone (the 1-ring cones of a
+        # scene object's first rounds), or searched a part's own surface, whose faces' cones are exact
+        flat = bool(cones or not resample)
         grasps = []
         for i, j, qv, placement in accepted:
             ij = np.array([int(i), int(j)])
@@ -639,6 +642,7 @@ class Planner:
                     width=float(placement.width),
                     joints=np.asarray(placement.joints, dtype=np.float64),
                     pregrasp_joints=np.asarray(placement.pregrasp_joints, dtype=np.float64),
+                    flat_contacts=flat,
                 )
             )
         grasps.sort(key=lambda gr: -gr.quality)

@@ -56,6 +56,11 @@ class Grasp:
     width : float, opening of the fingers before closing, metres (contact distance plus clearance)
     joints : (dof,) float64 arm joint configuration at the grasp pose, radians; empty when no arm model
     pregrasp_joints : (dof,) float64 at the pre-grasp pose; empty when no arm model
+    flat_contacts : True when the search that found it widened each contact's normal by its normal cone
+        (the spread of the surface's normals around it: flat contacts; a part planned on its own mesh has
+        exact cones from its faces), False when it took curved contacts (the later rounds over a scene's
+        objects, when no object has a grasp on flat contacts); None when not known. On settled heaps of irregular parts, best grasps on flat contacts held in 265 of 274
+        heaps, those on curved contacts in 19 of 26 (README, Measured): check such a pick.
     """
 
     object_id: int
@@ -70,6 +75,7 @@ class Grasp:
     width: float
     joints: np.ndarray = field(default_factory=lambda: np.zeros(0))
     pregrasp_joints: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    flat_contacts: bool | None = None
 
 
 @dataclass(frozen=True, eq=False)

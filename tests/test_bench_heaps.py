@@ -75,6 +75,14 @@ def test_bench_heaps_on_two_heaps_returns_every_key():
         assert r["judge_kind"] in ("", *HEAP_KINDS, *KINDS)
         assert (r["judge_kind"] == "not_planned") == (r["status"] != "ok")
     assert sum(res["failures_by_kind"].values()) == sum(not r["valid"] for r in rows)
+    # the best grasps on flat and on curved contacts, apart
+    for r in rows:
+        assert len(r["grasps_flat"]) == len(r["grasps_valid"])
+    best = [(r["grasps_flat"][0], r["valid"]) for r in rows if r["grasps_flat"]]
+    assert res["best_flat"] == sum(f for f, _ in best)
+    flat, curved = [v for f, v in best if f], [v for f, v in best if not f]
+    assert res["best_flat_valid_fraction"] == pytest.approx(np.mean(flat) if flat else 0.0)
+    assert res["best_curved_valid_fraction"] == pytest.approx(np.mean(curved) if curved else 0.0)
     json.dumps(res)  # all plain values
 
 

@@ -91,6 +91,7 @@ def test_fk_at_returned_joints_matches_the_gripper_pose(planner):
         assert g.width == pytest.approx(d + G.clearance)
         assert set(g.features) == set(g.primary) and g.quality >= 0.95
         assert np.prod(list(g.features.values())) == pytest.approx(g.quality, rel=1e-6)
+        assert g.flat_contacts is True  # a part's own faces give every contact its normal cone
 
 
 def test_target_outside_the_workspace_is_unreachable(planner):
@@ -154,8 +155,9 @@ def test_pipeline_on_a_fixed_heap_passes_the_independent_check(heap_and_views):
     assert set(plan.timings_ms) == {"triangulate", "merge", "segment", "search", "constraints", "total"}
     assert plan.timings_ms["total"] >= plan.timings_ms["search"] + plan.timings_ms["segment"]
     assert plan.target == plan.objects[0].id
+    assert not plan.reason.startswith("found in round")  # the first round: contacts with their cones
     for g in plan.grasps:
-        assert g.object_id == plan.target and g.quality >= 0.5
+        assert g.object_id == plan.target and g.quality >= 0.5 and g.flat_contacts is True
         assert independent_collision_free(heap, planner.gripper, g)
         assert np.linalg.norm(planner.arm.fk(g.joints)[:3, 3] - g.pose[:3, 3]) < 1e-4
         # the contacts lie on the ground-truth surface of one object (within the reconstruction error)
@@ -413,6 +415,7 @@ def test_later_rounds_search_every_free_object_again_from_fresh_starts_without_c
     two = ResampleParams(scene_rounds=2, cone_rounds=0)
     found = Planner(arm=None, tabu=TabuParams(max_iter=300), resample=two).plan(views, k=1)
     assert found.status == "ok" and found.reason.startswith("found in round 2 from fresh starts (before: ")
+    assert all(g.flat_contacts is False for g in found.grasps)  # no round searched with the cones
     assert objects_searched[:n] == free and objects_searched[n] == free[0]
     with pytest.raises(ValueError, match="cone_rounds"):
         ResampleParams(cone_rounds=-1)

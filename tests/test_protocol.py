@@ -490,6 +490,15 @@ def test_a_grasp_carries_its_pose_as_position_and_quaternion():
     refused(pack(d), "invalid_field", "plan_reply.grasps[0].quaternion_xyzw")
 
 
+def test_a_grasp_says_whether_its_contacts_are_flat():
+    for flat in (True, False, None):  # None: a grasp from a peer older than 1.3
+        g = replace(grasp(), flat_contacts=flat)
+        assert decode(encode(replace(plan_reply(), grasps=(g,)))).grasps[0].flat_contacts is flat
+    d = raw(replace(plan_reply(), grasps=(grasp(),)))
+    d["grasps"][0]["flat_contacts"] = 1
+    refused(pack(d), "invalid_field", "plan_reply.grasps[0].flat_contacts")
+
+
 def test_plan_reply_frame_stamp_gripper_and_meta_round_trip():
     from client.protocol import GripperMsg
 

@@ -145,6 +145,7 @@ def test_an_old_plan_reply_decodes_with_the_new_fields_derived_or_defaulted(form
     # 1.2's grasp fields come from the pose: a rotation of 0.3 rad about z at (0.01, 0.12, 0.05)
     assert g.position.tolist() == [0.01, 0.12, 0.05]
     np.testing.assert_allclose(g.quaternion_xyzw, [0, 0, math.sin(0.15), math.cos(0.15)], atol=1e-15)
+    assert g.flat_contacts is None  # 1.3's field: not known from an older peer
     (o,) = r.objects
     assert (o.id, o.rank, o.n_vertices, o.supported_by, o.supports) == (2, 0, 500, (1,), ())
     # 1.2's reply fields take their defaults
@@ -178,7 +179,7 @@ def test_a_new_message_holds_every_old_field_with_the_same_bytes(name):
         if key == "grasps":  # each grasp has new fields of its own
             for g_old, g_new in zip(value, new[key], strict=True):
                 assert {k: g_new[k] for k in g_old} == g_old
-                assert set(g_new) - set(g_old) == {"position", "quaternion_xyzw"}
+                assert set(g_new) - set(g_old) == {"position", "quaternion_xyzw", "flat_contacts"}
             continue
         assert msgpack.packb(new[key], use_bin_type=True) == msgpack.packb(value, use_bin_type=True), key
     added = {"view": {"session"}, "plan_reply": {"frame_id", "stamp", "gripper", "meta"}}

@@ -13,8 +13,10 @@ and settled by MuJoCo (:func:`graspsearch.heap.make_heap_of`), the default rig r
   majority of its vertices' true labels (each merged vertex's label is the object its pixel's ray hit,
   i.e. the true surface nearest to it). So is every other grasp the plan returned (up to ``k``):
   ``returned_valid_fraction`` of all ``returned_grasps``, and each heap's ``grasps_valid``, best first.
-  ``failures_by_kind`` counts what the heaps whose best grasp is not valid failed on (each row's
-  ``judge_kind``: the judge's :data:`graspsearch.bench.judge.KINDS`, or ``not_planned`` and
+  ``best_flat`` counts the heaps whose best grasp has flat contacts (``Grasp.flat_contacts``, each row's
+  ``grasps_flat``), ``best_flat_valid_fraction`` and ``best_curved_valid_fraction`` how often those and
+  the others hold. ``failures_by_kind`` counts what the heaps whose best grasp is not valid failed on
+  (each row's ``judge_kind``: the judge's :data:`graspsearch.bench.judge.KINDS`, or ``not_planned`` and
   ``no_true_object``).
 - The oracle (:func:`graspsearch.bench.judge.oracle`) tries every FREE true object (nothing rests on it,
   from the settled meshes: :func:`graspsearch.heap.support_pairs`, where two parts touching side by
@@ -70,8 +72,17 @@ KEYS: tuple[str, ...] = (
     "ms_total_p90",
 )
 #: Further keys the command prints: every grasp a plan returned (up to ``k``), judged as the best one is;
-#: and what the heaps whose best grasp is not valid failed on (:func:`failure_kinds`).
-EXTRA_KEYS: tuple[str, ...] = ("returned_grasps", "returned_valid_fraction", "failures_by_kind")
+#: the heaps whose best grasp has flat contacts (``Grasp.flat_contacts``) and how often it holds, apart
+#: from those on curved contacts; and what the heaps whose best grasp is not valid failed on
+#: (:func:`failure_kinds`).
+EXTRA_KEYS: tuple[str, ...] = (
+    "returned_grasps",
+    "returned_valid_fraction",
+    "best_flat",
+    "best_flat_valid_fraction",
+    "best_curved_valid_fraction",
+    "failures_by_kind",
+)
 #: Why a heap's best grasp is not valid, besides the judge's :data:`graspsearch.bench.judge.KINDS`: no
 #: plan at all, or a plan for a segment that is no true object.
 HEAP_KINDS: tuple[str, ...] = ("not_planned", "no_true_object")
@@ -209,6 +220,7 @@ def measure(
     for h, heap, plan, ti, row in planned:  # then judge each heap's plan and run its oracle
         judge = Judge([o.mesh for o in heap.objects], planner.gripper, base_z=heap.base_z)
         row["grasps_valid"] = []  # every returned grasp, best first
+        row["grasps_flat"] = [bool(g.flat_contacts) for g in plan.grasps] if plan.status == "ok" else []
         if plan.status == "ok" and plan.grasps:
             row["target_object"] = None if ti is None else heap.objects[ti].name
             if ti is None:
@@ -261,6 +273,12 @@ def _summary(rows: list[dict]) -> dict:
     returned = [v for r in rows for v in r["grasps_valid"]]
     out["returned_grasps"] = len(returned)
     out["returned_valid_fraction"] = float(np.mean(returned)) if returned else 0.0
+    best = [(r["grasps_flat"][0], r["valid"]) for r in rows if r["grasps_flat"]]
+    flat = [v for f, v in best if f]
+    curved = [v for f, v in best if not f]
+    out["best_flat"] = len(flat)
+    out["best_flat_valid_fraction"] = float(np.mean(flat)) if flat else 0.0
+    out["best_curved_valid_fraction"] = float(np.mean(curved)) if curved else 0.0
     out["failures_by_kind"] = failure_kinds(rows)
     out["settle_at_rest_fraction"] = float(np.mean([r["settle"]["at_rest"] for r in rows]))
     out["settle_max_penetration_mm"] = float(max(r["settle"]["max_penetration_mm"] for r in rows))
