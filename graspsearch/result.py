@@ -59,8 +59,9 @@ class Grasp:
     flat_contacts : True when the search that found it widened each contact's normal by its normal cone
         (the spread of the surface's normals around it: flat contacts; a part planned on its own mesh has
         exact cones from its faces), False when it took curved contacts (the later rounds over a scene's
-        objects, when no object has a grasp on flat contacts); None when not known. On settled heaps of irregular parts, best grasps on flat contacts held in 265 of 274
-        heaps, those on curved contacts in 19 of 26 (README, Measured): check such a pick.
+        objects, when no object has a grasp on flat contacts); None when not known. On 300 settled heaps
+        of irregular parts (``graspsearch bench heaps``, README Measured) best grasps on flat contacts
+        held in 265 of 274 heaps, those on curved contacts in 19 of 26: check such a pick.
     """
 
     object_id: int
