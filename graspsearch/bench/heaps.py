@@ -220,7 +220,7 @@ def measure(
     for h, heap, plan, ti, row in planned:  # then judge each heap's plan and run its oracle
         judge = Judge([o.mesh for o in heap.objects], planner.gripper, base_z=heap.base_z)
         row["grasps_valid"] = []  # every returned grasp, best first
-        row["grasps_flat"] = [bool(g.flat_contacts) for g in plan.grasps] if plan.status == "ok" else []
+        row["grasps_flat"] = [bool(g.flat_contacts) for g in plan.grasps]  # the same order
         if plan.status == "ok" and plan.grasps:
             row["target_object"] = None if ti is None else heap.objects[ti].name
             if ti is None:
