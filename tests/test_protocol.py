@@ -663,3 +663,17 @@ def test_mutated_json_decodes_or_is_refused_with_a_code(data):
         assert e.code in ERROR_CODES and str(e)
     else:  # whatever survives is a fully valid message: it encodes and decodes to itself
         assert same(decode(encode(msg)), msg)
+
+
+def test_the_plan_table_says_whether_each_grasp_has_flat_contacts():
+    from graspsearch.commands.text import format_reply
+
+    kinds = (True, False, None)  # None: from a service older than protocol 1.3
+    reply = replace(plan_reply(), grasps=tuple(replace(grasp(), flat_contacts=f) for f in kinds))
+    lines = format_reply(reply).splitlines()
+    head = next(i for i, line in enumerate(lines) if "contacts" in line and "width_m" in line)
+    rows = lines[head + 1 : head + 4]
+    assert [row.split()[3] for row in rows] == ["flat", "curved", "?"]
+    assert "check such a pick" in lines[head + 4]
+    flat_only = replace(plan_reply(), grasps=(replace(grasp(), flat_contacts=True),))
+    assert "check such a pick" not in format_reply(flat_only)
