@@ -228,7 +228,8 @@ def measure(
                 row["judge_kind"] = "no_true_object"
                 row["grasps_valid"] = [False] * len(plan.grasps)
             else:
-                verdicts = [judge.judge(g.pose, g.width, target=ti) for g in plan.grasps]
+                poses = np.stack([g.pose for g in plan.grasps])
+                verdicts = judge.judge_many(poses, np.array([g.width for g in plan.grasps]), target=ti)
                 j = verdicts[0]
                 row["valid"] = bool(j.valid)
                 row["judge_reason"] = j.reason
