@@ -9,6 +9,7 @@ The last test that uses the cell kills an instance with SIGKILL: keep it after t
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import threading
@@ -36,6 +37,20 @@ def finish(proc: subprocess.Popen, timeout_s: float = 120.0) -> tuple[str, str]:
             proc.wait(10)
 
 
+def views_or_why(c: Cell, controller, scene: str, seqs: list[int], sensor_out: tuple[str, str]) -> None:
+    """Wait until both instances hold ``seqs`` of ``scene``; else fail with everything that tells why: the
+    sensors' output (a refusal is printed there) and what each instance logged of the scene."""
+    try:
+        wait_views(controller, scene, ["cell-a", "cell-b"], seqs)
+    except TimeoutError as e:
+        logged = {}
+        for name, inst in c.instances.items():
+            logged[name] = [ev for ev in inst.events() if scene in json.dumps(ev)][-20:]
+        out, err = sensor_out
+        why = f"sensors stdout:\n{out}\nsensors stderr:\n{err}\nthe instances' last log lines of it: {logged}"
+        pytest.fail(f"{e}\n{why}")
+
+
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory):
     """The running cell, its controller, and the sensors' published and recorded views."""
@@ -59,6 +74,8 @@ def cell(tmp_path_factory):
                 seqs = [int(s) for s in re.findall(r" seq (\d+) ", out)]
                 assert len(seqs) == 3, out
                 sensors[fmt] = (seqs, d / fmt)
+            for fmt, (seqs, _) in sensors.items():
+                views_or_why(c, controller, f"cell-{fmt}", seqs, outs[fmt])
             yield c, controller, sensors
         finally:
             controller.close()
