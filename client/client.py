@@ -507,6 +507,12 @@ class ViewPublisher:
     ``sensor`` fixes the sensor name; when None, each view's own ``sensor_id`` names its key.  ``connect``
     is a shorthand for one endpoint.  Refusals published by service instances on ``{prefix}/errors/*`` for
     this scene are kept in :attr:`errors` (the newest last, at most 100).
+
+    A declared zenoh publisher sends only where its router has announced a matching subscriber, so a view
+    published while no service instance subscribes is lost without a word.  The first view of each sensor
+    therefore waits up to ``match_timeout_s`` seconds for a match (:meth:`wait_matched`; a service that is
+    up matches within milliseconds); ``match_timeout_s=0`` never waits.  A view is published either way,
+    and :attr:`unmatched` names the sensors whose latest view went out with no match.
     """
 
     def __init__(
@@ -519,10 +525,19 @@ class ViewPublisher:
         connect: str | None = None,
         prefix: str = keys.DEFAULT_PREFIX,
         session: zenoh.Session | None = None,
+        match_timeout_s: float = 2.0,
     ) -> None:
         self.prefix = keys.check_prefix(prefix)
         self.scene = keys.check_name("scene", scene)
         self.sensor = None if sensor is None else keys.check_name("sensor", sensor)
+        mt = match_timeout_s
+        if isinstance(mt, bool) or not isinstance(mt, int | float) or not (0 <= mt < float("inf")):
+            raise ValueError(f"match_timeout_s must be a finite number >= 0, got {match_timeout_s!r}")
+        self.match_timeout_s = float(mt)
+        #: sensors whose latest view went out with no matching subscriber (no service instance): nothing
+        #: may hold it
+        self.unmatched: set[str] = set()
+        self._first_sent: set[str] = set()
         if connect is not None:
             endpoints = [*(endpoints or []), connect]
         self._own = session is None
@@ -620,7 +635,29 @@ class ViewPublisher:
         name = sensor or self.sensor
         if name is None:
             raise ValueError("sensor must be given")
-        self._publisher(keys.check_name("sensor", name)).put(bytes(payload))
+        pub = self._publisher(keys.check_name("sensor", name))
+        if name not in self._first_sent:
+            self._first_sent.add(name)
+            matched = self.wait_matched(name, self.match_timeout_s)
+        else:
+            matched = pub.matching_status.matching
+        (self.unmatched.discard if matched else self.unmatched.add)(name)
+        pub.put(bytes(payload))
+
+    def wait_matched(self, sensor: str | None = None, timeout_s: float = 2.0) -> bool:
+        """Whether a subscriber (a service instance) matches this sensor's view key, waiting up to
+        ``timeout_s`` seconds for one: zenoh's matching status of the sensor's publisher, which the router
+        announces (the secure router's ACL lets it announce the views' subscribers to sensors)."""
+        name = sensor or self.sensor
+        if name is None:
+            raise ValueError("sensor must be given")
+        pub = self._publisher(keys.check_name("sensor", name))
+        end = time.monotonic() + max(float(timeout_s), 0.0)
+        while not pub.matching_status.matching:
+            if time.monotonic() >= end:
+                return False
+            time.sleep(0.005)
+        return True
 
     def close(self) -> None:
         for ent in (self._err_sub, *self._pubs.values()):

@@ -313,6 +313,44 @@ def test_each_publisher_draws_its_own_session_and_numbers_seq_from_zero():
         host.close()
 
 
+def test_a_view_published_with_no_subscriber_is_named_and_the_first_view_waits_for_one():
+    """A declared publisher sends only where a subscriber matches: the first view of each sensor waits up
+    to match_timeout_s for one, and ``unmatched`` names the sensors whose latest view found none."""
+    port = free_port()
+    router = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"], mode="router"))
+    depth, pose = np.full((4, 4), 0.5, np.float32), np.eye(4)
+    got: list[bytes] = []
+    try:
+        ep = [f"tcp/127.0.0.1:{port}"]
+        with ViewPublisher("s", endpoints=ep, prefix=PREFIX, match_timeout_s=0.3) as pub:
+            t0 = time.monotonic()
+            pub.publish(depth, 50.0, 50.0, 1.5, 1.5, pose, sensor="cam")
+            assert time.monotonic() - t0 >= 0.3  # it waited for a subscriber, and none came
+            assert pub.unmatched == {"cam"}
+            sub_session = zenoh.open(zenoh_config(endpoints=ep))
+            sub = sub_session.declare_subscriber(
+                keys.views_all(PREFIX), lambda sample: got.append(sample.payload.to_bytes())
+            )
+            try:
+                assert pub.wait_matched("cam", timeout_s=5.0)
+                pub.publish(depth, 50.0, 50.0, 1.5, 1.5, pose, sensor="cam")
+                assert pub.unmatched == set()
+                t0 = time.monotonic()
+                pub.publish(depth, 50.0, 50.0, 1.5, 1.5, pose, sensor="cam2")  # a new sensor, matched at once
+                assert time.monotonic() - t0 < 0.3 and pub.unmatched == set()
+                end = time.monotonic() + 5
+                while len(got) < 2 and time.monotonic() < end:
+                    time.sleep(0.01)
+                assert sorted(decode(b, expect=ViewMsg).sensor_id for b in got) == ["cam", "cam2"]
+            finally:
+                sub.undeclare()
+                sub_session.close()
+        with pytest.raises(ValueError, match="match_timeout_s"):
+            ViewPublisher("s", endpoints=ep, prefix=PREFIX, match_timeout_s=-1)
+    finally:
+        router.close()
+
+
 def test_status_of_every_instance_with_one_wildcard_query(cell):
     """status() asks svc/*/status/SCENE once; each instance answers on its own key (one that holds no
     view of the scene with unknown_scene), and every answer comes back, typed, sorted by instance."""

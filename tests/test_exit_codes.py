@@ -96,6 +96,29 @@ def test_networked_commands_without_a_service_are_3_and_bad_flags_2(tmp_path, ca
     assert "Traceback" not in err and "graspsearch publish:" in err and "graspsearch sensors:" in err
 
 
+def test_views_published_where_no_service_subscribes_are_3_and_say_so(capsys, view_files):
+    """A router with no service instance behind it: the views go nowhere, and the commands say so."""
+    import zenoh
+
+    from client.client import zenoh_config
+
+    d, c = view_files
+    endpoint = _closed()
+    router = zenoh.open(zenoh_config(listen=[endpoint], mode="router"))
+    try:
+        argv = ["publish", "--scene", "nobody", "--depth", str(d), "--camera", str(c), "--wait", "0"]
+        assert main([*argv, "--connect", endpoint, "--prefix", "test/nosub"]) == codes.SERVICE_ERROR
+        err = capsys.readouterr().err
+        assert "graspsearch publish: no service instance subscribed to the views of scene 'nobody'" in err
+        assert "'test/nosub'" in err  # the prefix it published under: the first thing to check
+        assert main(["sensors", "--scene", "nobody", "--connect", endpoint]) == codes.SERVICE_ERROR
+        out, err = capsys.readouterr()
+        assert out.count("published scene 'nobody'") == 3  # published all the same
+        assert "graspsearch sensors: no service instance subscribed" in err and "Traceback" not in err
+    finally:
+        router.close()
+
+
 def test_the_default_endpoint_is_where_serve_listens_by_default():
     import argparse
 

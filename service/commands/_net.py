@@ -10,7 +10,7 @@ import argparse
 
 from graspsearch.commands.exit import BAD_INPUT, NOT_GRASPABLE, SERVICE_ERROR
 
-__all__ = ["DEFAULT_ENDPOINT", "add_connection_arguments", "endpoints", "exit_code"]
+__all__ = ["DEFAULT_ENDPOINT", "add_connection_arguments", "endpoints", "exit_code", "no_subscriber"]
 
 #: the endpoint ``graspsearch serve`` listens on when given none (``ServiceConfig.listen``)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -50,3 +50,13 @@ def exit_code(e: BaseException) -> int:
     if isinstance(e, ValueError):
         return BAD_INPUT
     return SERVICE_ERROR
+
+
+def no_subscriber(scene: str, sensors: list[str], prefix: str) -> str:
+    """The message of views that went out while no service instance subscribed to them (none holds them):
+    what was lost, and what to check."""
+    return (
+        f"no service instance subscribed to the views of scene {scene!r} (sensors {', '.join(sensors)}) when "
+        f"they were published, so none holds them: is `graspsearch serve` running under prefix {prefix!r}, "
+        "connected to the same router?"
+    )

@@ -7,7 +7,8 @@ or ``--zenoh-config`` (e.g. the secure cell's sensor config of ``deploy/zenoh``)
 endpoint ``tcp/127.0.0.1:7447``.
 
 Exit status (:mod:`graspsearch.commands.exit`): 0 published; 2 a bad file or flag, or a view the service
-refused (its code and message are printed); 3 no service or router reachable.
+refused (its code and message are printed); 3 no service or router reachable, or no service instance
+subscribed to the view when it went out (it is lost).
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ import argparse
 import sys
 import time
 
-from graspsearch.commands.exit import BAD_INPUT, OK
-from service.commands._net import add_connection_arguments, endpoints, exit_code
+from graspsearch.commands.exit import BAD_INPUT, OK, SERVICE_ERROR
+from service.commands._net import add_connection_arguments, endpoints, exit_code, no_subscriber
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -57,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
             while not pub.errors and time.monotonic() < deadline:
                 time.sleep(0.02)
             refusals = list(pub.errors)
+            unmatched = sorted(pub.unmatched)
     except (GraspSearchError, ValueError) as e:
         print(f"graspsearch publish: {e}", file=sys.stderr)
         return exit_code(e)
@@ -64,5 +66,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"graspsearch publish: refused by the service: {err.code}: {err.message}", file=sys.stderr)
     if refusals:
         return BAD_INPUT
+    if unmatched:
+        from client.keys import DEFAULT_PREFIX
+
+        why = no_subscriber(args.scene, unmatched, args.prefix or DEFAULT_PREFIX)
+        print(f"graspsearch publish: {why}", file=sys.stderr)
+        return SERVICE_ERROR
     print(f"published {args.depth} as scene {args.scene!r}, sensor {view.sensor_id!r}, seq {seq}")
     return OK

@@ -10,7 +10,8 @@ recorded and simulated views take the same path.
 
 It connects where ``--connect`` (repeatable) or ``--zenoh-config`` says, else to the default endpoint
 ``tcp/127.0.0.1:7447``.  Exit status (:mod:`graspsearch.commands.exit`): 0 published; 2 a bad flag or a
-record directory that cannot be written (before anything is published); 3 no service or router reachable.
+record directory that cannot be written (before anything is published); 3 no service or router reachable,
+or no service instance subscribed to the views when they went out (they are lost).
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ import sys
 import time
 from pathlib import Path
 
-from graspsearch.commands.exit import BAD_INPUT, OK
-from service.commands._net import add_connection_arguments, endpoints, exit_code
+from graspsearch.commands.exit import BAD_INPUT, OK, SERVICE_ERROR
+from service.commands._net import add_connection_arguments, endpoints, exit_code, no_subscriber
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -78,10 +79,15 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)  # let the last puts leave before the session closes
             for err in pub.errors:
                 print(f"refused by {err.instance}: [{err.code}] {err.message}", file=sys.stderr)
+            unmatched = sorted(pub.unmatched)
     except (GraspSearchError, ValueError) as e:
         print(f"graspsearch sensors: {e}", file=sys.stderr)
         return exit_code(e)
     except OSError as e:  # --record: the disk filled up or the directory went away mid-run
         print(f"graspsearch sensors: {e}", file=sys.stderr)
         return BAD_INPUT
+    if unmatched:
+        why = no_subscriber(args.scene, unmatched, where["prefix"])
+        print(f"graspsearch sensors: {why}", file=sys.stderr)
+        return SERVICE_ERROR
     return OK
