@@ -43,19 +43,25 @@ lint: setup
 test: setup lint
 	OMP_WAIT_POLICY=PASSIVE $(BIN)/python -m pytest -q tests
 
-# Every benchmark, each printing its numbers and writing them to out/bench-*.json.
+# Every benchmark, each printing its numbers and writing them to out/bench-*.json. A benchmark whose
+# printed checks or goals do not all hold exits 1: the others still run, and `make bench` fails at the end
+# naming them.
+BENCH_ENV := OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1
 bench: setup
 	mkdir -p out
-	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench table1 --json out/bench-table1.json
-	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench search --json out/bench-search.json
-	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench scene --heaps 20 --json out/bench-scene.json
-	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench grasps --heaps 20 --json out/bench-grasps.json
-	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench parts --json out/bench-parts.json
-	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench heaps --heaps 30 --json out/bench-heaps.json
-	OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=1 $(BIN)/graspsearch bench calibrate --json out/bench-calibrate.json
-	$(BIN)/graspsearch bench service --json out/bench-service.json
-	$(BIN)/graspsearch bench cell --json out/bench-cell.json
-	$(BIN)/graspsearch bench hostile --json out/bench-hostile.json
+	@failed=""; \
+	run() { echo "graspsearch bench $$*"; $(BENCH_ENV) $(BIN)/graspsearch bench "$$@" || failed="$$failed $$1"; }; \
+	run table1 --json out/bench-table1.json; \
+	run search --json out/bench-search.json; \
+	run scene --heaps 20 --json out/bench-scene.json; \
+	run grasps --heaps 20 --json out/bench-grasps.json; \
+	run parts --json out/bench-parts.json; \
+	run heaps --heaps 30 --json out/bench-heaps.json; \
+	run calibrate --json out/bench-calibrate.json; \
+	run service --json out/bench-service.json; \
+	run cell --json out/bench-cell.json; \
+	run hostile --json out/bench-hostile.json; \
+	if [ -n "$$failed" ]; then echo "benchmarks whose checks or goals do not all hold:$$failed"; exit 1; fi
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

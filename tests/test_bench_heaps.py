@@ -7,13 +7,16 @@ import pytest
 from standin_parts import Part, piece
 
 from graspsearch.bench.heaps import (
+    GOALS,
     HEAP_KINDS,
     KEYS,
     HeapsBenchParams,
     failure_kinds,
     free_objects,
+    goals,
     measure,
     target_object,
+    wilson_interval,
 )
 from graspsearch.bench.judge import KINDS
 from graspsearch.cli import main
@@ -83,7 +86,31 @@ def test_bench_heaps_on_two_heaps_returns_every_key():
     flat, curved = [v for f, v in best if f], [v for f, v in best if not f]
     assert res["best_flat_valid_fraction"] == pytest.approx(np.mean(flat) if flat else 0.0)
     assert res["best_curved_valid_fraction"] == pytest.approx(np.mean(curved) if curved else 0.0)
+    # the intervals hold the fractions, and each goal is judged on the numbers
+    for key in ("valid_fraction", "oracle_graspable_fraction"):
+        lo, hi = res[f"{key}_ci95"]
+        assert 0.0 <= lo <= res[key] <= hi <= 1.0
+    assert list(res["goals"]) == [name for name, *_ in GOALS]
+    assert res["goals"]["valid_fraction >= 0.9"] == (res["valid_fraction"] >= 0.9)
+    assert res["goals"]["coverage >= 0.9"] == (res["coverage"] >= 0.9)
     json.dumps(res)  # all plain values
+
+
+def test_wilson_intervals_and_goals_at_their_bounds():
+    assert wilson_interval(29, 30) == pytest.approx((0.8333, 0.9941), abs=1e-4)
+    assert wilson_interval(284, 300) == pytest.approx((0.9151, 0.9669), abs=1e-4)
+    lo, hi = wilson_interval(30, 30)
+    assert hi == 1.0 and lo == pytest.approx(0.8865, abs=1e-4)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    at = {
+        "valid_fraction": 27 / 30, "oracle_graspable_fraction": 0.93, "false_not_graspable": 0.03,
+        "seg_count_exact_fraction": 0.8, "purity": 0.95, "coverage": 0.9, "ms_total_median": 400.0,
+    }
+    assert all(goals(at).values())  # every bound itself meets its goal (27 / 30 is 0.9 in floating point)
+    for key, worse in (("valid_fraction", 0.89), ("oracle_graspable_fraction", 0.94), ("purity", 0.9499),
+                       ("ms_total_median", 400.1), ("false_not_graspable", 0.0334)):
+        failed = [name for name, met in goals(dict(at, **{key: worse})).items() if not met]
+        assert len(failed) == (2 if key == "valid_fraction" else 1), (key, failed)
 
 
 def test_failure_kinds_count_the_heaps_whose_best_grasp_fails():

@@ -25,6 +25,9 @@ and settled by MuJoCo (:func:`graspsearch.heap.make_heap_of`), the default rig r
 
 Fractions are over heaps; times are the planner's ``timings_ms["total"]`` (views to grasps), median and
 90th percentile, milliseconds. Every heap is planned before the first is judged (see :func:`measure`).
+``valid_fraction_ci95`` and ``oracle_graspable_fraction_ci95`` are 95 % Wilson intervals: on 30 heaps one
+heap is 0.033, and 29 of 30 lies anywhere in 0.83-0.99. ``goals`` says which of :data:`GOALS` the numbers
+meet; the command prints them and exits 1 (``CHECK_FAILED``) when one is not met.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..commands.exit import BAD_INPUT, OK
+from ..commands.exit import BAD_INPUT, CHECK_FAILED, OK
 from ..heap import Heap, make_heap_of, settle_report, support_pairs
 from ..merge import merge_views
 from ..pipeline import Planner
@@ -55,6 +58,9 @@ __all__ = [
     "free_objects",
     "target_object",
     "failure_kinds",
+    "goals",
+    "wilson_interval",
+    "GOALS",
 ]
 
 #: The keys of the benchmark's JSON object, in order (extra keys follow them).
@@ -82,6 +88,17 @@ EXTRA_KEYS: tuple[str, ...] = (
     "best_flat_valid_fraction",
     "best_curved_valid_fraction",
     "failures_by_kind",
+)
+#: The benchmark's goals on a 2-core machine, as ``(name, key, comparison, bound)``: ``key`` is a key of
+#: the JSON object, or ``oracle_minus_valid`` (``oracle_graspable_fraction - valid_fraction``).
+GOALS: tuple[tuple[str, str, str, float], ...] = (
+    ("valid_fraction >= 0.9", "valid_fraction", ">=", 0.9),
+    ("oracle_graspable_fraction - valid_fraction <= 0.03", "oracle_minus_valid", "<=", 0.03),
+    ("false_not_graspable <= 0.03", "false_not_graspable", "<=", 0.03),
+    ("seg_count_exact_fraction >= 0.8", "seg_count_exact_fraction", ">=", 0.8),
+    ("purity >= 0.95", "purity", ">=", 0.95),
+    ("coverage >= 0.9", "coverage", ">=", 0.9),
+    ("ms_total_median <= 400", "ms_total_median", "<=", 400.0),
 )
 #: Why a heap's best grasp is not valid, besides the judge's :data:`graspsearch.bench.judge.KINDS`: no
 #: plan at all, or a plan for a segment that is no true object.
@@ -281,6 +298,12 @@ def _summary(rows: list[dict]) -> dict:
     out["best_flat_valid_fraction"] = float(np.mean(flat)) if flat else 0.0
     out["best_curved_valid_fraction"] = float(np.mean(curved)) if curved else 0.0
     out["failures_by_kind"] = failure_kinds(rows)
+    for key, flags in (
+        ("valid_fraction", [r["valid"] for r in rows]),
+        ("oracle_graspable_fraction", [r["oracle_graspable"] for r in rows]),
+    ):
+        out[f"{key}_ci95"] = [round(x, 4) for x in wilson_interval(int(sum(flags)), n)]
+    out["goals"] = goals(out)
     out["settle_at_rest_fraction"] = float(np.mean([r["settle"]["at_rest"] for r in rows]))
     out["settle_max_penetration_mm"] = float(max(r["settle"]["max_penetration_mm"] for r in rows))
     out["settle_min_height_mm"] = float(min(r["settle"]["min_height_mm"] for r in rows))
@@ -310,6 +333,27 @@ def _summary(rows: list[dict]) -> dict:
         if not r["valid"] or r["n_segments"] != r["n_visible"]
     ]
     out["per_heap"] = rows
+    return out
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of ``k`` successes in ``n`` trials (95 % for the default ``z``): where a
+    fraction measured on a few dozen heaps may lie; ``(0.0, 1.0)`` for ``n == 0``."""
+    if n <= 0:
+        return 0.0, 1.0
+    f = k / n
+    centre = (f + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(f * (1 - f) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(centre - half, 0.0)), float(min(centre + half, 1.0))
+
+
+def goals(summary: dict) -> dict[str, bool]:
+    """Each of :data:`GOALS`, met or not, for a summary of :func:`measure` (its keys of :data:`KEYS`)."""
+    value = dict(summary, oracle_minus_valid=summary["oracle_graspable_fraction"] - summary["valid_fraction"])
+    out = {}
+    for name, key, op, bound in GOALS:
+        v = value[key]
+        out[name] = bool(v >= bound - 1e-12 if op == ">=" else v <= bound + 1e-12)  # 27 / 30 is 0.9
     return out
 
 
@@ -344,6 +388,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"bench heaps: {e}")
         return BAD_INPUT
-    print_values(res, KEYS + EXTRA_KEYS)
+    print_values(res, KEYS + EXTRA_KEYS + ("valid_fraction_ci95", "oracle_graspable_fraction_ci95"))
+    width = max(len(name) for name in res["goals"]) + 1
+    for name, met in res["goals"].items():
+        print(f"goal {name:{width}s} {'met' if met else 'NOT MET'}")
     write_json(args.json, res)
-    return OK
+    return OK if all(res["goals"].values()) else CHECK_FAILED
