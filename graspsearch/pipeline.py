@@ -271,6 +271,12 @@ class ResampleParams:
     #: no round 24 valid of 27 grasps returned; in every round 21 of 21 but grasps on only 21 heaps; in the
     #: first of three rounds 26 of 27 (README, Measured)
     cone_rounds: int = 1
+    #: a scene object's grasps are taken at once when its best grasp's quality reaches this; below it the
+    #: next free objects of the round are searched as well and the best grasp of all is taken (None: the
+    #: first object with a grasp). A grasp just above the search's ``q_min`` holds less often: on 150
+    #: settled heaps of real parts, 26 of 34 returned grasps with q in [0.95, 0.96) held, 279 of 287 with
+    #: q of 0.96 or more (README, Measured)
+    scene_q_good: float | None = 0.96
     #: fit a scene object's normals to the full-resolution pixels behind its vertices (every pixel of each
     #: vertex's stride x stride block, :func:`graspsearch.merge.dense_points`) instead of to the vertices:
     #: four times the points at stride 2; on the steep sides of settled heaps' parts the share of normals
@@ -300,6 +306,9 @@ class ResampleParams:
         e = self.part_retry_edge
         if isinstance(e, bool) or not (isinstance(e, int | float) and math.isfinite(e) and e >= 0):
             raise ValueError(f"resample.part_retry_edge must be a finite number >= 0, got {e!r}")
+        g = self.scene_q_good
+        if g is not None and (isinstance(g, bool) or not (isinstance(g, int | float) and 0 <= g <= 1)):
+            raise ValueError(f"resample.scene_q_good must be None or a number in [0, 1], got {g!r}")
 
 
 def fitted_normals(
@@ -465,7 +474,8 @@ class Planner:
     free_space : with range views, refuse grippers reaching into occluded space (behind what the views saw);
         True for the default :class:`FreeSpaceParams`, False to skip
     fallback : with ``target=None``, when the selected object is not graspable, how many of the next
-        objects that nothing rests on to try (in rank order), grasping the first graspable one; None (the
+        objects that nothing rests on to try (in rank order), grasping the first graspable one (the first
+        whose best grasp reaches ``ResampleParams.scene_q_good``, else the best of them); None (the
         default) tries every free object, within the time budget of :meth:`plan_scene`
     part_collision : the collision margins of :meth:`plan_mesh` (a part's own mesh: exact, smaller
         margins; :data:`graspsearch.collision.PART_COLLISION`)
@@ -739,9 +749,10 @@ class Planner:
         ----------
         views : :class:`graspsearch.rangeview.RangeView` (or already triangulated surfaces)
         k : at most this many grasps, ranked by quality
-        target : None for the selected object (rank 0; when it is not graspable, the next objects
-            nothing rests on, up to ``fallback`` of them: ``Plan.target`` says which one the grasps are
-            for), an int selection rank, or a (3,) world point (the object nearest to it)
+        target : None for the selected object (rank 0; when it is not graspable, or its best grasp falls
+            short of ``ResampleParams.scene_q_good``, the next objects nothing rests on, up to ``fallback``
+            of them: ``Plan.target`` says which one the grasps are for), an int selection rank, or a (3,)
+            world point (the object nearest to it)
         rng : generator for the search's start and the IK restarts (default: seeded 0, deterministic)
         budget_s : seconds from the call after which no further object is tried (the one being searched
             finishes; the first is always tried): the reason then names the free objects left untried.
@@ -810,6 +821,7 @@ class Planner:
         colliders = {}  # per object, what does not change between the rounds
         aways: dict[int, np.ndarray | None] = {}
         dense: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        good = self.resample.scene_q_good if len(candidates) > 1 else None
         for rnd in range(self.resample.scene_rounds):  # one step per round over the candidates
             plans.append([])
             for n_tried, chosen in enumerate(candidates):
@@ -849,8 +861,9 @@ class Planner:
                     dense=dense.get(chosen.id),
                 )
                 plans[-1].append(pl)
-                if pl.status == "ok":
+                if pl.status == "ok" and (good is None or pl.grasps[0].quality >= good):
                     break
+            plans[-1] = _best_last(plans[-1], good)
             if not plans[-1] or plans[-1][-1].status == "ok" or untried or rounds_left:
                 break
         if not plans[-1]:
@@ -858,9 +871,9 @@ class Planner:
         every = [pl for rnd in plans for pl in rnd]
         for key in ("search", "constraints"):
             every[-1].timings_ms[key] = sum(pl.timings_ms[key] for pl in every)
-        plan = self._combine(plans[0])
+        plan = self._combine(plans[0], good)
         for n_round, rnd in enumerate(plans[1:], start=2):
-            again = self._combine(rnd)
+            again = self._combine(rnd, good)
             cones_off = self.resample.cone_rounds and n_round > self.resample.cone_rounds
             how = "from fresh starts" + (", without the normal cones" if cones_off else "")
             if again.status == "ok":
@@ -886,12 +899,24 @@ class Planner:
         return ScenePlan(plan, seg)
 
     @staticmethod
-    def _combine(plans: list[Plan]) -> Plan:
-        """One plan of the objects tried in turn (the last one is graspable, or none was)."""
+    def _combine(plans: list[Plan], good: float | None = None) -> Plan:
+        """One plan of the objects tried in turn (the last one is graspable, or none was; one with a grasp
+        below ``scene_q_good`` before it was passed over for a better one, :func:`_best_last`)."""
         if len(plans) == 1:
             return plans[0]
         last = plans[-1]
         tried = "; ".join(f"object {pl.target}: {pl.reason}" for pl in plans if pl.status != "ok")
+        marginal = [pl for pl in plans[:-1] if pl.status == "ok"]
+        if last.status == "ok" and marginal:
+            passed = ", ".join(f"object {pl.target}'s q {pl.grasps[0].quality:.4f}" for pl in marginal)
+            q = last.grasps[0].quality
+            head = (
+                f"a better grasp (q {q:.4f}) than {passed}, below scene_q_good {good:g}"
+                if good is not None and q >= good
+                else f"no free object has a grasp of q >= scene_q_good {good:g}; this one's (q {q:.4f}) is "
+                f"the best, before {passed}"
+            )
+            return replace(last, reason=f"{head}; not graspable: {tried}" if tried else head)
         if last.status == "ok":
             return replace(
                 last, reason=f"selected object(s) not graspable, grasping the next free one ({tried})"
@@ -1005,6 +1030,17 @@ class Planner:
             raise ValueError(f"target must be None, an int rank or a (3,) finite world point, got {target!r}")
         d = [float(np.min(np.linalg.norm(o.mesh.vertices - p, axis=1))) for o in objects]
         return objects[int(np.argmin(d))]
+
+
+def _best_last(plans: list[Plan], good: float | None) -> list[Plan]:
+    """``plans`` of one round over the candidates, the chosen one last: as they are when the last has a
+    grasp of quality ``good`` or more (or none has a grasp); else the one whose best grasp is best (the
+    first of equals) is moved to the end, and those tried after it follow it in their order."""
+    ok = [i for i, pl in enumerate(plans) if pl.status == "ok"]
+    if not ok or good is None or (ok[-1] == len(plans) - 1 and plans[-1].grasps[0].quality >= good):
+        return plans
+    best = max(ok, key=lambda i: (plans[i].grasps[0].quality, -i))
+    return [*plans[:best], *plans[best + 1 :], plans[best]]
 
 
 def _nearest_vertices(mesh: Mesh, points: np.ndarray) -> np.ndarray:

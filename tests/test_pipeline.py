@@ -360,6 +360,71 @@ def test_every_free_object_is_tried_in_turn_and_a_time_budget_stops_the_turns(he
         Planner(arm=None).plan(views, k=1, budget_s=0)
 
 
+def test_a_best_grasp_below_scene_q_good_makes_the_next_free_objects_be_searched_too(
+    heap_and_views, monkeypatch
+):
+    from graspsearch.pipeline import ResampleParams
+
+    _, views = heap_and_views
+    searched: list[tuple[int, object]] = []  # (object id, its plan) in the order searched
+    real_plan_object = Planner._plan_object
+
+    def recorded(self, *a, **kw):
+        pl = real_plan_object(self, *a, **kw)
+        searched.append((a[2], pl))
+        return pl
+
+    monkeypatch.setattr(Planner, "_plan_object", recorded)
+    first = Planner(arm=None, resample=ResampleParams(scene_q_good=None)).plan(
+        views, k=1, rng=np.random.default_rng(3)
+    )
+    assert first.status == "ok" and "scene_q_good" not in first.reason
+    assert [oid for oid, _ in searched][-1] == first.target  # the first object with a grasp, no further
+    assert [pl.status for _, pl in searched[:-1]] == ["not_graspable"] * (len(searched) - 1)
+    # nothing reaches q = 1: every free object of the round is searched, and the best grasp of all is taken
+    searched.clear()
+    best = Planner(arm=None, resample=ResampleParams(scene_q_good=1.0)).plan(
+        views, k=1, rng=np.random.default_rng(3)
+    )
+    free = [best.objects[0].id, *(o.id for o in best.objects[1:] if not o.supports)]
+    assert len(free) >= 2 and [oid for oid, _ in searched] == free
+    ok = [(pl.grasps[0].quality, oid) for oid, pl in searched if pl.status == "ok"]
+    assert len(ok) >= 2, "the heap needs two graspable free objects"
+    assert best.status == "ok" and best.grasps[0].quality == max(ok)[0] and best.target == max(ok)[1]
+    assert best.reason.startswith("no free object has a grasp of q >= scene_q_good 1;")
+    for q, oid in ok:  # the objects passed over, each with its best grasp's quality
+        assert (f"object {oid}'s q {q:.4f}" in best.reason) == (oid != best.target)
+    # at 0 every grasp is good enough: the first object with one is taken, as without the setting
+    searched.clear()
+    again = Planner(arm=None, resample=ResampleParams(scene_q_good=0.0)).plan(
+        views, k=1, rng=np.random.default_rng(3)
+    )
+    assert again.target == first.target and again.grasps[0].quality == first.grasps[0].quality
+    for bad in (1.5, -0.1, True, "0.96"):
+        with pytest.raises(ValueError, match="scene_q_good"):
+            ResampleParams(scene_q_good=bad)
+
+
+def test_best_last_moves_the_best_graspable_plan_to_the_end_unless_the_last_is_good():
+    from types import SimpleNamespace
+
+    from graspsearch.pipeline import _best_last
+
+    def plan(q):
+        if q is None:
+            return SimpleNamespace(status="not_graspable", grasps=())
+        return SimpleNamespace(status="ok", grasps=(SimpleNamespace(quality=q),))
+
+    a, b, c, d = plan(None), plan(0.955), plan(0.952), plan(None)
+    assert _best_last([a, b, c, d], 0.96) == [a, c, d, b]  # the best of those short of 0.96, last
+    good = plan(0.97)
+    assert _best_last([a, b, good], 0.96) == [a, b, good]  # the search stopped at a good one
+    assert _best_last([a, d], 0.96) == [a, d]  # nothing graspable: as it was
+    assert _best_last([b, c], None) == [b, c]
+    same = plan(0.955)
+    assert _best_last([b, same, c], 0.96) == [same, c, b]  # of equal ones, the first tried
+
+
 def test_later_rounds_search_every_free_object_again_from_fresh_starts_without_cones(
     heap_and_views, monkeypatch
 ):
