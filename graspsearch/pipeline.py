@@ -871,6 +871,8 @@ class Planner:
         every = [pl for rnd in plans for pl in rnd]
         for key in ("search", "constraints"):
             every[-1].timings_ms[key] = sum(pl.timings_ms[key] for pl in every)
+        # the chosen plan is last, but need not be the last searched (_best_last): the time is the latest
+        every[-1].timings_ms["total"] = max(pl.timings_ms["total"] for pl in every)
         plan = self._combine(plans[0], good)
         for n_round, rnd in enumerate(plans[1:], start=2):
             again = self._combine(rnd, good)
@@ -1035,7 +1037,7 @@ class Planner:
 def _best_last(plans: list[Plan], good: float | None) -> list[Plan]:
     """``plans`` of one round over the candidates, the chosen one last: as they are when the last has a
     grasp of quality ``good`` or more (or none has a grasp); else the one whose best grasp is best (the
-    first of equals) is moved to the end, and those tried after it follow it in their order."""
+    first of equals) is moved to the end, after those tried after it (the others keep their order)."""
     ok = [i for i, pl in enumerate(plans) if pl.status == "ok"]
     if not ok or good is None or (ok[-1] == len(plans) - 1 and plans[-1].grasps[0].quality >= good):
         return plans

@@ -392,6 +392,8 @@ def test_a_best_grasp_below_scene_q_good_makes_the_next_free_objects_be_searched
     assert len(ok) >= 2, "the heap needs two graspable free objects"
     assert best.status == "ok" and best.grasps[0].quality == max(ok)[0] and best.target == max(ok)[1]
     assert best.reason.startswith("no free object has a grasp of q >= scene_q_good 1;")
+    # its time runs until the last search ended, also when that was another object's
+    assert best.timings_ms["total"] == max(pl.timings_ms["total"] for _, pl in searched)
     for q, oid in ok:  # the objects passed over, each with its best grasp's quality
         assert (f"object {oid}'s q {q:.4f}" in best.reason) == (oid != best.target)
     # at 0 every grasp is good enough: the first object with one is taken, as without the setting
