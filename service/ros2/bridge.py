@@ -187,7 +187,10 @@ class Bridge:
             out_qos = Qos(durability="transient_local", depth=1) if params.latch else Qos()
             self.grasp_pub: Ros2Publisher = self.node.publisher(params.grasps_topic, POSES, out_qos)
             self.marker_pub: Ros2Publisher = self.node.publisher(params.markers_topic, MARKERS, out_qos)
-            self.views = ViewPublisher(params.scene, session=session, prefix=prefix)
+            # the loop serves every camera and the plans: a view never waits for a subscriber here (a
+            # service that comes up later gets the next views; ViewPublisher.unmatched says which went out
+            # with none)
+            self.views = ViewPublisher(params.scene, session=session, prefix=prefix, match_timeout_s=0.0)
             self.client = GraspClient(session=session, prefix=prefix)
         except BaseException:
             self.node.close()
