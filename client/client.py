@@ -511,7 +511,8 @@ class ViewPublisher:
     A declared zenoh publisher sends only where its router has announced a matching subscriber, so a view
     published while no service instance subscribes is lost without a word.  The first view of each sensor
     therefore waits up to ``match_timeout_s`` seconds for a match (:meth:`wait_matched`; a service that is
-    up matches within milliseconds); ``match_timeout_s=0`` never waits.  A view is published either way,
+    up matches within milliseconds), or 50 ms once an earlier sensor's wait found none;
+    ``match_timeout_s=0`` never waits.  A view is published either way,
     and :attr:`unmatched` names the sensors whose latest view went out with no match.
     """
 
@@ -538,6 +539,7 @@ class ViewPublisher:
         #: may hold it
         self.unmatched: set[str] = set()
         self._first_sent: set[str] = set()
+        self._waited_in_vain = False
         if connect is not None:
             endpoints = [*(endpoints or []), connect]
         self._own = session is None
@@ -638,7 +640,11 @@ class ViewPublisher:
         pub = self._publisher(keys.check_name("sensor", name))
         if name not in self._first_sent:
             self._first_sent.add(name)
-            matched = self.wait_matched(name, self.match_timeout_s)
+            # once a wait found no service, the next sensors' first views wait only as long as a router
+            # takes to announce a subscriber that is there (milliseconds), not for one to come up
+            wait = min(self.match_timeout_s, 0.05) if self._waited_in_vain else self.match_timeout_s
+            matched = self.wait_matched(name, wait)
+            self._waited_in_vain |= not matched
         else:
             matched = pub.matching_status.matching
         (self.unmatched.discard if matched else self.unmatched.add)(name)

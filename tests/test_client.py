@@ -327,21 +327,25 @@ def test_a_view_published_with_no_subscriber_is_named_and_the_first_view_waits_f
             pub.publish(depth, 50.0, 50.0, 1.5, 1.5, pose, sensor="cam")
             assert time.monotonic() - t0 >= 0.3  # it waited for a subscriber, and none came
             assert pub.unmatched == {"cam"}
+            t0 = time.monotonic()
+            pub.publish(depth, 50.0, 50.0, 1.5, 1.5, pose, sensor="side")  # no second wait in vain
+            assert time.monotonic() - t0 < 0.25 and pub.unmatched == {"cam", "side"}
             sub_session = zenoh.open(zenoh_config(endpoints=ep))
             sub = sub_session.declare_subscriber(
                 keys.views_all(PREFIX), lambda sample: got.append(sample.payload.to_bytes())
             )
             try:
-                assert pub.wait_matched("cam", timeout_s=5.0)
+                assert pub.wait_matched("cam", timeout_s=5.0) and pub.wait_matched("side", timeout_s=5.0)
                 pub.publish(depth, 50.0, 50.0, 1.5, 1.5, pose, sensor="cam")
+                pub.publish(depth, 50.0, 50.0, 1.5, 1.5, pose, sensor="side")
                 assert pub.unmatched == set()
                 t0 = time.monotonic()
                 pub.publish(depth, 50.0, 50.0, 1.5, 1.5, pose, sensor="cam2")  # a new sensor, matched at once
                 assert time.monotonic() - t0 < 0.3 and pub.unmatched == set()
                 end = time.monotonic() + 5
-                while len(got) < 2 and time.monotonic() < end:
+                while len(got) < 3 and time.monotonic() < end:
                     time.sleep(0.01)
-                assert sorted(decode(b, expect=ViewMsg).sensor_id for b in got) == ["cam", "cam2"]
+                assert sorted(decode(b, expect=ViewMsg).sensor_id for b in got) == ["cam", "cam2", "side"]
             finally:
                 sub.undeclare()
                 sub_session.close()
