@@ -501,6 +501,16 @@ class GraspClient:
         self.close()
 
 
+def _wait_matched(pub: zenoh.Publisher, timeout_s: float) -> bool:
+    """Whether a subscriber matches ``pub`` (its matching status), waiting up to ``timeout_s`` seconds."""
+    end = time.monotonic() + max(float(timeout_s), 0.0)
+    while not pub.matching_status.matching:
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.005)
+    return True
+
+
 class ViewPublisher:
     """Publish range views into one scene, with congestion control BLOCK and reliable delivery.
 
@@ -643,7 +653,7 @@ class ViewPublisher:
             # once a wait found no service, the next sensors' first views wait only as long as a router
             # takes to announce a subscriber that is there (milliseconds), not for one to come up
             wait = min(self.match_timeout_s, 0.05) if self._waited_in_vain else self.match_timeout_s
-            matched = self.wait_matched(name, wait)
+            matched = _wait_matched(pub, wait)
             self._waited_in_vain |= not matched
         else:
             matched = pub.matching_status.matching
@@ -657,13 +667,7 @@ class ViewPublisher:
         name = sensor or self.sensor
         if name is None:
             raise ValueError("sensor must be given")
-        pub = self._publisher(keys.check_name("sensor", name))
-        end = time.monotonic() + max(float(timeout_s), 0.0)
-        while not pub.matching_status.matching:
-            if time.monotonic() >= end:
-                return False
-            time.sleep(0.005)
-        return True
+        return _wait_matched(self._publisher(keys.check_name("sensor", name)), timeout_s)
 
     def close(self) -> None:
         for ent in (self._err_sub, *self._pubs.values()):

@@ -61,7 +61,7 @@ class Grasp:
         exact cones from its faces), False when it took curved contacts (the later rounds over a scene's
         objects, when no object has a grasp on flat contacts); None when not known. On 300 settled heaps
         of irregular parts (``graspsearch bench heaps``, README Measured) best grasps on flat contacts
-        held in 265 of 274 heaps, those on curved contacts in 19 of 26: check such a pick.
+        held in 266 of 274 heaps, those on curved contacts in 21 of 26: check such a pick.
     """
 
     object_id: int

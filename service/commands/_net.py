@@ -52,11 +52,11 @@ def exit_code(e: BaseException) -> int:
     return SERVICE_ERROR
 
 
-def no_subscriber(scene: str, sensors: list[str], prefix: str) -> str:
-    """The message of views that went out while no service instance subscribed to them (none holds them):
-    what was lost, and what to check."""
+def no_subscriber(pub) -> str:
+    """The message of the views a ``client.ViewPublisher`` sent while no service instance subscribed to them
+    (its ``unmatched`` sensors; none holds them): what was lost, and what to check."""
     return (
-        f"no service instance subscribed to the views of scene {scene!r} (sensors {', '.join(sensors)}) when "
-        f"they were published, so none holds them: is `graspsearch serve` running under prefix {prefix!r}, "
-        "connected to the same router?"
+        f"no service instance subscribed to the views of scene {pub.scene!r} (sensors "
+        f"{', '.join(sorted(pub.unmatched))}) when they were published, so none holds them: is `graspsearch "
+        f"serve` running under prefix {pub.prefix!r}, connected to the same router?"
     )

@@ -58,7 +58,6 @@ def run(args: argparse.Namespace) -> int:
             while not pub.errors and time.monotonic() < deadline:
                 time.sleep(0.02)
             refusals = list(pub.errors)
-            unmatched = sorted(pub.unmatched)
     except (GraspSearchError, ValueError) as e:
         print(f"graspsearch publish: {e}", file=sys.stderr)
         return exit_code(e)
@@ -66,11 +65,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"graspsearch publish: refused by the service: {err.code}: {err.message}", file=sys.stderr)
     if refusals:
         return BAD_INPUT
-    if unmatched:
-        from client.keys import DEFAULT_PREFIX
-
-        why = no_subscriber(args.scene, unmatched, args.prefix or DEFAULT_PREFIX)
-        print(f"graspsearch publish: {why}", file=sys.stderr)
+    if pub.unmatched:
+        print(f"graspsearch publish: {no_subscriber(pub)}", file=sys.stderr)
         return SERVICE_ERROR
     print(f"published {args.depth} as scene {args.scene!r}, sensor {view.sensor_id!r}, seq {seq}")
     return OK

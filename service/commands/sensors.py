@@ -79,15 +79,13 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)  # let the last puts leave before the session closes
             for err in pub.errors:
                 print(f"refused by {err.instance}: [{err.code}] {err.message}", file=sys.stderr)
-            unmatched = sorted(pub.unmatched)
     except (GraspSearchError, ValueError) as e:
         print(f"graspsearch sensors: {e}", file=sys.stderr)
         return exit_code(e)
     except OSError as e:  # --record: the disk filled up or the directory went away mid-run
         print(f"graspsearch sensors: {e}", file=sys.stderr)
         return BAD_INPUT
-    if unmatched:
-        why = no_subscriber(args.scene, unmatched, where["prefix"])
-        print(f"graspsearch sensors: {why}", file=sys.stderr)
+    if pub.unmatched:
+        print(f"graspsearch sensors: {no_subscriber(pub)}", file=sys.stderr)
         return SERVICE_ERROR
     return OK
