@@ -40,8 +40,11 @@ demo: setup
 lint: setup
 	$(BIN)/ruff check graspsearch client service tests
 
+# The suite runs in TEST_JOBS processes, a test file per process (its module fixtures are built once);
+# each test's own servers and workers stay on 127.0.0.1 with their own free ports.
+TEST_JOBS ?= 2
 test: setup lint
-	OMP_WAIT_POLICY=PASSIVE $(BIN)/python -m pytest -q tests
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/python -m pytest -q tests -n $(TEST_JOBS) --dist loadfile
 
 # Every benchmark, each printing its numbers and writing them to out/bench-*.json. A benchmark whose
 # printed checks or goals do not all hold exits 1: the others still run, and `make bench` fails at the end
