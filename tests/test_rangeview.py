@@ -119,6 +119,24 @@ def test_rotation_helpers_match_matrix_products():
     assert np.allclose(row_norm(p), np.linalg.norm(p, axis=1))
 
 
+def test_rotate_keeps_the_shape_the_dtype_and_the_exact_sum_order_of_each_column():
+    """Each output column is ``x r[i, 0] + y r[i, 1] + z r[i, 2]`` summed in that order (the bits the
+    fusion and the search saw before it was written column by column), for any leading shape."""
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    for shape in [(3,), (0, 3), (7, 3), (4, 5, 3)]:
+        for dt in (np.float64, np.float32):
+            p = rng.standard_normal(shape).astype(dt)
+            want = p[..., 0:1] * q[:, 0] + p[..., 1:2] * q[:, 1] + p[..., 2:3] * q[:, 2]
+            got = rotate(q, p)
+            assert got.shape == shape and got.dtype == np.float64
+            assert np.array_equal(got, want)
+    p32, q32 = rng.standard_normal((6, 3)).astype(np.float32), q.astype(np.float32)
+    assert rotate(q32, p32).dtype == np.float32
+    f = np.asfortranarray(rng.standard_normal((9, 3)))  # a non-contiguous input
+    assert np.array_equal(rotate(q, f), f[:, 0:1] * q[:, 0] + f[:, 1:2] * q[:, 1] + f[:, 2:3] * q[:, 2])
+
+
 def test_default_rig_is_three_sensors_120_degrees_apart_looking_at_the_centre():
     rig = default_rig(center=(0.1, -0.05, 0.0))
     assert [s.name for s in rig] == ["sensor0", "sensor1", "sensor2"]
