@@ -611,6 +611,58 @@ def test_a_static_transform_from_the_command_line_places_a_restamped_camera(cell
         session.close()
 
 
+def test_views_no_service_holds_are_logged_once_and_again_when_one_subscribes(cell, caplog):
+    """A bridge under a prefix no service serves: its views go out unheard. It says so once (not at every
+    image), names the key, and says so again when a subscriber (a service instance) appears."""
+    svc, ros, _, views = cell
+    v = views[0]
+    world_M_sensor = rm.matrix_from_tq(v.world_M_sensor[:3, 3], rm.quaternion_xyzw(v.world_M_sensor))
+    session = _bridge_session(svc.endpoint)
+    params = BridgeParams(
+        scene="ros-unheard", world_M_sensor=tuple(map(tuple, world_M_sensor.tolist())), restamp=True,
+        cameras=(CameraSpec("/unheard/depth", "/unheard/info", "lone"), CameraSpec("/q/d", "/q/i", "quiet")),
+        node="unheard_bridge", view_interval_s=0.0, plan_period_s=600.0,  # a silent camera: no plan asked
+    )  # fmt: skip
+    bridge = Bridge(session, params, Gripper(), prefix="test/nobody")
+    metres = np.where(v.depth > 0, v.depth, np.nan).astype(np.float32)
+    h, w = metres.shape
+    sub = None
+
+    def send(n: int) -> None:
+        start = bridge.views_published
+        for i in range(n):
+            stamp = (200 + i, 0)
+            ros.put("unheard/info", "sensor_msgs/msg/CameraInfo",
+                    _info(w, h, v.fx, v.fy, v.cx, v.cy, stamp=stamp, frame="anything"))  # fmt: skip
+            ros.put(
+                "unheard/depth", "sensor_msgs/msg/Image", _image(metres, "32FC1", stamp=stamp, frame="x")
+            )
+            end = time.monotonic() + 30
+            while bridge.views_published < start + i + 1 and time.monotonic() < end:
+                bridge.step()
+        assert bridge.views_published == start + n, list(bridge.errors)
+
+    try:
+        with caplog.at_level("INFO", logger="graspsearch.bridge"):
+            send(3)
+            warned = [r for r in caplog.records if "no service instance subscribed" in r.getMessage()]
+            assert len(warned) == 1 and warned[0].levelname == "WARNING"
+            assert "test/nobody/scenes/ros-unheard/views/lone" in warned[0].getMessage()
+            assert bridge.unheard == {"lone"} and bridge.views.unmatched == {"lone"}
+            got: list = []
+            sub = ros.session.declare_subscriber("test/nobody/scenes/ros-unheard/views/*", got.append)
+            assert bridge.views.wait_matched("lone", 10.0)
+            send(1)
+            again = [r for r in caplog.records if "reach a service instance again" in r.getMessage()]
+            assert len(again) == 1 and bridge.unheard == set() and _wait(lambda: got, 10.0)
+            assert not bridge.errors
+    finally:
+        if sub is not None:
+            sub.undeclare()
+        bridge.close()
+        session.close()
+
+
 def test_bridge_command_refuses_bad_flags_and_a_missing_router(capsys):
     from graspsearch.bench.cell import free_port
     from graspsearch.cli import main

@@ -189,7 +189,7 @@ class Bridge:
             self.marker_pub: Ros2Publisher = self.node.publisher(params.markers_topic, MARKERS, out_qos)
             # the loop serves every camera and the plans: a view never waits for a subscriber here (a
             # service that comes up later gets the next views; ViewPublisher.unmatched says which went out
-            # with none)
+            # with none, and _note_match logs it)
             self.views = ViewPublisher(params.scene, session=session, prefix=prefix, match_timeout_s=0.0)
             self.client = GraspClient(session=session, prefix=prefix)
         except BaseException:
@@ -200,6 +200,8 @@ class Bridge:
         self.views_published = 0
         self._said: set[str] = set()
         self._first_fresh: float | None = None
+        #: sensors whose views go out with no service instance subscribed (logged once until one is)
+        self.unheard: set[str] = set()
 
     # -- refusals -----------------------------------------------------------------------------------
     def _refuse(self, topic: str, message: str, kind: str | None = None) -> None:
@@ -309,12 +311,31 @@ class Bridge:
                 self._refuse(cam.spec.image_topic, f"the view could not be published: {e}")
                 continue
             self.views_published += 1
+            self._note_match(cam.spec.sensor)
             cam.fresh_seq = seq
             cam.last_view = now
             if self._first_fresh is None:
                 self._first_fresh = now
             break  # the images older than this one are superseded
         cam.pending.extend(keep[::-1])
+
+    def _note_match(self, sensor: str) -> None:
+        """Log once when a camera's views start going out with no service instance subscribed (nothing
+        holds them, so no plan can use them), and once when one subscribes again."""
+        if sensor in self.views.unmatched:
+            if sensor not in self.unheard:
+                self.unheard.add(sensor)
+                key = keys.view_key(self.views.prefix, self.params.scene, sensor)
+                self.log.warning(
+                    "views of %s go out with no service instance subscribed to %s: none holds them until "
+                    "a service with this prefix and a route to this router is up",
+                    sensor,
+                    key,
+                    extra={"sensor": sensor, "key": key},
+                )
+        elif sensor in self.unheard:
+            self.unheard.discard(sensor)
+            self.log.info("views of %s reach a service instance again", sensor, extra={"sensor": sensor})
 
     def _hold(self, cam: _Camera, keep: list, img, received: float, now: float, why: str, kind: str) -> None:
         """Keep an image that waits for something (in ``keep``), or refuse it when it waited too long."""
