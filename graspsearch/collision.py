@@ -118,12 +118,17 @@ class SceneCollider:
             f = f[np.all((tri.min(axis=1) <= hi) & (tri.max(axis=1) >= lo), axis=1)]
         if self.params.cell > 0 and len(f):
             v, f = cluster_vertices(v, f, self.params.cell)
+        if len(f):
+            # only the vertices of the kept faces (the clustering keeps every cell of the whole scene):
+            # the same triangles, and fcl builds its tree in half the time
+            used = np.zeros(len(v), dtype=bool)
+            used[f.ravel()] = True
+            v, f = v[used], (np.cumsum(used) - 1)[f]
         self.n_faces = len(f)
         self._scene = None
         self._box = None  # the scene triangles' bounding box (lo, hi), world frame
         if len(f):
-            used = v[f.ravel()]
-            self._box = (used.min(axis=0), used.max(axis=0))
+            self._box = (v.min(axis=0), v.max(axis=0))
             bvh = fcl.BVHModel()
             bvh.beginModel(len(f), len(v))
             bvh.addSubModel(v, f.astype(np.int32))
