@@ -21,6 +21,7 @@ Frames and units: world frame, z up, metres, seconds; poses are (4, 4) ``world_M
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,7 +29,14 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-__all__ = ["SettleParams", "SettleResult", "settle", "penetration_depths", "random_rotation"]
+__all__ = [
+    "SettleParams",
+    "SettleResult",
+    "settle",
+    "penetration_depths",
+    "random_rotation",
+    "net_motion_at_rest",
+]
 
 
 @dataclass(frozen=True)
@@ -79,7 +87,10 @@ class SettleResult:
         shifted so that their mean vertex is the origin, transformed by it
     pieces : per object, its settled convex pieces (world frame, metres)
     meshes : per object, its pieces concatenated into one multi-body mesh (world frame)
-    at_rest : every body slower than the rest thresholds at the end
+    at_rest : every object released, and either every body slower than the rest thresholds at the end, or
+        every body's net motion over the last ``rest_time`` within those speeds times ``rest_time``
+        (:func:`net_motion_at_rest`: a body the engine's contacts keep vibrating in place, at 2-3 mm/s
+        but 0.01 mm net over seconds, is at rest)
     sim_time : simulated seconds
     max_speed : (k,) float64, m/s, each body's final linear speed
     max_penetration : metres, the largest overlap of two objects (:func:`penetration_depths`)
@@ -246,6 +257,8 @@ def settle(
     n_min = int(round(p.min_time / p.timestep))
     n_obj = int(round(p.max_time_each / p.timestep))
     chunk = 10
+    # the poses after each of the last chunks, spanning rest_time: the net motion over that window
+    window: collections.deque[np.ndarray] = collections.deque(maxlen=max(steps_rest // chunk, 1) + 1)
     released = 0
     since = 0  # steps since the last release
     still = 0
@@ -275,6 +288,8 @@ def settle(
         spin = np.linalg.norm(qv[:, 3:], axis=1)
         calm = (speed[:released] < p.rest_linear).all() and (spin < p.rest_angular).all()
         still = still + chunk if calm else 0
+        if released == k:
+            window.append(_body_poses(data, bid))
         if released == k and still >= steps_rest and since >= n_min:
             break
     poses = _body_poses(data, bid)
@@ -292,12 +307,31 @@ def settle(
         poses=poses,
         pieces=pieces,
         meshes=meshes,
-        at_rest=bool(released == k and still >= steps_rest),
+        at_rest=bool(
+            released == k
+            and (
+                still >= steps_rest
+                or (
+                    len(window) == window.maxlen
+                    and net_motion_at_rest(window[0], window[-1], (len(window) - 1) * chunk * p.timestep, p)
+                )
+            )
+        ),
         sim_time=n * p.timestep,
         max_speed=speed.copy(),
         max_penetration=float(depth.max()) if depth.size else 0.0,
         min_height=low,
     )
+
+
+def net_motion_at_rest(before: np.ndarray, after: np.ndarray, dt: float, params: SettleParams) -> bool:
+    """Whether every body moved and turned, net, from ``before`` to ``after`` ((k, 4, 4) poses ``dt``
+    seconds apart) by no more than ``rest_linear * dt`` metres and ``rest_angular * dt`` radians: at rest
+    on average over the window, whatever its speed at an instant."""
+    moved = np.linalg.norm(after[:, :3, 3] - before[:, :3, 3], axis=1)
+    rel = np.einsum("kji,kjl->kil", before[:, :3, :3], after[:, :3, :3])  # before^T after
+    turned = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+    return bool((moved <= params.rest_linear * dt).all() and (turned <= params.rest_angular * dt).all())
 
 
 def _body_poses(data, bid: np.ndarray) -> np.ndarray:

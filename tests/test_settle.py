@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from graspsearch.settle import SettleParams, penetration_depths, settle
+from graspsearch.bench.objectset import default_objects_dir
+from graspsearch.settle import SettleParams, net_motion_at_rest, penetration_depths, settle
 
 
 def _box(extents, centre) -> trimesh.Trimesh:
@@ -101,6 +102,48 @@ def test_penetration_depths_measures_overlap():
     assert 0.0014 < d[0, 1] <= 0.003 + 1e-9 and 0.0014 < d[1, 0] <= 0.003 + 1e-9
     apart = penetration_depths([a, [_box((0.04, 0.04, 0.04), (0.05, 0, 0))]], np.random.default_rng(0))
     assert apart.max() == 0.0
+
+
+def _turned(poses: np.ndarray, axis: int, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    r = np.eye(3)
+    i, j = [a for a in range(3) if a != axis]
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    out = poses.copy()
+    out[:, :3, :3] = poses[:, :3, :3] @ r
+    return out
+
+
+def test_net_motion_over_the_window_is_judged_by_the_rest_speeds():
+    p = SettleParams()  # 5 mm/s and 0.05 rad/s
+    rng = np.random.default_rng(1)
+    before = np.repeat(np.eye(4)[None], 3, axis=0)
+    before[:, :3, 3] = rng.uniform(-0.05, 0.05, (3, 3))
+    dt = 0.2  # 1 mm and 0.01 rad allowed
+    assert net_motion_at_rest(before, before.copy(), dt, p)  # vibrating in place: back where it was
+    moved = before.copy()
+    moved[1, :3, 3] += [0.0006, 0.0006, 0.0]  # 0.85 mm
+    assert net_motion_at_rest(before, moved, dt, p)
+    moved[1, :3, 3] += [0.0006, 0.0, 0.0]  # 1.3 mm: 6.6 mm/s on average
+    assert not net_motion_at_rest(before, moved, dt, p)
+    assert net_motion_at_rest(before, _turned(before, 2, 0.009), dt, p)
+    assert not net_motion_at_rest(before, _turned(before, 0, 0.012), dt, p)
+
+
+SHARED = default_objects_dir()
+
+
+@pytest.mark.skipif(SHARED is None, reason="the shared object set ../shared/objects is not beside the repo")
+def test_a_heap_whose_body_vibrates_in_place_is_at_rest():
+    """Seed 0's heap 1 of the benchmark: after 8 s one blob still moves at 2.5 mm/s or turns faster than
+    0.05 rad/s at each instant, yet it is where it was to 0.01 mm (the engine's contacts chatter)."""
+    from graspsearch.bench.heaps import object_set
+    from graspsearch.heap import make_heap_of
+
+    rng = np.random.default_rng([0, 1])
+    _, res = make_heap_of(object_set(None), int(rng.integers(4, 9)), rng)
+    assert res.sim_time == pytest.approx(SettleParams().max_time)  # the speeds never all fell below
+    assert res.max_speed.max() > 1e-3 and res.at_rest
 
 
 def test_bad_input_is_named():
