@@ -17,6 +17,8 @@ from typing import TypeVar
 import numpy as np
 import scipy.sparse as sp
 
+from .rangeview import row_norm
+
 T = TypeVar("T")
 
 __all__ = [
@@ -71,7 +73,7 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
     """
     tri = vertices[faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    return cross, 0.5 * np.linalg.norm(cross, axis=1)
+    return cross, 0.5 * row_norm(cross)
 
 
 def _scatter_add(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
@@ -89,7 +91,7 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     cross, _ = face_normals(vertices, faces)
     n = len(vertices)
     acc = _scatter_add(faces.ravel(), np.repeat(cross, 3, axis=0), n)
-    norm = np.linalg.norm(acc, axis=1)
+    norm = row_norm(acc)
     out = np.zeros_like(acc)
     ok = norm > 0
     out[ok] = acc[ok] / norm[ok, None]
@@ -310,9 +312,9 @@ class Mesh(Memo):
                 raise ValueError(f"normals must have shape {v.shape}, got {nrm.shape}")
             if not np.isfinite(nrm).all():
                 raise ValueError("normals contain non-finite values")
-            length = np.linalg.norm(nrm, axis=1)
+            length = row_norm(nrm)
             nrm = nrm / np.where(length > 0, length, 1.0)[:, None]
-        bad = np.linalg.norm(nrm, axis=1) < 0.5
+        bad = row_norm(nrm) < 0.5
         if bad.any():
             raise ValueError(
                 f"degenerate normals at {int(bad.sum())} vertices (first {int(np.flatnonzero(bad)[0])}): "
@@ -329,7 +331,7 @@ class Mesh(Memo):
             if c.shape != (3,) or not np.isfinite(c).all():
                 raise ValueError(f"cog must be 3 finite numbers, got {cog!r}")
         rows = np.repeat(np.arange(len(v)), np.diff(indptr))
-        edge = np.linalg.norm(v[indices] - v[rows], axis=1)
+        edge = row_norm(np.take(v, indices, axis=0) - np.take(v, rows, axis=0))
         if normal_cone is None:
             normal_cone = normals is None
         if normal_cone is True:
@@ -490,7 +492,7 @@ def simplify_clustered(mesh: Mesh, cell: float, *, cog: np.ndarray | None = None
     """
     v, f, gid, counts = _cluster(mesh.vertices, mesh.faces, cell)
     nrm = _scatter_add(gid, mesh.normals, len(v))
-    length = np.linalg.norm(nrm, axis=1)
+    length = row_norm(nrm)
     good = length > 0.3 * counts  # the mean normal is at least 0.3 long
     nrm = nrm / np.where(length > 0, length, 1.0)[:, None]
     cross, _ = face_normals(v, f)
