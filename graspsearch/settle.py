@@ -88,9 +88,9 @@ class SettleResult:
     pieces : per object, its settled convex pieces (world frame, metres)
     meshes : per object, its pieces concatenated into one multi-body mesh (world frame)
     at_rest : every object released, and either every body slower than the rest thresholds at the end, or
-        every body's net motion over the last ``rest_time`` within those speeds times ``rest_time``
-        (:func:`net_motion_at_rest`: a body the engine's contacts keep vibrating in place, at 2-3 mm/s
-        but 0.01 mm net over seconds, is at rest)
+        every body within those speeds times ``rest_time`` of where it was ``rest_time`` before the end,
+        at every step in between (:func:`net_motion_at_rest`: a body the engine's contacts keep vibrating
+        in place, at 2-3 mm/s but 0.01 mm net over seconds, is at rest; one that rocks or creeps is not)
     sim_time : simulated seconds
     max_speed : (k,) float64, m/s, each body's final linear speed
     max_penetration : metres, the largest overlap of two objects (:func:`penetration_depths`)
@@ -257,7 +257,7 @@ def settle(
     n_min = int(round(p.min_time / p.timestep))
     n_obj = int(round(p.max_time_each / p.timestep))
     chunk = 10
-    # the poses after each of the last chunks, spanning rest_time: the net motion over that window
+    # the poses after each of the last chunks, spanning rest_time: how far each body strays in that window
     window: collections.deque[np.ndarray] = collections.deque(maxlen=max(steps_rest // chunk, 1) + 1)
     released = 0
     since = 0  # steps since the last release
@@ -311,10 +311,7 @@ def settle(
             released == k
             and (
                 still >= steps_rest
-                or (
-                    len(window) == window.maxlen
-                    and net_motion_at_rest(window[0], window[-1], (len(window) - 1) * chunk * p.timestep, p)
-                )
+                or (len(window) == window.maxlen and net_motion_at_rest(list(window), p.rest_time, p))
             )
         ),
         sim_time=n * p.timestep,
@@ -324,14 +321,19 @@ def settle(
     )
 
 
-def net_motion_at_rest(before: np.ndarray, after: np.ndarray, dt: float, params: SettleParams) -> bool:
-    """Whether every body moved and turned, net, from ``before`` to ``after`` ((k, 4, 4) poses ``dt``
-    seconds apart) by no more than ``rest_linear * dt`` metres and ``rest_angular * dt`` radians: at rest
-    on average over the window, whatever its speed at an instant."""
-    moved = np.linalg.norm(after[:, :3, 3] - before[:, :3, 3], axis=1)
-    rel = np.einsum("kji,kjl->kil", before[:, :3, :3], after[:, :3, :3])  # before^T after
-    turned = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
-    return bool((moved <= params.rest_linear * dt).all() and (turned <= params.rest_angular * dt).all())
+def net_motion_at_rest(window: Sequence[np.ndarray], dt: float, params: SettleParams) -> bool:
+    """Whether every body stays, through ``window`` (the (k, 4, 4) poses of k bodies at successive
+    instants spanning ``dt`` seconds), within ``rest_linear * dt`` metres and ``rest_angular * dt``
+    radians of its first pose: at rest on average over the window whatever its speed at an instant (a
+    body vibrating in place), and not at rest when it rocks or creeps further than that."""
+    first = window[0]
+    for after in window[1:]:
+        moved = np.linalg.norm(after[:, :3, 3] - first[:, :3, 3], axis=1)
+        rel = np.einsum("kji,kjl->kil", first[:, :3, :3], after[:, :3, :3])  # first^T after
+        turned = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+        if (moved > params.rest_linear * dt).any() or (turned > params.rest_angular * dt).any():
+            return False
+    return True
 
 
 def _body_poses(data, bid: np.ndarray) -> np.ndarray:

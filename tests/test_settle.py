@@ -117,17 +117,24 @@ def _turned(poses: np.ndarray, axis: int, angle: float) -> np.ndarray:
 def test_net_motion_over_the_window_is_judged_by_the_rest_speeds():
     p = SettleParams()  # 5 mm/s and 0.05 rad/s
     rng = np.random.default_rng(1)
-    before = np.repeat(np.eye(4)[None], 3, axis=0)
-    before[:, :3, 3] = rng.uniform(-0.05, 0.05, (3, 3))
+    first = np.repeat(np.eye(4)[None], 3, axis=0)
+    first[:, :3, 3] = rng.uniform(-0.05, 0.05, (3, 3))
     dt = 0.2  # 1 mm and 0.01 rad allowed
-    assert net_motion_at_rest(before, before.copy(), dt, p)  # vibrating in place: back where it was
-    moved = before.copy()
-    moved[1, :3, 3] += [0.0006, 0.0006, 0.0]  # 0.85 mm
-    assert net_motion_at_rest(before, moved, dt, p)
-    moved[1, :3, 3] += [0.0006, 0.0, 0.0]  # 1.3 mm: 6.6 mm/s on average
-    assert not net_motion_at_rest(before, moved, dt, p)
-    assert net_motion_at_rest(before, _turned(before, 2, 0.009), dt, p)
-    assert not net_motion_at_rest(before, _turned(before, 0, 0.012), dt, p)
+
+    def shifted(dx: float) -> np.ndarray:
+        out = first.copy()
+        out[1, 0, 3] += dx
+        return out
+
+    jitter = [shifted(1e-5 * (-1) ** i) for i in range(11)]  # vibrating in place
+    assert net_motion_at_rest([first, *jitter], dt, p)
+    assert net_motion_at_rest([first, shifted(0.0009)], dt, p)
+    assert not net_motion_at_rest([first, shifted(0.0011)], dt, p)  # 5.5 mm/s on average
+    # rocking out 2 mm and back: where it ends is where it began, yet it is not at rest
+    rock = [shifted(0.002 * np.sin(np.pi * i / 10)) for i in range(11)]
+    assert abs(rock[-1][1, 0, 3] - first[1, 0, 3]) < 1e-9 and not net_motion_at_rest(rock, dt, p)
+    assert net_motion_at_rest([first, _turned(first, 2, 0.009)], dt, p)
+    assert not net_motion_at_rest([first, _turned(first, 0, 0.012), first], dt, p)
 
 
 SHARED = default_objects_dir()
