@@ -80,7 +80,14 @@ class Cell:
         joined(self.z, prefix)
 
     def put(self, scene: str, msg: ViewMsg) -> None:
-        self.z.put(keys.view_key(self.prefix, scene, msg.sensor_id), encode(msg))
+        # BLOCK, as sensors publish: a put with zenoh's default DROP may be lost when the machine is busy
+        # (once, with the suite's other process running, a 9 MB view got no refusal within 10 s; the
+        # service publishes its refusals with BLOCK); these tests are about the service's answers
+        self.z.put(
+            keys.view_key(self.prefix, scene, msg.sensor_id),
+            encode(msg),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
 
     def accepted_or_refused(self, n_views: int, n_refused: int, timeout_s: float = 20.0) -> None:
         c = self.svc.counters
@@ -359,7 +366,8 @@ def test_names_longer_than_128_are_refused_on_every_path(cell):
         with pytest.raises(ValueError, match="at most 128 characters"):
             build()
     n, scenes = len(cell.errors), set(cell.svc._scenes)
-    cell.z.put(f"{PREFIX}/scenes/{long}/views/cam", encode(tiny("cam")))
+    key = f"{PREFIX}/scenes/{long}/views/cam"
+    cell.z.put(key, encode(tiny("cam")), congestion_control=zenoh.CongestionControl.BLOCK)
     err = cell.refusal(n)
     assert (err.code, err.field) == ("invalid_field", "key") and "at most 128 characters" in err.message
     assert set(cell.svc._scenes) == scenes
