@@ -644,19 +644,16 @@ class ViewPublisher:
 
     def publish_raw(self, payload: bytes, *, sensor: str | None = None) -> None:
         """Put already encoded bytes on a sensor's key (replaying recorded messages, or testing)."""
-        name = sensor or self.sensor
-        if name is None:
-            raise ValueError("sensor must be given")
-        pub = self._publisher(keys.check_name("sensor", name))
-        if name not in self._first_sent:
-            self._first_sent.add(name)
-            # once a wait found no service, the next sensors' first views wait only as long as a router
-            # takes to announce a subscriber that is there (milliseconds), not for one to come up
-            wait = min(self.match_timeout_s, 0.05) if self._waited_in_vain else self.match_timeout_s
-            matched = _wait_matched(pub, wait)
-            self._waited_in_vain |= not matched
-        else:
-            matched = pub.matching_status.matching
+        name, pub = self._sensor_publisher(sensor)
+        first = name not in self._first_sent
+        self._first_sent.add(name)
+        # only a sensor's first view waits; once a wait found no service, the next sensors' first views
+        # wait only as long as a router takes to announce a subscriber that is there (milliseconds)
+        wait = self.match_timeout_s if first else 0.0
+        if first and self._waited_in_vain:
+            wait = min(wait, 0.05)
+        matched = _wait_matched(pub, wait)
+        self._waited_in_vain |= first and not matched
         (self.unmatched.discard if matched else self.unmatched.add)(name)
         pub.put(bytes(payload))
 
@@ -664,10 +661,14 @@ class ViewPublisher:
         """Whether a subscriber (a service instance) matches this sensor's view key, waiting up to
         ``timeout_s`` seconds for one: zenoh's matching status of the sensor's publisher, which the router
         announces (the secure router's ACL lets it announce the views' subscribers to sensors)."""
+        return _wait_matched(self._sensor_publisher(sensor)[1], timeout_s)
+
+    def _sensor_publisher(self, sensor: str | None) -> tuple[str, zenoh.Publisher]:
+        """The sensor's name (``sensor``, else the publisher's own) and its declared publisher."""
         name = sensor or self.sensor
         if name is None:
             raise ValueError("sensor must be given")
-        return _wait_matched(self._publisher(keys.check_name("sensor", name)), timeout_s)
+        return name, self._publisher(keys.check_name("sensor", name))
 
     def close(self) -> None:
         for ent in (self._err_sub, *self._pubs.values()):

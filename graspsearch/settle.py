@@ -326,14 +326,12 @@ def net_motion_at_rest(window: Sequence[np.ndarray], dt: float, params: SettlePa
     instants spanning ``dt`` seconds), within ``rest_linear * dt`` metres and ``rest_angular * dt``
     radians of its first pose: at rest on average over the window whatever its speed at an instant (a
     body vibrating in place), and not at rest when it rocks or creeps further than that."""
-    first = window[0]
-    for after in window[1:]:
-        moved = np.linalg.norm(after[:, :3, 3] - first[:, :3, 3], axis=1)
-        rel = np.einsum("kji,kjl->kil", first[:, :3, :3], after[:, :3, :3])  # first^T after
-        turned = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
-        if (moved > params.rest_linear * dt).any() or (turned > params.rest_angular * dt).any():
-            return False
-    return True
+    w = np.asarray(window, dtype=np.float64)  # (t, k, 4, 4)
+    moved = np.linalg.norm(w[:, :, :3, 3] - w[0, :, :3, 3], axis=-1)
+    # trace(first^T after) of every body at every instant
+    cos = (np.einsum("kji,tkji->tk", w[0, :, :3, :3], w[:, :, :3, :3]) - 1.0) / 2.0
+    turned = np.arccos(np.clip(cos, -1.0, 1.0))
+    return bool((moved <= params.rest_linear * dt).all() and (turned <= params.rest_angular * dt).all())
 
 
 def _body_poses(data, bid: np.ndarray) -> np.ndarray:

@@ -200,8 +200,6 @@ class Bridge:
         self.views_published = 0
         self._said: set[str] = set()
         self._first_fresh: float | None = None
-        #: sensors whose views go out with no service instance subscribed (logged once until one is)
-        self.unheard: set[str] = set()
 
     # -- refusals -----------------------------------------------------------------------------------
     def _refuse(self, topic: str, message: str, kind: str | None = None) -> None:
@@ -295,6 +293,7 @@ class Bridge:
                 )
                 self._hold(cam, keep, img, received, now, why, "no transform")
                 continue
+            unheard = cam.spec.sensor in self.views.unmatched  # before this view: logged on a change only
             try:
                 seq = self.views.publish(
                     depth,
@@ -311,7 +310,7 @@ class Bridge:
                 self._refuse(cam.spec.image_topic, f"the view could not be published: {e}")
                 continue
             self.views_published += 1
-            self._note_match(cam.spec.sensor)
+            self._note_match(cam.spec.sensor, unheard)
             cam.fresh_seq = seq
             cam.last_view = now
             if self._first_fresh is None:
@@ -319,22 +318,25 @@ class Bridge:
             break  # the images older than this one are superseded
         cam.pending.extend(keep[::-1])
 
-    def _note_match(self, sensor: str) -> None:
+    @property
+    def unheard(self) -> set[str]:
+        """The cameras whose latest view went out with no service instance subscribed."""
+        return set(self.views.unmatched)
+
+    def _note_match(self, sensor: str, was_unheard: bool) -> None:
         """Log once when a camera's views start going out with no service instance subscribed (nothing
         holds them, so no plan can use them), and once when one subscribes again."""
-        if sensor in self.views.unmatched:
-            if sensor not in self.unheard:
-                self.unheard.add(sensor)
-                key = keys.view_key(self.views.prefix, self.params.scene, sensor)
-                self.log.warning(
-                    "views of %s go out with no service instance subscribed to %s: none holds them until "
-                    "a service with this prefix and a route to this router is up",
-                    sensor,
-                    key,
-                    extra={"sensor": sensor, "key": key},
-                )
-        elif sensor in self.unheard:
-            self.unheard.discard(sensor)
+        unheard = sensor in self.views.unmatched
+        if unheard and not was_unheard:
+            key = keys.view_key(self.views.prefix, self.params.scene, sensor)
+            self.log.warning(
+                "views of %s go out with no service instance subscribed to %s: none holds them until "
+                "a service with this prefix and a route to this router is up",
+                sensor,
+                key,
+                extra={"sensor": sensor, "key": key},
+            )
+        elif was_unheard and not unheard:
             self.log.info("views of %s reach a service instance again", sensor, extra={"sensor": sensor})
 
     def _hold(self, cam: _Camera, keep: list, img, received: float, now: float, why: str, kind: str) -> None:
