@@ -307,12 +307,16 @@ def make_heap_of(
 
 def settle_report(res) -> dict[str, float | bool]:
     """The settling checks of a :class:`graspsearch.settle.SettleResult` as plain values: ``at_rest``,
-    ``max_penetration_mm``, ``min_height_mm`` (lowest point above the plane), ``sim_time_s``."""
+    ``max_penetration_mm``, ``min_height_mm`` (lowest point above the plane), ``sim_time_s`` and
+    ``max_speed_mm_s`` and ``max_spin_rad_s`` (the fastest body's final linear and angular speeds: why a
+    heap is not at rest)."""
     return {
         "at_rest": bool(res.at_rest),
         "max_penetration_mm": 1e3 * float(res.max_penetration),
         "min_height_mm": 1e3 * float(res.min_height),
         "sim_time_s": float(res.sim_time),
+        "max_speed_mm_s": 1e3 * float(np.max(res.max_speed, initial=0.0)),
+        "max_spin_rad_s": float(np.max(res.max_spin, initial=0.0)),
     }
 
 

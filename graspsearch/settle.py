@@ -24,7 +24,7 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
@@ -95,6 +95,8 @@ class SettleResult:
     max_speed : (k,) float64, m/s, each body's final linear speed
     max_penetration : metres, the largest overlap of two objects (:func:`penetration_depths`)
     min_height : metres, the lowest point of any object above the base plane (negative: below it)
+    max_spin : (k,) float64, rad/s, each body's final angular speed (a bowl rocking on its rim is slow
+        along its path and fast in spin)
     """
 
     poses: np.ndarray
@@ -105,6 +107,7 @@ class SettleResult:
     max_speed: np.ndarray
     max_penetration: float
     min_height: float
+    max_spin: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -263,6 +266,7 @@ def settle(
     since = 0  # steps since the last release
     still = 0
     speed = np.zeros(k)
+    spin = np.zeros(k)
     n = 0
     while n < n_max:  # one step per chunk of simulation steps (the engine integrates all bodies at once)
         if released < k and (released == 0 or still >= steps_rest or since >= n_obj):
@@ -285,8 +289,9 @@ def settle(
         qv = np.array([data.qvel[d : d + 6] for d in jv[:released]])
         speed = np.zeros(k)
         speed[:released] = np.linalg.norm(qv[:, :3], axis=1)
-        spin = np.linalg.norm(qv[:, 3:], axis=1)
-        calm = (speed[:released] < p.rest_linear).all() and (spin < p.rest_angular).all()
+        spin = np.zeros(k)
+        spin[:released] = np.linalg.norm(qv[:, 3:], axis=1)
+        calm = (speed[:released] < p.rest_linear).all() and (spin[:released] < p.rest_angular).all()
         still = still + chunk if calm else 0
         if released == k:
             window.append(_body_poses(data, bid))
@@ -318,6 +323,7 @@ def settle(
         max_speed=speed.copy(),
         max_penetration=float(depth.max()) if depth.size else 0.0,
         min_height=low,
+        max_spin=spin.copy(),
     )
 
 

@@ -56,6 +56,8 @@ def test_bench_heaps_on_two_heaps_returns_every_key():
     assert res["false_not_graspable"] <= 1.0 - res["planned_fraction"]
     assert 0 < res["ms_total_median"] <= res["ms_total_p90"]
     assert res["settle_at_rest_fraction"] == 1.0 and res["settle_max_penetration_mm"] < 1.0
+    # every heap is at rest: no fastest body to report
+    assert res["settle_unrested_max_speed_mm_s"] == res["settle_unrested_max_spin_rad_s"] == 0.0
     rows = res["per_heap"]
     assert len(rows) == 2 and all(r["n_objects"] == 4 for r in rows)
     for r in rows:

@@ -307,6 +307,11 @@ def _summary(rows: list[dict]) -> dict:
     out["settle_at_rest_fraction"] = float(np.mean([r["settle"]["at_rest"] for r in rows]))
     out["settle_max_penetration_mm"] = float(max(r["settle"]["max_penetration_mm"] for r in rows))
     out["settle_min_height_mm"] = float(min(r["settle"]["min_height_mm"] for r in rows))
+    # the fastest body at the end of the heaps not at rest, along its path and in spin (0 when all are)
+    for key in ("max_speed_mm_s", "max_spin_rad_s"):
+        out[f"settle_unrested_{key}"] = float(
+            max((r["settle"][key] for r in rows if not r["settle"]["at_rest"]), default=0.0)
+        )
     rej: dict[str, int] = {}
     for r in rows:
         for k, v in r["rejected"].items():
@@ -388,7 +393,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"bench heaps: {e}")
         return BAD_INPUT
-    print_values(res, KEYS + EXTRA_KEYS + ("valid_fraction_ci95", "oracle_graspable_fraction_ci95"))
+    settle = ("settle_at_rest_fraction", "settle_max_penetration_mm")
+    settle += ("settle_unrested_max_speed_mm_s", "settle_unrested_max_spin_rad_s")
+    print_values(res, KEYS + EXTRA_KEYS + ("valid_fraction_ci95", "oracle_graspable_fraction_ci95") + settle)
     width = max(len(name) for name in res["goals"]) + 1
     for name, met in res["goals"].items():
         print(f"goal {name:{width}s} {'met' if met else 'NOT MET'}")
