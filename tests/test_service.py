@@ -35,12 +35,18 @@ PREFIX = "test/cell"
 
 def publish(endpoint: str, scene: str, views, prefix: str = PREFIX) -> list[int]:
     with ViewPublisher(scene, endpoints=[endpoint], prefix=prefix) as pub:
+        # each sensor's publisher first sees the service's subscriber (a view put before that is lost):
+        # waited for here as long as a busy machine may take, so that a test fails on the service's
+        # answers, not on a view that never left (the publisher's own wait is 2 s)
+        for v in views:
+            assert pub.wait_matched(v.sensor_id, timeout_s=30.0), f"no service matched {v.sensor_id}"
         seqs = [pub.publish(v, seq=time.time_ns() // 1000) for v in views]
+        assert not pub.unmatched
         time.sleep(0.1)
     return seqs
 
 
-def wait_revision(client: GraspClient, scene: str, revision: int, timeout_s: float = 10.0):
+def wait_revision(client: GraspClient, scene: str, revision: int, timeout_s: float = 30.0):
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         try:
