@@ -318,7 +318,8 @@ class Service:
             "cached": 0,
             "errors": 0,
             "crashes": 0,
-            "jobs_dropped": 0,
+            "jobs_dropped": 0,  # nobody waited any more when a worker was free: never handed over
+            "jobs_late": 0,  # handed over in time, but the worker found the deadline passed: not planned
             "workers_killed": 0,
         }
 
@@ -1006,6 +1007,8 @@ class Service:
             for p in job.pendings:
                 self._answer(p, body, cached=False)
             return
+        if res.code == "deadline_exceeded":
+            self.counters["jobs_late"] += 1
         self._refuse_job(job, res.code, res.message, res.field)
 
     def _refuse_job(self, job: _Job, code: str, message: str, fld: str = "") -> None:

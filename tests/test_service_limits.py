@@ -281,7 +281,7 @@ def test_abandoned_requests_are_dropped_and_the_next_plan_runs_at_once(cell):
     ordinary = time.monotonic() - t0
     n_events = len([r for r in cell.rs.log_lines() if r["event"] == "plan"])
     c = cell.svc.counters
-    dropped, plans, killed = c["jobs_dropped"], c["plans"], c["workers_killed"]
+    dropped, late, plans, killed = c["jobs_dropped"], c["jobs_late"], c["plans"], c["workers_killed"]
     key = keys.plan_key(PREFIX, cell.svc.instance, "keep")
     t_send = time.monotonic()
     gets = [
@@ -297,11 +297,13 @@ def test_abandoned_requests_are_dropped_and_the_next_plan_runs_at_once(cell):
     t1 = time.monotonic()
     assert cell.c.plan("keep", seed=12, deadline_s=120).status == "ok"
     after = time.monotonic() - t1
-    # each abandoned job was dropped before it ran, or ran (to its end or killed) as it had started in time:
-    # with one worker, only the jobs started within their 0.5 s ran, one after the other, each taking at
-    # least the shortest plan's time in the worker (the plans of one scene take 0.35-0.7 s by their seed)
+    # each abandoned job was dropped before it ran, or handed to the worker in time and skipped there as its
+    # deadline had passed when the worker read it (a busy machine), or ran (to its end or killed) as it had
+    # started in time: with one worker, only the jobs started within their 0.5 s ran, one after the other,
+    # each taking at least the shortest plan's time in the worker (the plans of one scene take 0.35-0.7 s
+    # by their seed)
     ran = c["plans"] - plans - 1 + c["workers_killed"] - killed
-    assert c["jobs_dropped"] - dropped + ran == 20
+    assert c["jobs_dropped"] - dropped + c["jobs_late"] - late + ran == 20
     events = [r for r in cell.rs.log_lines() if r["event"] == "plan"][n_events - 1 :]  # seed 11's on
     job_s = min(r["job_ms"] for r in events) / 1e3
     assert ran <= 1 + int((0.5 + spread) / (0.8 * job_s)), (ran, job_s, spread)
