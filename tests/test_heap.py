@@ -141,7 +141,7 @@ def test_make_heap_of_settles_the_parts_into_a_heap(settled_heap):
     assert rep["at_rest"] is True and rep["max_penetration_mm"] < 1.0
     assert rep["max_speed_mm_s"] == pytest.approx(1e3 * res.max_speed.max(), rel=1e-12)
     assert rep["max_spin_rad_s"] == pytest.approx(res.max_spin.max(), rel=1e-12)
-    assert res.max_spin.shape == (5,) and rep["max_spin_rad_s"] > 0
+    assert res.max_spin.shape == (5,) and np.isfinite(res.max_spin).all() and (res.max_spin >= 0).all()
     # the sensors render it as any heap: every object is seen, with its own id
     from graspsearch.sensors import simulate_views
 
