@@ -78,7 +78,8 @@ class HeapObject:
     """One object of the heap: ``id`` >= 1, its ground-truth mesh in the world frame and its kind.
 
     ``pieces`` are its convex pieces in the world frame when it was built of pieces (``mesh`` is then
-    their concatenation), else empty; ``name`` names the part it was made from ("" for primitives).
+    their concatenation, or the true surface they approximate when a body was not convex), else empty;
+    ``name`` names the part it was made from ("" for primitives).
     """
 
     id: int
@@ -240,17 +241,24 @@ def make_heap(n_objects: int, rng: np.random.Generator, *, params: HeapParams | 
     )
 
 
-def _part_pieces(part, i: int) -> tuple[tuple[trimesh.Trimesh, ...], str, str]:
-    """(pieces, kind, name) of one part: an object with ``pieces`` (and ``kind``, ``name``), a sequence of
-    meshes, or one mesh."""
+def _part_pieces(part, i: int) -> tuple[tuple[trimesh.Trimesh, ...], str, str, trimesh.Trimesh | None]:
+    """(pieces, kind, name, surface) of one part: an object with ``pieces`` (and ``kind``, ``name`` and
+    ``surface`` when it has them), a sequence of meshes, or one mesh. A mesh or a sequence is split into
+    convex pieces where it is not convex (:func:`graspsearch.settle.physical_pieces`); ``surface`` is then
+    the true surface, else None."""
+    from graspsearch.settle import physical_pieces
+
     if isinstance(part, trimesh.Trimesh):
-        return (part,), "mesh", f"mesh{i}"
+        pieces, surface = physical_pieces(part)
+        return pieces, "mesh", f"mesh{i}", surface
     if hasattr(part, "pieces"):
-        return tuple(part.pieces), str(getattr(part, "kind", "part")), str(getattr(part, "name", f"part{i}"))
-    pieces = tuple(part)
-    if not pieces or not all(isinstance(q, trimesh.Trimesh) for q in pieces):
+        kind, name = str(getattr(part, "kind", "part")), str(getattr(part, "name", f"part{i}"))
+        return tuple(part.pieces), kind, name, getattr(part, "surface", None)
+    meshes = tuple(part)
+    if not meshes or not all(isinstance(q, trimesh.Trimesh) for q in meshes):
         raise ValueError(f"parts[{i}] must be a mesh, a sequence of meshes or a part with pieces")
-    return pieces, "pieces", f"part{i}"
+    pieces, surface = physical_pieces(meshes)
+    return pieces, "pieces", f"part{i}", surface
 
 
 def make_heap_of(
@@ -266,7 +274,10 @@ def make_heap_of(
     Parameters
     ----------
     parts : the parts to draw from: objects with ``pieces`` (convex closed ``trimesh.Trimesh``, metres;
-        ``kind`` and ``name`` are kept when present), sequences of such pieces, or single convex meshes
+        ``kind``, ``name`` and the true ``surface`` the pieces approximate are kept when present, as
+        :class:`graspsearch.bench.objectset.Part` has them), or meshes, or sequences of meshes (the bodies
+        of one part): bodies that are not convex are cut into convex pieces for the engine
+        (:func:`graspsearch.settle.physical_pieces`, which needs the ``coacd`` package for them)
     n_objects : number of objects, >= 1 (at most ``len(parts)`` unless ``replace``)
     rng : the source of randomness (which parts, their start poses); the same state gives the same heap
     params : :class:`graspsearch.settle.SettleParams` (its ``base_z`` and ``center`` are the heap's)
@@ -274,8 +285,9 @@ def make_heap_of(
 
     Returns
     -------
-    (heap, settle_result): the :class:`Heap` (objects' meshes are their settled pieces concatenated, in
-    the world frame) and the :class:`graspsearch.settle.SettleResult` (rest, interpenetration, heights).
+    (heap, settle_result): the :class:`Heap` (objects' meshes are their settled pieces concatenated, or
+    their true surfaces where the pieces only approximate them, in the world frame) and the
+    :class:`graspsearch.settle.SettleResult` (rest, interpenetration, heights).
 
     Raises
     ------
@@ -298,11 +310,29 @@ def make_heap_of(
     described = [_part_pieces(parts[int(c)], int(c)) for c in chosen]
     res = settle([d[0] for d in described], rng, p)
     objects = tuple(
-        HeapObject(id=i + 1, mesh=res.meshes[i], kind=kind, pieces=res.pieces[i], name=name)
-        for i, (_, kind, name) in enumerate(described)
+        HeapObject(
+            id=i + 1,
+            mesh=_settled_surface(res, i, pieces, surface),
+            kind=kind,
+            pieces=res.pieces[i],
+            name=name,
+        )
+        for i, (pieces, kind, name, surface) in enumerate(described)
     )
     heap = Heap(objects=objects, base_z=float(p.base_z), center=(float(p.center[0]), float(p.center[1])))
     return heap, res
+
+
+def _settled_surface(res, i: int, pieces, surface: trimesh.Trimesh | None) -> trimesh.Trimesh:
+    """Object ``i``'s true mesh where it settled: its pieces (``res.meshes[i]``), or its ``surface`` when
+    the pieces only approximate it, moved as :func:`graspsearch.settle.settle` moved the pieces (about
+    their mean vertex, then by ``res.poses[i]``)."""
+    if surface is None:
+        return res.meshes[i]
+    centre = np.vstack([np.asarray(q.vertices) for q in pieces]).mean(axis=0)
+    pose = res.poses[i]
+    v = (np.asarray(surface.vertices, dtype=np.float64) - centre) @ pose[:3, :3].T + pose[:3, 3]
+    return trimesh.Trimesh(v, np.asarray(surface.faces), process=False)
 
 
 def settle_report(res) -> dict[str, float | bool]:

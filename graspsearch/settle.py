@@ -36,6 +36,8 @@ __all__ = [
     "penetration_depths",
     "random_rotation",
     "net_motion_at_rest",
+    "convex_pieces",
+    "physical_pieces",
 ]
 
 
@@ -123,6 +125,80 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
     )
 
 
+def convex_pieces(
+    body: trimesh.Trimesh, *, threshold: float = 0.02, seed: int = 0, max_faces: int = 20000
+) -> tuple[trimesh.Trimesh, ...]:
+    """Convex closed pieces whose union approximates ``body``, for the engine to collide: ``(body,)``
+    when it is convex already, else an approximate convex decomposition (CoACD, the ``coacd`` package:
+    a benchmark dependency, imported here only). ``threshold`` is CoACD's concavity bound, relative to
+    the body's size: at 0.02 the pieces reach at most 0.75 mm outside a bowl 100 mm wide and 0.53 mm
+    outside a torus 76 mm wide (2.2 and 1.0 mm at 0.05, 1.0 and 0.9 mm at 0.03), so a part resting on
+    them floats that little above its true surface; 43 and 21 pieces in 2.3 and 3.2 s. A body of more
+    than ``max_faces`` triangles is decimated to that many first (quadric error, Open3D): the pieces are
+    what the engine collides, not the part's surface. Deterministic for a given ``seed``.
+
+    Raises ValueError when ``body`` is no mesh with triangles, when ``coacd`` is not installed, or when
+    the decomposition gives no piece with volume."""
+    if not isinstance(body, trimesh.Trimesh) or len(body.faces) == 0:
+        raise ValueError("convex_pieces: body must be a trimesh.Trimesh with triangles")
+    if body.is_convex:
+        return (body,)
+    try:
+        import coacd
+    except ImportError:
+        raise ValueError(
+            "a non-convex body needs an approximate convex decomposition for the physics engine, and the "
+            "coacd package is not installed: pip install 'graspsearch[bench]'"
+        ) from None
+    v, f = np.asarray(body.vertices, dtype=np.float64), np.asarray(body.faces, dtype=np.int64)
+    if len(f) > max_faces:
+        from graspsearch.meshfile import _decimate
+
+        v, f = _decimate(v, f, max_faces)
+    coacd.set_log_level("error")
+    # CoACD's faster settings (1 000 samples, 60 tree-search iterations two deep): at its threshold 0.05,
+    # 1.5-1.9 s for the bowl and the torus (400 and 2 000 triangles) against 3.7-4.0 s with its defaults,
+    # and pieces as close to the body (at most 1.9-2.2 mm outside it, against 1.7-1.9 mm)
+    out = coacd.run_coacd(
+        coacd.Mesh(v, f),
+        threshold=threshold,
+        seed=int(seed),
+        resolution=1000,
+        mcts_iterations=60,
+        mcts_max_depth=2,
+    )
+    pieces = []
+    for pv, _ in out:  # one step per piece
+        pv = np.asarray(pv, dtype=np.float64)
+        if len(pv) >= 4 and np.linalg.matrix_rank(pv - pv.mean(axis=0), tol=1e-9) == 3:
+            pieces.append(trimesh.convex.convex_hull(pv))
+    if not pieces:
+        raise ValueError("convex_pieces: the decomposition gave no piece with volume (graspsearch's failure)")
+    return tuple(pieces)
+
+
+def physical_pieces(
+    bodies, *, threshold: float = 0.02, seed: int = 0
+) -> tuple[tuple[trimesh.Trimesh, ...], trimesh.Trimesh | None]:
+    """What :func:`settle` needs of an object made of ``bodies`` (meshes, metres): ``(pieces, surface)``.
+
+    Convex bodies are pieces as they are; each other body is cut into convex pieces (:func:`convex_pieces`).
+    ``surface`` is None when every body is convex (the pieces are then the object, as a part stored as
+    overlapping convex bodies is), else all the bodies concatenated: the object's true surface, which the
+    pieces only approximate (render and judge that; the engine collides the pieces)."""
+    bodies = (bodies,) if isinstance(bodies, trimesh.Trimesh) else tuple(bodies)
+    if not bodies or not all(isinstance(b, trimesh.Trimesh) and len(b.faces) for b in bodies):
+        raise ValueError("physical_pieces: bodies must be non-empty trimesh.Trimesh meshes")
+    pieces: list[trimesh.Trimesh] = []
+    exact = True
+    for b in bodies:  # one step per body
+        cut = convex_pieces(b, threshold=threshold, seed=seed)
+        exact &= cut[0] is b
+        pieces.extend(cut)
+    surface = None if exact else trimesh.util.concatenate([b.copy() for b in bodies])
+    return tuple(pieces), surface
+
+
 def _check_objects(objects) -> list[tuple[trimesh.Trimesh, ...]]:
     out = []
     if len(objects) == 0:
@@ -144,6 +220,11 @@ def _check_objects(objects) -> list[tuple[trimesh.Trimesh, ...]]:
                 raise ValueError(f"objects[{i}][{j}] needs at least 4 finite vertices")
             if np.linalg.matrix_rank(v - v.mean(axis=0), tol=1e-6) < 3:
                 raise ValueError(f"objects[{i}][{j}] is flat: a piece must have volume")
+            if not p.is_convex:  # the engine would collide its convex hull, silently
+                raise ValueError(
+                    f"objects[{i}][{j}] is not convex: the engine collides only a piece's convex hull; cut "
+                    "the object into convex pieces first (physical_pieces)"
+                )
         out.append(pieces)
     return out
 
@@ -227,7 +308,8 @@ def settle(
     Raises
     ------
     ValueError
-        no objects, a piece that is not a mesh, has fewer than 4 finite vertices or no volume.
+        no objects, a piece that is not a mesh, has fewer than 4 finite vertices or no volume, or is not
+        convex (:func:`physical_pieces` cuts an object into convex pieces).
     """
     import mujoco
 

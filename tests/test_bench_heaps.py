@@ -15,6 +15,7 @@ from graspsearch.bench.heaps import (
     free_objects,
     goals,
     measure,
+    object_set,
     target_object,
     wilson_interval,
 )
@@ -183,3 +184,17 @@ def test_the_service_plans_a_settled_heap_as_plan_files_does(service, tmp_path, 
         np.testing.assert_allclose(a["pose"], b["pose"], atol=1e-6)
         assert a["quality"] == pytest.approx(b["quality"], abs=1e-6)
         assert a["width"] == pytest.approx(b["width"], abs=1e-6)
+
+
+def test_the_object_set_is_every_mesh_file_of_a_directory_with_or_without_our_kinds(tmp_path):
+    import trimesh
+
+    from graspsearch.bench.objectset import builtin_parts
+
+    trimesh.creation.box(extents=(20, 30, 40)).export(tmp_path / "brick.stl")
+    trimesh.creation.icosphere(radius=15).export(tmp_path / "ball.ply")
+    alone = object_set(tmp_path, units="mm", builtin=False)
+    assert [p.name for p in alone] == ["ball", "brick"]
+    assert np.allclose(np.sort(alone[1].mesh.extents), (0.02, 0.03, 0.04))  # millimetres read as such
+    both = object_set(tmp_path, units="mm")
+    assert [p.name for p in both] == [p.name for p in builtin_parts()] + ["ball", "brick"]

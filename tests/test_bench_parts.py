@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import trimesh
 
@@ -142,6 +143,11 @@ def test_default_parts(tmp_path):
         bench.default_parts(tmp_path / "missing")
     names = [p.name for p in bench.default_parts(builtin=True)]
     assert names[-len(builtin_parts()) :] == [p.name for p in builtin_parts()]
+    # a directory of meshes of one's own, in millimetres
+    trimesh.creation.box(extents=(20, 30, 40)).export(tmp_path / "brick.stl")
+    (brick,) = bench.default_parts(tmp_path, builtin=False, units="mm")
+    assert brick.name == "brick" and brick.kind == "mesh" and brick.surface is None
+    assert np.allclose(np.sort(brick.mesh.extents), (0.02, 0.03, 0.04))
 
 
 def test_command_refuses_bad_options(tmp_path, capsys):
@@ -152,7 +158,9 @@ def test_command_refuses_bad_options(tmp_path, capsys):
     assert main(["bench", "parts", "--objects", str(tmp_path / "missing")]) == 2
     assert "not found" in capsys.readouterr().out
     assert main(["bench", "parts", "--objects", str(tmp_path), "--no-builtin"]) == 2
-    assert "no blob" in capsys.readouterr().out
+    assert "no mesh files" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # argparse: an unknown unit is a usage error
+        main(["bench", "parts", "--units", "furlong"])
 
 
 def test_command_runs_and_writes_the_json(tmp_path, capsys):

@@ -12,6 +12,7 @@ from graspsearch.bench.objectset import (
     Part,
     builtin_parts,
     default_objects_dir,
+    load_parts,
     load_shared_parts,
     rest_stable,
     shared_manifest,
@@ -46,7 +47,7 @@ def test_builtin_set_names_kinds_and_count(parts):
     assert len({p.name for p in builtin_parts()}) == len(builtin_parts())  # names unique
     for kind in KINDS:
         n = len(_by_kind(parts, kind))
-        assert (n == 0) if kind == "blob" else (2 <= n <= 4), (kind, n)
+        assert (n == 0) if kind in ("blob", "mesh") else (2 <= n <= 4), (kind, n)
 
 
 def test_builtin_set_is_deterministic(parts):
@@ -228,3 +229,71 @@ def test_load_shared_parts_matches_the_manifest():
         assert len(p.pieces) == manifest[p.name]["components"], p.name
         assert np.allclose(np.sort(p.mesh.extents) / MM, np.sort(manifest[p.name]["extents_mm"]), atol=0.06)
         assert all(x.is_watertight and x.is_convex for x in p.pieces), p.name
+
+
+def _two_boxes_stl(path) -> None:
+    """Two separate boxes (convex bodies) as one STL: a triangle soup, every triangle with corners of its
+    own, in millimetres."""
+    a = trimesh.creation.box(extents=(20, 30, 10))
+    b = trimesh.creation.box(extents=(10, 10, 40))
+    b.apply_translation((40, 0, 0))
+    trimesh.util.concatenate([a, b]).export(path)
+
+
+def _bowl_mm() -> trimesh.Trimesh:
+    outer = trimesh.creation.cylinder(radius=50, height=40, sections=48)
+    inner = trimesh.creation.cylinder(radius=44, height=40, sections=48)
+    inner.apply_translation([0, 0, 6])
+    return outer.difference(inner)
+
+
+def test_load_parts_reads_any_mesh_file_in_its_unit_and_cuts_bodies_that_are_not_convex(tmp_path):
+    _two_boxes_stl(tmp_path / "boxes.stl")
+    bowl = _bowl_mm()
+    bowl.export(tmp_path / "bowl.ply")
+    (tmp_path / "notes.txt").write_text("not a mesh")  # other files are not parts
+    parts = load_parts(tmp_path, units="mm")
+    assert [p.name for p in parts] == ["bowl", "boxes"]
+    cut, boxes = parts
+    # the STL's triangles are joined at their corners again: two convex bodies, the pieces as they are
+    assert boxes.kind == "mesh" and boxes.surface is None and len(boxes.pieces) == 2
+    sizes = sorted(tuple(np.round(np.sort(p.extents) / MM, 6)) for p in boxes.pieces)
+    assert sizes == [(10, 10, 40), (10, 20, 30)]
+    # the bowl is one body and not convex: convex pieces for the engine, the bowl itself as its surface
+    assert cut.kind == "mesh" and len(cut.pieces) >= 8 and all(p.is_convex for p in cut.pieces)
+    assert cut.surface is not None and len(cut.surface.faces) == len(bowl.faces)
+    assert np.allclose(cut.mesh.vertices, bowl.vertices * MM)  # the part's mesh is its true surface
+    assert np.allclose(cut.mesh.extents, (0.1, 0.1, 0.04))
+
+
+@pytest.mark.skipif(SHARED is None, reason="the shared object set ../shared/objects is not beside the repo")
+def test_load_parts_loads_a_shared_part_exactly_as_load_shared_parts(tmp_path):
+    import shutil
+
+    for name in ("blob500.obj", "blob995.obj"):
+        shutil.copy(SHARED / name, tmp_path / name)
+    got = load_parts(tmp_path)
+    want = [p for p in load_shared_parts(SHARED) if p.name in ("blob500", "blob995")]
+    assert [p.name for p in got] == [p.name for p in want] == ["blob500", "blob995"]
+    for g, w in zip(got, want, strict=True):
+        assert g.kind == w.kind == "blob" and g.surface is None
+        assert len(g.pieces) == len(w.pieces)
+        for a, b in zip(g.pieces, w.pieces, strict=True):
+            assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+
+
+def test_load_parts_names_what_is_wrong(tmp_path):
+    with pytest.raises(ValueError, match="not found"):
+        load_parts(tmp_path / "missing")
+    with pytest.raises(ValueError, match="no mesh files"):
+        load_parts(tmp_path)
+    _two_boxes_stl(tmp_path / "a.stl")
+    with pytest.raises(ValueError, match="units must be one of"):
+        load_parts(tmp_path, units="furlong")
+    trimesh.creation.box(extents=(0.01, 0.01, 0.01)).export(tmp_path / "a.obj")
+    with pytest.raises(ValueError, match="two files each for the parts a"):
+        load_parts(tmp_path)
+    (tmp_path / "a.obj").unlink()
+    (tmp_path / "b.off").write_text("OFF\nthis is not a mesh\n")
+    with pytest.raises(ValueError, match=r"b\.off"):
+        load_parts(tmp_path)

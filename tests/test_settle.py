@@ -163,7 +163,71 @@ def test_bad_input_is_named():
         settle([[flat]], np.random.default_rng(0))
     with pytest.raises(ValueError, match=r"objects\[0\] must be a mesh or a sequence"):
         settle([3], np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"objects\[1\]\[0\] is not convex.*physical_pieces"):
+        settle([letters()[0], [_bowl()]], np.random.default_rng(0))
     with pytest.raises(ValueError, match="rng"):
         settle(letters()[:1], 3)
     with pytest.raises(ValueError, match="settle.timestep"):
         SettleParams(timestep=0.0)
+
+
+def _bowl() -> trimesh.Trimesh:
+    """One closed, non-convex body: a bowl 100 mm wide and 40 mm tall, walls and floor 6 mm thick."""
+    outer = trimesh.creation.cylinder(radius=0.05, height=0.04, sections=48)
+    inner = trimesh.creation.cylinder(radius=0.044, height=0.04, sections=48)
+    inner.apply_translation([0, 0, 0.006])
+    return outer.difference(inner)
+
+
+@pytest.fixture(scope="module")
+def bowl_cut():
+    from graspsearch.settle import physical_pieces
+
+    bowl = _bowl()
+    return bowl, physical_pieces(bowl)
+
+
+def test_a_body_that_is_not_convex_is_cut_into_convex_pieces_that_cover_it_closely(bowl_cut):
+    from graspsearch.settle import convex_pieces, physical_pieces
+
+    bowl, (pieces, surface) = bowl_cut
+    assert not bowl.is_convex and len(pieces) >= 8
+    assert all(p.is_convex and p.is_watertight for p in pieces)
+    assert surface is not None and len(surface.faces) == len(bowl.faces)
+    assert np.allclose(surface.vertices, bowl.vertices)
+    # the pieces reach at most a millimetre outside the bowl ...
+    on_pieces = np.vstack([p.sample(400, seed=1) for p in pieces])
+    assert trimesh.proximity.signed_distance(bowl, on_pieces).min() > -1.0e-3
+    # ... and every point of the bowl lies in one of them (they cover it: no hollow in the engine's bowl)
+    on_bowl = bowl.sample(3000, seed=2)
+    depth_in_any = np.max([trimesh.proximity.signed_distance(p, on_bowl) for p in pieces], axis=0)
+    assert depth_in_any.min() > -1e-4
+    # the cavity stays open: the middle of the bowl, 10 mm above its floor, is in no piece
+    assert not any(p.contains([[0.0, 0.0, -0.004]])[0] for p in pieces)
+    # convex bodies are kept as they are, and an object of only such bodies needs no surface of its own
+    box = trimesh.creation.box(extents=(0.02, 0.03, 0.04))
+    assert convex_pieces(box)[0] is box
+    assert physical_pieces([box, box.copy()])[1] is None
+
+
+def test_a_ball_dropped_into_a_bowl_comes_to_rest_on_its_floor(bowl_cut):
+    """With the bowl's hull as its shape the ball would stop at the rim's height (or roll off to the table),
+    40 mm up; with its convex pieces it falls inside, onto the 6 mm floor."""
+    from graspsearch.bench.objectset import Part
+    from graspsearch.heap import make_heap_of
+
+    bowl, (pieces, surface) = bowl_cut
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.01)
+    parts = [Part("bowl", "mesh", pieces, surface), Part("ball", "mesh", (ball,))]
+    heap, res = make_heap_of(parts, 2, np.random.default_rng(5))
+    assert [o.name for o in heap.objects] == ["bowl", "ball"]  # the bowl fell first ...
+    assert res.poses[0][2, 2] > 0.99  # ... and upright: what makes this seed the case to test
+    assert res.at_rest and res.max_penetration < 5e-4
+    b, s = heap.objects
+    # the heap's bowl is its true surface, moved rigidly (not the pieces)
+    assert len(b.mesh.faces) == len(bowl.faces) and len(b.pieces) == len(pieces)
+    assert b.mesh.volume == pytest.approx(bowl.volume, rel=1e-9)
+    floor_top = float(b.mesh.vertices[:, 2].min()) + 0.006
+    assert float(s.mesh.vertices[:, 2].min()) == pytest.approx(floor_top, abs=1e-3)
+    axis_xy = np.asarray(b.mesh.bounds).mean(axis=0)[:2]
+    assert np.linalg.norm(np.asarray(s.mesh.centroid)[:2] - axis_xy) < 0.044 - 0.01

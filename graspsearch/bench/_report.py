@@ -46,6 +46,21 @@ def add_heap_arguments(parser) -> None:
     parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
 
 
+def add_object_arguments(parser, no_builtin_help: str) -> None:
+    """The options that name the object set of the benchmarks over real parts: a directory of mesh files,
+    their unit, and whether our own kinds join them (``no_builtin_help`` says what leaving them out does)."""
+    from ..meshfile import UNITS
+
+    parser.add_argument(
+        "--objects",
+        metavar="DIR",
+        help="directory of mesh files, any type `grasp` reads; bodies that are not convex are cut into "
+        "convex pieces for the physics engine (default: ../shared/objects beside the repo, when present)",
+    )
+    parser.add_argument("--units", choices=UNITS, default="m", help="the unit of the mesh files (default m)")
+    parser.add_argument("--no-builtin", action="store_true", help=no_builtin_help)
+
+
 class _NoBar:
     """Stands in for a tqdm bar when tqdm (the ``bench`` extra) is not installed: no output."""
 

@@ -171,7 +171,7 @@ def measure(
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
-    parser.add_argument("--objects", metavar="DIR", help="directory of blobNNN.obj parts (default: shared)")
+    parser.add_argument("--objects", metavar="DIR", help="directory of mesh files, metres (default: shared)")
     parser.add_argument("--every", type=int, default=2, help="every N-th part of the set (default 2)")
     parser.add_argument("--pairs", type=int, default=400, help="judged pairs per part (default 400)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pairs and poses (default 0)")
@@ -179,7 +179,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsearch.bench.objectset import default_objects_dir, load_shared_parts
+    from graspsearch.bench.objectset import default_objects_dir, load_parts
     from graspsearch.features import PAPER_QUALITY, QualityParams
 
     from ._report import progress as tqdm
@@ -192,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
         print("bench calibrate: no object directory (give --objects DIR)")
         return BAD_INPUT
     try:
-        parts = load_shared_parts(d)[:: args.every]
+        parts = load_parts(d)[:: args.every]
     except ValueError as e:
         print(f"bench calibrate: {e}")
         return BAD_INPUT

@@ -44,7 +44,7 @@ from ..heap import Heap, make_heap_of, settle_report, support_pairs
 from ..merge import merge_views
 from ..pipeline import Planner
 from ..sensors import simulate_views
-from ._report import print_values, write_json
+from ._report import add_object_arguments, print_values, write_json
 from .scene import segmentation_scores, truth_labels
 
 __all__ = [
@@ -124,16 +124,17 @@ class HeapsBenchParams:
             raise ValueError("k, min_visible, oracle_points and oracle_approach must be >= 1")
 
 
-def object_set(objects_dir: str | Path | None = None) -> tuple:
-    """The parts heaps are drawn from: the built-in kinds and the shared parts of ``objects_dir`` (the
-    default shared directory when None and present)."""
-    from .objectset import builtin_parts, default_objects_dir, load_shared_parts
+def object_set(objects_dir: str | Path | None = None, *, units: str = "m", builtin: bool = True) -> tuple:
+    """The parts heaps are drawn from: the built-in kinds (unless ``builtin`` is False) and every mesh
+    file of ``objects_dir`` (the default shared directory when None and present;
+    :func:`graspsearch.bench.objectset.load_parts`, the files in ``units``)."""
+    from .objectset import builtin_parts, default_objects_dir, load_parts
 
     d = Path(objects_dir) if objects_dir is not None else default_objects_dir()
     if objects_dir is not None and not Path(objects_dir).is_dir():
         raise ValueError(f"objects directory {str(objects_dir)!r} does not exist")
-    shared = load_shared_parts(d) if d is not None else ()
-    return tuple(builtin_parts()) + tuple(shared)
+    shared = load_parts(d, units=units) if d is not None else ()
+    return (tuple(builtin_parts()) if builtin else ()) + tuple(shared)
 
 
 def free_objects(heap: Heap, rests: set) -> list[int]:
@@ -369,9 +370,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heaps", type=int, default=30, help="number of settled heaps (default 30)")
     parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
     parser.add_argument("--seed", type=int, default=0, help="seed of the heaps (default 0)")
-    parser.add_argument(
-        "--objects", metavar="DIR", help="directory of shared parts (default ../shared/objects when present)"
-    )
+    add_object_arguments(parser, "heaps of the --objects files alone, without our own kinds")
     parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
     parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
 
@@ -387,7 +386,7 @@ def run(args: argparse.Namespace) -> int:
         res = measure(
             args.heaps,
             params=params,
-            objects_dir=args.objects,
+            parts=object_set(args.objects, units=args.units, builtin=not args.no_builtin),
             progress=lambda it: tqdm(it, desc="heaps", unit="heap"),
         )
     except ValueError as e:

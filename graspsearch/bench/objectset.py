@@ -9,6 +9,8 @@ Every piece is a closed convex ``trimesh.Trimesh`` (a physics engine collides co
 these parts can be dropped into simulated heaps as they are); :attr:`Part.mesh` concatenates them into
 one multi-body mesh, as the shared files store them (their faces cross inside the part, only the outer
 surface is real). Curved walls are polygonal: a ring of convex segments whose neighbours share a face.
+:func:`load_parts` reads any directory of mesh files (``--objects DIR``): convex bodies are pieces as
+they are, the others are cut into convex pieces and kept as the part's true :attr:`Part.surface`.
 
 Frames and units: metres; each part in its own frame (z up as built: a mug stands on its bottom, a
 rod's axis is along x); :func:`rest_stable` gives the ``world_M_part`` (4, 4) that lays it on ``z = 0``.
@@ -28,13 +30,15 @@ __all__ = [
     "Part",
     "builtin_parts",
     "load_shared_parts",
+    "load_parts",
     "shared_manifest",
     "default_objects_dir",
     "rest_stable",
 ]
 
-#: the kinds of part, builtin and shared ("blob")
+#: the kinds of part: builtin, shared ("blob") and any other mesh file (``"mesh"``, :func:`load_parts`)
 KINDS: tuple[str, ...] = ("mug", "torus", "L", "T", "cross", "plate", "bowl", "rod", "multibody", "blob")
+KINDS += ("mesh",)
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,11 +50,15 @@ class Part:
     name : unique name, e.g. ``"mug-80"``, ``"plate-8mm"``, ``"blob505"``
     kind : one of :data:`KINDS`
     pieces : closed convex meshes, metres, in the part's own frame; they may overlap
+    surface : the part's true surface (same frame) when the pieces only approximate it: a body of its
+        file that is not convex, cut into convex pieces for the physics engine
+        (:func:`graspsearch.settle.physical_pieces`); None when the pieces are the part
     """
 
     name: str
     kind: str
     pieces: tuple[trimesh.Trimesh, ...]
+    surface: trimesh.Trimesh | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -64,10 +72,16 @@ class Part:
                 raise ValueError(f"part {self.name!r}: piece {i} is not a non-empty trimesh.Trimesh")
             if not np.isfinite(p.vertices).all():
                 raise ValueError(f"part {self.name!r}: piece {i} has non-finite vertices")
+        sf = self.surface
+        if sf is not None and not (isinstance(sf, trimesh.Trimesh) and len(sf.faces) > 0):
+            raise ValueError(f"part {self.name!r}: surface must be None or a non-empty trimesh.Trimesh")
 
     @property
     def mesh(self) -> trimesh.Trimesh:
-        """The pieces concatenated into one multi-body mesh (a new object on each call), metres."""
+        """The part's true mesh (a new object on each call), metres: its ``surface`` when it has one, else
+        the pieces concatenated into one multi-body mesh."""
+        if self.surface is not None:
+            return self.surface.copy()
         return trimesh.util.concatenate([p.copy() for p in self.pieces])
 
 
@@ -285,13 +299,66 @@ def load_shared_parts(directory: str | Path) -> tuple[Part, ...]:
     files = sorted(d.glob("blob*.obj"))
     if not files:
         raise ValueError(f"{d}: no blob*.obj files in the object directory")
-    parts = []
-    for f in files:
+    return tuple(sorted((_file_part(f, 1.0) for f in files), key=lambda p: p.name))
+
+
+def load_parts(directory: str | Path, *, units: str = "m") -> tuple[Part, ...]:
+    """Every mesh file of ``directory`` (the types ``graspsearch grasp`` reads,
+    :data:`graspsearch.meshfile.MESH_SUFFIXES`) as a part, sorted by name: the object set of a benchmark
+    run on meshes of your own (``--objects DIR``).
+
+    Each file's separate bodies (``trimesh`` split, ``only_watertight=False``; the triangles of an STL are
+    first joined at their common corners) are the part's pieces where they are convex, as the shared
+    ``blobNNN.obj`` files store them (so those load exactly as :func:`load_shared_parts` loads them);
+    a body that is not convex is cut into convex pieces for the physics engine, and the part keeps its
+    bodies as its true ``surface`` (:func:`graspsearch.settle.physical_pieces`: about 2 s a body, and the
+    ``coacd`` package). Names are the file stems; the kind is ``"blob"`` for ``blob*`` files, else
+    ``"mesh"``. ``units``: the files' unit, one of :data:`graspsearch.meshfile.UNITS` (the parts are in
+    metres).
+
+    Raises
+    ------
+    ValueError
+        naming the directory or the file: not a directory, no mesh file in it, two files of one name, an
+        unknown unit, a file that cannot be read or holds no triangles, or a body that cannot be cut.
+    """
+    from graspsearch.meshfile import MESH_SUFFIXES, UNITS
+
+    if units not in UNITS:
+        raise ValueError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
+    d = Path(directory)
+    if not d.is_dir():
+        raise ValueError(f"object directory not found: {str(d)!r}")
+    files = sorted(f for f in d.iterdir() if f.is_file() and f.suffix.lower() in MESH_SUFFIXES)
+    if not files:
+        raise ValueError(f"{d}: no mesh files ({' '.join(MESH_SUFFIXES)}) in the object directory")
+    stems = [f.stem for f in files]
+    twice = sorted({s for s in stems if stems.count(s) > 1})
+    if twice:
+        raise ValueError(f"{d}: two files each for the parts {', '.join(twice)}: part names must be unique")
+    return tuple(sorted((_file_part(f, UNITS[units]) for f in files), key=lambda p: p.name))
+
+
+def _file_part(f: Path, scale: float) -> Part:
+    """One mesh file as a :class:`Part` (see :func:`load_parts`), scaled by ``scale`` to metres."""
+    from graspsearch.settle import physical_pieces
+
+    try:
         m = trimesh.load(f, force="mesh", process=False)
-        if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
-            raise ValueError(f"{f}: no triangles in the file")
-        parts.append(Part(f.stem, "blob", tuple(m.split(only_watertight=False))))
-    return tuple(sorted(parts, key=lambda p: p.name))
+    except Exception as e:  # a parser's own error, whatever its type: name the file, not a traceback
+        raise ValueError(f"{f}: cannot be read as a mesh ({type(e).__name__}: {e})") from None
+    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+        raise ValueError(f"{f}: no triangles in the file")
+    if f.suffix.lower() == ".stl":  # a triangle soup: every triangle has corners of its own
+        m.merge_vertices()
+    if scale != 1.0:
+        m.apply_scale(scale)
+    kind = "blob" if f.stem.startswith("blob") else "mesh"
+    try:
+        pieces, surface = physical_pieces(m.split(only_watertight=False))
+    except ValueError as e:
+        raise ValueError(f"{f}: {e}") from None
+    return Part(f.stem, kind, pieces, surface)
 
 
 def shared_manifest(directory: str | Path) -> dict[str, dict]:

@@ -32,8 +32,8 @@ import numpy as np
 import trimesh
 
 from ..commands.exit import BAD_INPUT, OK
-from ._report import print_values, write_json
-from .objectset import Part, builtin_parts, default_objects_dir, load_shared_parts, rest_stable
+from ._report import add_object_arguments, print_values, write_json
+from .objectset import Part, builtin_parts, default_objects_dir, load_parts, rest_stable
 
 __all__ = ["KEYS", "K", "default_parts", "cli_indices", "configure", "measure", "run"]
 
@@ -60,15 +60,18 @@ K = 3
 DISTINCT = 0.005
 
 
-def default_parts(objects_dir: str | Path | None = None, *, builtin: bool = True) -> tuple[Part, ...]:
-    """The parts the benchmark runs on: the shared set (``objects_dir``, or
-    :func:`~graspsearch.bench.objectset.default_objects_dir` when None and it exists), then, unless
+def default_parts(
+    objects_dir: str | Path | None = None, *, builtin: bool = True, units: str = "m"
+) -> tuple[Part, ...]:
+    """The parts the benchmark runs on: every mesh file of ``objects_dir``, in ``units``
+    (:func:`~graspsearch.bench.objectset.load_parts`; the shared set,
+    :func:`~graspsearch.bench.objectset.default_objects_dir`, when None and it exists), then, unless
     ``builtin`` is False, :func:`~graspsearch.bench.objectset.builtin_parts`.
 
     Raises ValueError when ``objects_dir`` is given but is no object directory, or when no part is left.
     """
     d = Path(objects_dir) if objects_dir is not None else default_objects_dir()
-    parts = load_shared_parts(d) if d is not None else ()
+    parts = load_parts(d, units=units) if d is not None else ()
     if builtin:
         parts = parts + builtin_parts()
     if not parts:
@@ -391,14 +394,7 @@ def measure(
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="FILE", help="also write the numbers to FILE as one JSON object")
-    parser.add_argument(
-        "--objects",
-        metavar="DIR",
-        help="directory of blobNNN.obj parts (default: ../shared/objects beside the repo, when present)",
-    )
-    parser.add_argument(
-        "--no-builtin", action="store_true", help="leave out the built-in parts of our own kinds"
-    )
+    add_object_arguments(parser, "leave out the built-in parts of our own kinds")
     parser.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N parts")
 
 
@@ -433,7 +429,7 @@ def run(args: argparse.Namespace) -> int:
         print("bench parts: --limit must be >= 1")
         return BAD_INPUT
     try:
-        parts = default_parts(args.objects, builtin=not args.no_builtin)
+        parts = default_parts(args.objects, builtin=not args.no_builtin, units=args.units)
     except ValueError as e:
         print(f"bench parts: {e}")
         return BAD_INPUT
