@@ -126,7 +126,7 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 
 def convex_pieces(
-    body: trimesh.Trimesh, *, threshold: float = 0.02, seed: int = 0, max_faces: int = 20000
+    body: trimesh.Trimesh, *, threshold: float = 0.02, seed: int = 0, max_faces: int = 8000
 ) -> tuple[trimesh.Trimesh, ...]:
     """Convex closed pieces whose union approximates ``body``, for the engine to collide: ``(body,)``
     when it is convex already, else an approximate convex decomposition (CoACD, the ``coacd`` package:
@@ -135,7 +135,9 @@ def convex_pieces(
     outside a torus 76 mm wide (2.2 and 1.0 mm at 0.05, 1.0 and 0.9 mm at 0.03), so a part resting on
     them floats that little above its true surface; 43 and 21 pieces in 2.3 and 3.2 s. A body of more
     than ``max_faces`` triangles is decimated to that many first (quadric error, Open3D): the pieces are
-    what the engine collides, not the part's surface. Deterministic for a given ``seed``.
+    what the engine collides, not the part's surface (a torus of 90 000 triangles: 36 pieces in 12.6 s,
+    at most 0.60 mm outside it, against 64 in 28 s and the same 0.60 mm from 20 000; from 4 000, 4 mm).
+    Deterministic for a given ``seed``.
 
     Raises ValueError when ``body`` is no mesh with triangles, when ``coacd`` is not installed, or when
     the decomposition gives no piece with volume."""
