@@ -139,12 +139,25 @@ def convex_pieces(
     at most 0.60 mm outside it, against 64 in 28 s and the same 0.60 mm from 20 000; from 4 000, 4 mm).
     Deterministic for a given ``seed``.
 
+    A convex body wound inside out gives its hull (the same solid, wound outwards). An open body (a scan
+    with holes) is closed by filling its holes first; one that stays open bounds no solid to cut, and
+    gives its convex hull, which is what the engine would collide anyway (a decomposition of the open
+    sheet took 72 s for a hemisphere of 750 triangles, into 161 slivers).
+
     Raises ValueError when ``body`` is no mesh with triangles, when ``coacd`` is not installed, or when
     the decomposition gives no piece with volume."""
     if not isinstance(body, trimesh.Trimesh) or len(body.faces) == 0:
         raise ValueError("convex_pieces: body must be a trimesh.Trimesh with triangles")
     if body.is_convex:
-        return (body,)
+        return (body,) if body.volume > 0 else (trimesh.convex.convex_hull(np.asarray(body.vertices)),)
+    if not body.is_watertight:
+        closed = body.copy()
+        closed.fill_holes()
+        if not closed.is_watertight:
+            return (trimesh.convex.convex_hull(np.asarray(body.vertices)),)
+        body = closed
+        if body.is_convex and body.volume > 0:
+            return (body,)
     try:
         import coacd
     except ImportError:
@@ -187,17 +200,23 @@ def physical_pieces(
     Convex bodies are pieces as they are; each other body is cut into convex pieces (:func:`convex_pieces`).
     ``surface`` is None when every body is convex (the pieces are then the object, as a part stored as
     overlapping convex bodies is), else all the bodies concatenated: the object's true surface, which the
-    pieces only approximate (render and judge that; the engine collides the pieces)."""
+    pieces only approximate (render and judge that; the engine collides the pieces). A closed body wound
+    inside out is turned outwards first."""
     bodies = (bodies,) if isinstance(bodies, trimesh.Trimesh) else tuple(bodies)
     if not bodies or not all(isinstance(b, trimesh.Trimesh) and len(b.faces) for b in bodies):
         raise ValueError("physical_pieces: bodies must be non-empty trimesh.Trimesh meshes")
     pieces: list[trimesh.Trimesh] = []
+    outward: list[trimesh.Trimesh] = []
     exact = True
     for b in bodies:  # one step per body
+        if b.is_watertight and b.volume < 0:
+            b = b.copy()
+            b.invert()
         cut = convex_pieces(b, threshold=threshold, seed=seed)
         exact &= cut[0] is b
         pieces.extend(cut)
-    surface = None if exact else trimesh.util.concatenate([b.copy() for b in bodies])
+        outward.append(b)
+    surface = None if exact else trimesh.util.concatenate([b.copy() for b in outward])
     return tuple(pieces), surface
 
 

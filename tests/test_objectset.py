@@ -290,10 +290,12 @@ def test_load_parts_names_what_is_wrong(tmp_path):
     _two_boxes_stl(tmp_path / "a.stl")
     with pytest.raises(ValueError, match="units must be one of"):
         load_parts(tmp_path, units="furlong")
+    with pytest.raises(ValueError, match=r"a\.stl: 55 m across.*--units"):  # millimetres read as metres
+        load_parts(tmp_path)
     trimesh.creation.box(extents=(0.01, 0.01, 0.01)).export(tmp_path / "a.obj")
     with pytest.raises(ValueError, match="two files each for the parts a"):
-        load_parts(tmp_path)
+        load_parts(tmp_path, units="mm")
     (tmp_path / "a.obj").unlink()
     (tmp_path / "b.off").write_text("OFF\nthis is not a mesh\n")
     with pytest.raises(ValueError, match=r"b\.off"):
-        load_parts(tmp_path)
+        load_parts(tmp_path, units="mm")

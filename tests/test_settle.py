@@ -208,6 +208,31 @@ def test_a_body_that_is_not_convex_is_cut_into_convex_pieces_that_cover_it_close
     box = trimesh.creation.box(extents=(0.02, 0.03, 0.04))
     assert convex_pieces(box)[0] is box
     assert physical_pieces([box, box.copy()])[1] is None
+    # ... turned outwards when wound inside out
+    inside_out = box.copy()
+    inside_out.invert()
+    (piece,), surface = physical_pieces(inside_out)
+    assert surface is None and piece.volume == pytest.approx(box.volume)
+    assert convex_pieces(inside_out)[0].volume == pytest.approx(box.volume)
+
+
+def test_an_open_body_is_closed_or_taken_as_its_hull():
+    from graspsearch.settle import convex_pieces, physical_pieces
+
+    # a bowl's outer wall and floor without its rim and inside: a hemisphere, open at the top
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    shell = sphere.submesh([np.flatnonzero(sphere.triangles_center[:, 2] < 0.005)], append=True)
+    assert not shell.is_watertight
+    (piece,) = convex_pieces(shell)  # bounds no solid: its hull, at once
+    assert piece.is_convex and piece.volume == pytest.approx(shell.convex_hull.volume)
+    pieces, surface = physical_pieces(shell)
+    assert len(surface.faces) == len(shell.faces)  # the open surface is what the heap shows and judges
+    # a closed box with one face missing is closed again: a convex piece of the box's own volume
+    box = trimesh.creation.box(extents=(0.02, 0.03, 0.04))
+    holed = box.submesh([np.arange(1, len(box.faces))], append=True)
+    assert not holed.is_watertight
+    (piece,) = convex_pieces(holed)
+    assert piece.is_watertight and piece.volume == pytest.approx(box.volume)
 
 
 def test_a_ball_dropped_into_a_bowl_comes_to_rest_on_its_floor(bowl_cut):

@@ -320,7 +320,8 @@ def load_parts(directory: str | Path, *, units: str = "m") -> tuple[Part, ...]:
     ------
     ValueError
         naming the directory or the file: not a directory, no mesh file in it, two files of one name, an
-        unknown unit, a file that cannot be read or holds no triangles, or a body that cannot be cut.
+        unknown unit, a file that cannot be read or holds no triangles, a part outside 2 mm-1 m across
+        (most likely the wrong unit), or a body that cannot be cut.
     """
     from graspsearch.meshfile import MESH_SUFFIXES, UNITS
 
@@ -353,6 +354,12 @@ def _file_part(f: Path, scale: float) -> Part:
         m.merge_vertices()
     if scale != 1.0:
         m.apply_scale(scale)
+    size = float(np.max(m.extents))
+    if not 0.002 <= size <= 1.0:  # a part for a two-finger hand, in metres: a wrong --units, most likely
+        raise ValueError(
+            f"{f}: {size:.4g} m across, outside the 0.002-1 m a part for a two-finger hand spans: give the "
+            "files' unit (--units m|cm|mm|in)"
+        )
     kind = "blob" if f.stem.startswith("blob") else "mesh"
     try:
         pieces, surface = physical_pieces(m.split(only_watertight=False))
