@@ -256,3 +256,20 @@ def test_a_ball_dropped_into_a_bowl_comes_to_rest_on_its_floor(bowl_cut):
     assert float(s.mesh.vertices[:, 2].min()) == pytest.approx(floor_top, abs=1e-3)
     axis_xy = np.asarray(b.mesh.bounds).mean(axis=0)[:2]
     assert np.linalg.norm(np.asarray(s.mesh.centroid)[:2] - axis_xy) < 0.044 - 0.01
+
+
+def test_make_heap_of_cuts_a_mesh_that_is_not_convex_and_keeps_its_surface():
+    from graspsearch.heap import make_heap_of
+
+    ell = trimesh.boolean.union(
+        [_box((0.06, 0.02, 0.015), (0, 0, 0)), _box((0.02, 0.05, 0.015), (0.02, 0.015, 0))]
+    )
+    assert ell.is_watertight and not ell.is_convex
+    block = _box((0.03, 0.03, 0.03), (0, 0, 0))
+    heap, res = make_heap_of([ell, block], 2, np.random.default_rng(1))
+    by_name = {o.name: o for o in heap.objects}
+    cut = by_name["mesh0"]
+    assert len(cut.pieces) >= 2 and all(p.is_convex for p in cut.pieces)
+    assert len(cut.mesh.faces) == len(ell.faces) and cut.mesh.volume == pytest.approx(ell.volume, rel=1e-9)
+    assert len(by_name["mesh1"].pieces) == 1  # the block is convex: its own piece, and its own mesh
+    assert res.at_rest and res.max_penetration < 5e-4
