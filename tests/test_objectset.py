@@ -264,6 +264,10 @@ def test_load_parts_reads_any_mesh_file_in_its_unit_and_cuts_bodies_that_are_not
     assert cut.surface is not None and len(cut.surface.faces) == len(bowl.faces)
     assert np.allclose(cut.mesh.vertices, bowl.vertices * MM)  # the part's mesh is its true surface
     assert np.allclose(cut.mesh.extents, (0.1, 0.1, 0.04))
+    # uncut (for what needs no engine): the bodies are the pieces, and the same surface
+    whole = load_parts(tmp_path, units="mm", cut=False)[0]
+    assert len(whole.pieces) == 1 and whole.surface is None
+    assert np.allclose(whole.mesh.vertices, cut.mesh.vertices)
 
 
 @pytest.mark.skipif(SHARED is None, reason="the shared object set ../shared/objects is not beside the repo")

@@ -49,7 +49,8 @@ class Part:
     ----------
     name : unique name, e.g. ``"mug-80"``, ``"plate-8mm"``, ``"blob505"``
     kind : one of :data:`KINDS`
-    pieces : closed convex meshes, metres, in the part's own frame; they may overlap
+    pieces : closed convex meshes, metres, in the part's own frame; they may overlap (a file's bodies as
+        they are, convex or not, when loaded with ``load_parts(cut=False)``)
     surface : the part's true surface (same frame) when the pieces only approximate it: a body of its
         file that is not convex, cut into convex pieces for the physics engine
         (:func:`graspsearch.settle.physical_pieces`); None when the pieces are the part
@@ -302,7 +303,7 @@ def load_shared_parts(directory: str | Path) -> tuple[Part, ...]:
     return tuple(sorted((_file_part(f, 1.0) for f in files), key=lambda p: p.name))
 
 
-def load_parts(directory: str | Path, *, units: str = "m") -> tuple[Part, ...]:
+def load_parts(directory: str | Path, *, units: str = "m", cut: bool = True) -> tuple[Part, ...]:
     """Every mesh file of ``directory`` (the types ``graspsearch grasp`` reads,
     :data:`graspsearch.meshfile.MESH_SUFFIXES`) as a part, sorted by name: the object set of a benchmark
     run on meshes of your own (``--objects DIR``).
@@ -314,7 +315,9 @@ def load_parts(directory: str | Path, *, units: str = "m") -> tuple[Part, ...]:
     bodies as its true ``surface`` (:func:`graspsearch.settle.physical_pieces`: about 2 s a body, and the
     ``coacd`` package). Names are the file stems; the kind is ``"blob"`` for ``blob*`` files, else
     ``"mesh"``. ``units``: the files' unit, one of :data:`graspsearch.meshfile.UNITS` (the parts are in
-    metres).
+    metres). With ``cut=False`` the bodies are the pieces as they are, convex or not: for what needs no
+    physics engine (``bench parts`` lays each part on its hull's most stable face), which then skips the
+    decompositions; such parts are refused by :func:`graspsearch.settle.settle`.
 
     Raises
     ------
@@ -337,10 +340,10 @@ def load_parts(directory: str | Path, *, units: str = "m") -> tuple[Part, ...]:
     twice = sorted({s for s in stems if stems.count(s) > 1})
     if twice:
         raise ValueError(f"{d}: two files each for the parts {', '.join(twice)}: part names must be unique")
-    return tuple(sorted((_file_part(f, UNITS[units]) for f in files), key=lambda p: p.name))
+    return tuple(sorted((_file_part(f, UNITS[units], cut) for f in files), key=lambda p: p.name))
 
 
-def _file_part(f: Path, scale: float) -> Part:
+def _file_part(f: Path, scale: float, cut: bool = True) -> Part:
     """One mesh file as a :class:`Part` (see :func:`load_parts`), scaled by ``scale`` to metres."""
     from graspsearch.settle import physical_pieces
 
@@ -362,7 +365,8 @@ def _file_part(f: Path, scale: float) -> Part:
         )
     kind = "blob" if f.stem.startswith("blob") else "mesh"
     try:
-        pieces, surface = physical_pieces(m.split(only_watertight=False))
+        bodies = tuple(m.split(only_watertight=False))
+        pieces, surface = physical_pieces(bodies) if cut else (bodies, None)
     except ValueError as e:
         raise ValueError(f"{f}: {e}") from None
     return Part(f.stem, kind, pieces, surface)

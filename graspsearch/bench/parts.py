@@ -71,7 +71,7 @@ def default_parts(
     Raises ValueError when ``objects_dir`` is given but is no object directory, or when no part is left.
     """
     d = Path(objects_dir) if objects_dir is not None else default_objects_dir()
-    parts = load_parts(d, units=units) if d is not None else ()
+    parts = load_parts(d, units=units, cut=False) if d is not None else ()  # no engine here: nothing to cut
     if builtin:
         parts = parts + builtin_parts()
     if not parts:
