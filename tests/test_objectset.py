@@ -256,9 +256,19 @@ def test_load_parts_reads_any_mesh_file_in_its_unit_and_cuts_bodies_that_are_not
     assert [p.name for p in parts] == ["bowl", "boxes"]
     cut, boxes = parts
     # the STL's triangles are joined at their corners again: two convex bodies, the pieces as they are
+    # (an OBJ that stores each triangle's corners apart, as texture seams make it, the same)
     assert boxes.kind == "mesh" and boxes.surface is None and len(boxes.pieces) == 2
     sizes = sorted(tuple(np.round(np.sort(p.extents) / MM, 6)) for p in boxes.pieces)
     assert sizes == [(10, 10, 40), (10, 20, 30)]
+    box = trimesh.creation.box(extents=(20, 30, 40))
+    soup = trimesh.Trimesh(
+        box.triangles.reshape(-1, 3), np.arange(3 * len(box.faces)).reshape(-1, 3), process=False
+    )
+    other = tmp_path / "other"
+    other.mkdir()
+    soup.export(other / "seams.obj")
+    (seams,) = load_parts(other, units="mm")
+    assert len(seams.pieces) == 1 and seams.pieces[0].is_convex and seams.surface is None
     # the bowl is one body and not convex: convex pieces for the engine, the bowl itself as its surface
     assert cut.kind == "mesh" and len(cut.pieces) >= 8 and all(p.is_convex for p in cut.pieces)
     assert cut.surface is not None and len(cut.surface.faces) == len(bowl.faces)

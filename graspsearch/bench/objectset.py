@@ -308,16 +308,17 @@ def load_parts(directory: str | Path, *, units: str = "m", cut: bool = True) -> 
     :data:`graspsearch.meshfile.MESH_SUFFIXES`) as a part, sorted by name: the object set of a benchmark
     run on meshes of your own (``--objects DIR``).
 
-    Each file's separate bodies (``trimesh`` split, ``only_watertight=False``; the triangles of an STL are
-    first joined at their common corners) are the part's pieces where they are convex, as the shared
-    ``blobNNN.obj`` files store them (so those load exactly as :func:`load_shared_parts` loads them);
-    a body that is not convex is cut into convex pieces for the physics engine, and the part keeps its
-    bodies as its true ``surface`` (:func:`graspsearch.settle.physical_pieces`: about 2 s a body, and the
-    ``coacd`` package). Names are the file stems; the kind is ``"blob"`` for ``blob*`` files, else
-    ``"mesh"``. ``units``: the files' unit, one of :data:`graspsearch.meshfile.UNITS` (the parts are in
-    metres). With ``cut=False`` the bodies are the pieces as they are, convex or not: for what needs no
-    physics engine (``bench parts`` lays each part on its hull's most stable face), which then skips the
-    decompositions; such parts are refused by :func:`graspsearch.settle.settle`.
+    Each file's separate bodies (``trimesh`` split, ``only_watertight=False``; corners the file stores
+    more than once, as an STL or the texture seams of an OBJ do, are first joined) are the part's pieces
+    where they are convex, as the shared ``blobNNN.obj`` files store them (so those load exactly as
+    :func:`load_shared_parts` loads them); a body that is not convex is cut into convex pieces for the
+    physics engine, and the part keeps its bodies as its true ``surface``
+    (:func:`graspsearch.settle.physical_pieces`: about 2 s a body, and the ``coacd`` package). Names are
+    the file stems; the kind is ``"blob"`` for ``blob*`` files, else ``"mesh"``. ``units``: the files'
+    unit, one of :data:`graspsearch.meshfile.UNITS` (the parts are in metres). With ``cut=False`` the
+    bodies are the pieces as they are, convex or not: for what needs no physics engine (``bench parts``
+    lays each part on its hull's most stable face), which then skips the decompositions; such parts are
+    refused by :func:`graspsearch.settle.settle`.
 
     Raises
     ------
@@ -353,8 +354,10 @@ def _file_part(f: Path, scale: float, cut: bool = True) -> Part:
         raise ValueError(f"{f}: cannot be read as a mesh ({type(e).__name__}: {e})") from None
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
         raise ValueError(f"{f}: no triangles in the file")
-    if f.suffix.lower() == ".stl":  # a triangle soup: every triangle has corners of its own
-        m.merge_vertices()
+    if len(np.unique(m.vertices, axis=0)) < len(m.vertices):
+        # corners stored more than once (an STL's triangle soup, an OBJ's texture seams): joined again, else
+        # a body falls apart into open sheets; the shared blobNNN.obj files store each corner once
+        m.merge_vertices(merge_tex=True, merge_norm=True)
     if scale != 1.0:
         m.apply_scale(scale)
     size = float(np.max(m.extents))
