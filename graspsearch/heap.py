@@ -275,7 +275,7 @@ def make_heap_of(
     ----------
     parts : the parts to draw from: objects with ``pieces`` (convex closed ``trimesh.Trimesh``, metres;
         ``kind``, ``name`` and the true ``surface`` the pieces approximate are kept when present, as
-        :class:`graspsearch.bench.objectset.Part` has them), or meshes, or sequences of meshes (the bodies
+        :class:`graspsearch.partset.Part` has them), or meshes, or sequences of meshes (the bodies
         of one part): bodies that are not convex are cut into convex pieces for the engine
         (:func:`graspsearch.settle.physical_pieces`, which needs the ``coacd`` package for them)
     n_objects : number of objects, >= 1 (at most ``len(parts)`` unless ``replace``)

@@ -224,13 +224,22 @@ def simulate_views(
     return [render_view(heap, s, rng, seq=seq) for s in rig]
 
 
-def simulated_views(seed: int, n_objects: int = 5) -> tuple[Heap, list[RangeView]]:
-    """The simulated heap of ``seed`` (``n_objects`` random objects, :func:`graspsearch.heap.make_heap`)
-    and its views from the :func:`default_rig` (sensor noise drawn with seed ``seed + 1``).
+def simulated_views(seed: int, n_objects: int = 5, parts=None) -> tuple[Heap, list[RangeView]]:
+    """The simulated heap of ``seed`` and its views from the :func:`default_rig` (sensor noise drawn with
+    seed ``seed + 1``): ``n_objects`` random convex objects (:func:`graspsearch.heap.make_heap`), or, given
+    ``parts`` (:func:`graspsearch.partset.load_parts`, or anything :func:`graspsearch.heap.make_heap_of`
+    takes), ``n_objects`` of them dropped and settled by the physics engine (drawn again when there are
+    fewer parts than that).
 
-    The heap of the demo, ``graspsearch sensors --seed N``, the service benchmarks and the tests.
+    The heap of the demo, ``graspsearch sensors --seed N [--parts DIR]``, the service benchmarks and the
+    tests.
     """
-    from graspsearch.heap import make_heap
+    from graspsearch.heap import make_heap, make_heap_of
 
-    heap = make_heap(n_objects, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
+    if parts is None:
+        heap = make_heap(n_objects, rng)
+    else:
+        parts = list(parts)
+        heap, _ = make_heap_of(parts, n_objects, rng, replace=n_objects > len(parts))
     return heap, [v for v, _ in simulate_views(heap, np.random.default_rng(seed + 1))]

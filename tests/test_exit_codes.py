@@ -94,6 +94,10 @@ def test_networked_commands_without_a_service_are_3_and_bad_flags_2(tmp_path, ca
     assert main(["demo", "--out", str(tmp_path / "plan.txt")]) == codes.BAD_INPUT
     err = capsys.readouterr().err
     assert "Traceback" not in err and "graspsearch publish:" in err and "graspsearch sensors:" in err
+    # a directory of parts that is not there: refused before anything is simulated or published
+    missing = str(tmp_path / "no-parts")
+    assert main(["sensors", "--scene", "s", "--parts", missing, "--connect", _closed()]) == codes.BAD_INPUT
+    assert f"graspsearch sensors: object directory not found: {missing!r}" in capsys.readouterr().err
 
 
 def test_views_published_where_no_service_subscribes_are_3_and_say_so(capsys, view_files):

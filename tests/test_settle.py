@@ -273,3 +273,23 @@ def test_make_heap_of_cuts_a_mesh_that_is_not_convex_and_keeps_its_surface():
     assert len(cut.mesh.faces) == len(ell.faces) and cut.mesh.volume == pytest.approx(ell.volume, rel=1e-9)
     assert len(by_name["mesh1"].pieces) == 1  # the block is convex: its own piece, and its own mesh
     assert res.at_rest and res.max_penetration < 5e-4
+
+
+def test_simulated_views_of_a_heap_of_parts_are_of_a_settled_heap_of_them():
+    """What ``graspsearch sensors --parts DIR`` publishes: a settled heap of the parts, seen by the rig."""
+    from graspsearch.bench.objectset import Part
+    from graspsearch.sensors import simulated_views
+
+    parts = [
+        Part("brick", "mesh", (_box((0.05, 0.03, 0.02), (0, 0, 0)),)),
+        Part("cube", "mesh", (_box((0.03,) * 3, (0, 0, 0)),)),
+    ]
+    heap, views = simulated_views(4, 3, parts)  # more objects than parts: drawn again
+    assert len(heap.objects) == 3 and {o.name for o in heap.objects} <= {"brick", "cube"}
+    assert len(views) == 3 and all(v.depth.shape == (480, 640) for v in views)
+    assert min(float(np.asarray(o.mesh.vertices)[:, 2].min()) for o in heap.objects) == pytest.approx(
+        0.0, abs=5e-4
+    )
+    again, _ = simulated_views(4, 3, parts)
+    pairs = zip(heap.objects, again.objects, strict=True)
+    assert all(np.array_equal(a.mesh.vertices, b.mesh.vertices) for a, b in pairs)  # deterministic

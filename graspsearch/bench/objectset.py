@@ -1,7 +1,8 @@
 """The benchmark's object set: parts of kinds a real bin holds, each built from convex closed pieces.
 
-The shared set (``../shared/objects/blobNNN.obj``, read by :func:`load_shared_parts`) holds irregular
-unions of convex pieces; :func:`builtin_parts` adds the kinds it lacks: mugs with a handle, tori, L, T
+The shared set (``../shared/objects/blobNNN.obj``, read by :func:`load_shared_parts`; :class:`Part` and
+the file loaders live in :mod:`graspsearch.partset` and are named here too) holds irregular unions of
+convex pieces; :func:`builtin_parts` adds the kinds it lacks: mugs with a handle, tori, L, T
 and cross shapes, flat plates, thin-walled bowls, long rods and parts of several overlapping bodies,
 each in 2-4 sizes (27 parts, deterministic).
 
@@ -18,12 +19,17 @@ rod's axis is along x); :func:`rest_stable` gives the ``world_M_part`` (4, 4) th
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass
-from pathlib import Path
-
 import numpy as np
 import trimesh
+
+from graspsearch.partset import (
+    KINDS,
+    Part,
+    default_objects_dir,
+    load_parts,
+    load_shared_parts,
+    shared_manifest,
+)
 
 __all__ = [
     "KINDS",
@@ -35,55 +41,6 @@ __all__ = [
     "default_objects_dir",
     "rest_stable",
 ]
-
-#: the kinds of part: builtin, shared ("blob") and any other mesh file (``"mesh"``, :func:`load_parts`)
-KINDS: tuple[str, ...] = ("mug", "torus", "L", "T", "cross", "plate", "bowl", "rod", "multibody", "blob")
-KINDS += ("mesh",)
-
-
-@dataclass(frozen=True, eq=False)
-class Part:
-    """One part of the object set.
-
-    Attributes
-    ----------
-    name : unique name, e.g. ``"mug-80"``, ``"plate-8mm"``, ``"blob505"``
-    kind : one of :data:`KINDS`
-    pieces : closed convex meshes, metres, in the part's own frame; they may overlap (a file's bodies as
-        they are, convex or not, when loaded with ``load_parts(cut=False)``)
-    surface : the part's true surface (same frame) when the pieces only approximate it: a body of its
-        file that is not convex, cut into convex pieces for the physics engine
-        (:func:`graspsearch.settle.physical_pieces`); None when the pieces are the part
-    """
-
-    name: str
-    kind: str
-    pieces: tuple[trimesh.Trimesh, ...]
-    surface: trimesh.Trimesh | None = None
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"part name must be a non-empty string, got {self.name!r}")
-        if self.kind not in KINDS:
-            raise ValueError(f"part {self.name!r}: kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
-        if not isinstance(self.pieces, tuple) or not self.pieces:
-            raise ValueError(f"part {self.name!r}: pieces must be a non-empty tuple of trimesh.Trimesh")
-        for i, p in enumerate(self.pieces):
-            if not isinstance(p, trimesh.Trimesh) or len(p.faces) == 0:
-                raise ValueError(f"part {self.name!r}: piece {i} is not a non-empty trimesh.Trimesh")
-            if not np.isfinite(p.vertices).all():
-                raise ValueError(f"part {self.name!r}: piece {i} has non-finite vertices")
-        sf = self.surface
-        if sf is not None and not (isinstance(sf, trimesh.Trimesh) and len(sf.faces) > 0):
-            raise ValueError(f"part {self.name!r}: surface must be None or a non-empty trimesh.Trimesh")
-
-    @property
-    def mesh(self) -> trimesh.Trimesh:
-        """The part's true mesh (a new object on each call), metres: its ``surface`` when it has one, else
-        the pieces concatenated into one multi-body mesh."""
-        if self.surface is not None:
-            return self.surface.copy()
-        return trimesh.util.concatenate([p.copy() for p in self.pieces])
 
 
 # -- convex pieces -------------------------------------------------------------------------------------
@@ -273,112 +230,6 @@ def builtin_parts() -> tuple[Part, ...]:
         ("multibody-clamp", "multibody", _multibody(2)),
     ]
     return tuple(Part(name, kind, tuple(pieces)) for name, kind, pieces in spec)
-
-
-# -- the shared set --------------------------------------------------------------------------------------
-
-
-def default_objects_dir() -> Path | None:
-    """``<repo>/../shared/objects`` when that directory exists, else None."""
-    d = Path(__file__).resolve().parents[2].parent / "shared" / "objects"
-    return d if d.is_dir() else None
-
-
-def load_shared_parts(directory: str | Path) -> tuple[Part, ...]:
-    """The ``blobNNN.obj`` files of ``directory`` as parts of kind ``"blob"``, sorted by name; each
-    file's separate bodies (``trimesh`` split, ``only_watertight=False``) are its pieces. The files are
-    in metres.
-
-    Raises
-    ------
-    ValueError
-        when ``directory`` is not a directory, holds no ``blob*.obj`` file, or a file holds no triangles.
-    """
-    d = Path(directory)
-    if not d.is_dir():
-        raise ValueError(f"object directory not found: {str(d)!r}")
-    files = sorted(d.glob("blob*.obj"))
-    if not files:
-        raise ValueError(f"{d}: no blob*.obj files in the object directory")
-    return tuple(sorted((_file_part(f, 1.0) for f in files), key=lambda p: p.name))
-
-
-def load_parts(directory: str | Path, *, units: str = "m", cut: bool = True) -> tuple[Part, ...]:
-    """Every mesh file of ``directory`` (the types ``graspsearch grasp`` reads,
-    :data:`graspsearch.meshfile.MESH_SUFFIXES`) as a part, sorted by name: the object set of a benchmark
-    run on meshes of your own (``--objects DIR``).
-
-    Each file's separate bodies (``trimesh`` split, ``only_watertight=False``; corners the file stores
-    more than once, as an STL or the texture seams of an OBJ do, are first joined) are the part's pieces
-    where they are convex, as the shared ``blobNNN.obj`` files store them (so those load exactly as
-    :func:`load_shared_parts` loads them); a body that is not convex is cut into convex pieces for the
-    physics engine, and the part keeps its bodies as its true ``surface``
-    (:func:`graspsearch.settle.physical_pieces`: about 2 s a body, and the ``coacd`` package). Names are
-    the file stems; the kind is ``"blob"`` for ``blob*`` files, else ``"mesh"``. ``units``: the files'
-    unit, one of :data:`graspsearch.meshfile.UNITS` (the parts are in metres). With ``cut=False`` the
-    bodies are the pieces as they are, convex or not: for what needs no physics engine (``bench parts``
-    lays each part on its hull's most stable face), which then skips the decompositions; such parts are
-    refused by :func:`graspsearch.settle.settle`.
-
-    Raises
-    ------
-    ValueError
-        naming the directory or the file: not a directory, no mesh file in it, two files of one name, an
-        unknown unit, a file that cannot be read or holds no triangles, a part outside 2 mm-1 m across
-        (most likely the wrong unit), or a body that cannot be cut.
-    """
-    from graspsearch.meshfile import MESH_SUFFIXES, UNITS
-
-    if units not in UNITS:
-        raise ValueError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
-    d = Path(directory)
-    if not d.is_dir():
-        raise ValueError(f"object directory not found: {str(d)!r}")
-    files = sorted(f for f in d.iterdir() if f.is_file() and f.suffix.lower() in MESH_SUFFIXES)
-    if not files:
-        raise ValueError(f"{d}: no mesh files ({' '.join(MESH_SUFFIXES)}) in the object directory")
-    stems = [f.stem for f in files]
-    twice = sorted({s for s in stems if stems.count(s) > 1})
-    if twice:
-        raise ValueError(f"{d}: two files each for the parts {', '.join(twice)}: part names must be unique")
-    return tuple(sorted((_file_part(f, UNITS[units], cut) for f in files), key=lambda p: p.name))
-
-
-def _file_part(f: Path, scale: float, cut: bool = True) -> Part:
-    """One mesh file as a :class:`Part` (see :func:`load_parts`), scaled by ``scale`` to metres."""
-    from graspsearch.settle import physical_pieces
-
-    try:
-        m = trimesh.load(f, force="mesh", process=False)
-    except Exception as e:  # a parser's own error, whatever its type: name the file, not a traceback
-        raise ValueError(f"{f}: cannot be read as a mesh ({type(e).__name__}: {e})") from None
-    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
-        raise ValueError(f"{f}: no triangles in the file")
-    if len(np.unique(m.vertices, axis=0)) < len(m.vertices):
-        # corners stored more than once (an STL's triangle soup, an OBJ's texture seams): joined again, else
-        # a body falls apart into open sheets; the shared blobNNN.obj files store each corner once
-        m.merge_vertices(merge_tex=True, merge_norm=True)
-    if scale != 1.0:
-        m.apply_scale(scale)
-    size = float(np.max(m.extents))
-    if not 0.002 <= size <= 1.0:  # a part for a two-finger hand, in metres: a wrong --units, most likely
-        raise ValueError(
-            f"{f}: {size:.4g} m across, outside the 0.002-1 m a part for a two-finger hand spans: give the "
-            "files' unit (--units m|cm|mm|in)"
-        )
-    kind = "blob" if f.stem.startswith("blob") else "mesh"
-    try:
-        bodies = tuple(m.split(only_watertight=False))
-        pieces, surface = physical_pieces(bodies) if cut else (bodies, None)
-    except ValueError as e:
-        raise ValueError(f"{f}: {e}") from None
-    return Part(f.stem, kind, pieces, surface)
-
-
-def shared_manifest(directory: str | Path) -> dict[str, dict]:
-    """``manifest.json`` of the shared set as {part name: entry} (entry keys as in the file)."""
-    with open(Path(directory) / "manifest.json") as fh:
-        return {Path(e["file"]).stem: e for e in json.load(fh)}
 
 
 # -- resting pose ----------------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """`graspsearch sensors --scene NAME --seed N`: simulate the three sensors of a heap and publish their views.
 
-The heap is made from the seed (``make_heap``), the views are ray-cast by the library's simulated range
+The heap is made from the seed (``make_heap``; with ``--parts DIR``, the mesh files of DIR dropped and
+settled by the physics engine, ``make_heap_of``), the views are ray-cast by the library's simulated range
 sensors and published through the client's ``ViewPublisher`` (congestion control BLOCK).
 
 ``--record DIR`` also writes each published view in the depth-file format of ``graspsearch publish`` and
@@ -29,6 +30,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", required=True, help="scene name")
     parser.add_argument("--seed", type=int, default=0, help="seed of the heap and the sensor noise")
     parser.add_argument("--objects", type=int, default=5, help="objects in the heap (default 5)")
+    parser.add_argument(
+        "--parts",
+        metavar="DIR",
+        help="a heap of the mesh files of DIR (any type `grasp` reads), dropped and settled by the physics "
+        "engine (the bench extra), instead of random convex objects",
+    )
+    from graspsearch.meshfile import UNITS
+
+    parser.add_argument("--units", choices=UNITS, default="m", help="unit of the --parts files (default m)")
     add_connection_arguments(parser)
     parser.add_argument("--repeat", type=int, default=1, help="publish the views this many times")
     parser.add_argument("--period", type=float, default=1.0, help="seconds between repeats")
@@ -57,9 +67,18 @@ def run(args: argparse.Namespace) -> int:
             probe = Path(args.record) / ".graspsearch-write-test"
             probe.write_bytes(b"")
             probe.unlink()
-        _, views = simulated_views(args.seed, args.objects)
+        parts = None
+        if args.parts:
+            from graspsearch.partset import load_parts
+
+            parts = load_parts(args.parts, units=args.units)
+        _, views = simulated_views(args.seed, args.objects, parts)
     except (ValueError, OSError) as e:
         print(f"graspsearch sensors: {e}", file=sys.stderr)
+        return BAD_INPUT
+    except ImportError as e:  # the physics engine of --parts is the bench extra
+        need = "--parts needs the bench extra (pip install 'graspsearch[bench]')"
+        print(f"graspsearch sensors: {need}: {e}", file=sys.stderr)
         return BAD_INPUT
     try:
         where = {"endpoints": endpoints(args), "prefix": args.prefix or DEFAULT_PREFIX}
