@@ -100,7 +100,9 @@ def load_shared_parts(directory: str | Path) -> tuple[Part, ...]:
     return tuple(sorted((_file_part(f, 1.0) for f in files), key=lambda p: p.name))
 
 
-def load_parts(directory: str | Path, *, units: str = "m", cut: bool = True) -> tuple[Part, ...]:
+def load_parts(
+    directory: str | Path, *, units: str = "m", cut: bool = True, cache_dir: str | Path | None = None
+) -> tuple[Part, ...]:
     """Every mesh file of ``directory`` (the types ``graspsearch grasp`` reads,
     :data:`graspsearch.meshfile.MESH_SUFFIXES`) as a part, sorted by name: the object set of a benchmark
     run on meshes of your own (``--objects DIR``).
@@ -115,7 +117,8 @@ def load_parts(directory: str | Path, *, units: str = "m", cut: bool = True) -> 
     unit, one of :data:`graspsearch.meshfile.UNITS` (the parts are in metres). With ``cut=False`` the
     bodies are the pieces as they are, convex or not: for what needs no physics engine (``bench parts``
     lays each part on its hull's most stable face), which then skips the decompositions; such parts are
-    refused by :func:`graspsearch.settle.settle`.
+    refused by :func:`graspsearch.settle.settle`. ``cache_dir`` keeps the decompositions for the next load
+    (:func:`graspsearch.settle.convex_pieces`).
 
     Raises
     ------
@@ -138,10 +141,11 @@ def load_parts(directory: str | Path, *, units: str = "m", cut: bool = True) -> 
     twice = sorted({s for s in stems if stems.count(s) > 1})
     if twice:
         raise ValueError(f"{d}: two files each for the parts {', '.join(twice)}: part names must be unique")
-    return tuple(sorted((_file_part(f, UNITS[units], cut) for f in files), key=lambda p: p.name))
+    parts = (_file_part(f, UNITS[units], cut, cache_dir) for f in files)
+    return tuple(sorted(parts, key=lambda p: p.name))
 
 
-def _file_part(f: Path, scale: float, cut: bool = True) -> Part:
+def _file_part(f: Path, scale: float, cut: bool = True, cache_dir: str | Path | None = None) -> Part:
     """One mesh file as a :class:`Part` (see :func:`load_parts`), scaled by ``scale`` to metres."""
     from graspsearch.settle import physical_pieces
 
@@ -166,7 +170,7 @@ def _file_part(f: Path, scale: float, cut: bool = True) -> Part:
     kind = "blob" if f.stem.startswith("blob") else "mesh"
     try:
         bodies = tuple(m.split(only_watertight=False))
-        pieces, surface = physical_pieces(bodies) if cut else (bodies, None)
+        pieces, surface = physical_pieces(bodies, cache_dir=cache_dir) if cut else (bodies, None)
     except ValueError as e:
         raise ValueError(f"{f}: {e}") from None
     return Part(f.stem, kind, pieces, surface)

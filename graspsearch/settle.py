@@ -22,9 +22,12 @@ Frames and units: world frame, z up, metres, seconds; poses are (4, 4) ``world_M
 from __future__ import annotations
 
 import collections
+import hashlib
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -38,6 +41,7 @@ __all__ = [
     "net_motion_at_rest",
     "convex_pieces",
     "physical_pieces",
+    "default_cache_dir",
 ]
 
 
@@ -126,7 +130,12 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 
 def convex_pieces(
-    body: trimesh.Trimesh, *, threshold: float = 0.02, seed: int = 0, max_faces: int = 8000
+    body: trimesh.Trimesh,
+    *,
+    threshold: float = 0.02,
+    seed: int = 0,
+    max_faces: int = 8000,
+    cache_dir: str | Path | None = None,
 ) -> tuple[trimesh.Trimesh, ...]:
     """Convex closed pieces whose union approximates ``body``, for the engine to collide: ``(body,)``
     when it is convex already, else an approximate convex decomposition (CoACD, the ``coacd`` package:
@@ -137,7 +146,9 @@ def convex_pieces(
     than ``max_faces`` triangles is decimated to that many first (quadric error, Open3D): the pieces are
     what the engine collides, not the part's surface (a torus of 90 000 triangles: 36 pieces in 12.6 s,
     at most 0.60 mm outside it, against 64 in 28 s and the same 0.60 mm from 20 000; from 4 000, 4 mm).
-    Deterministic for a given ``seed``.
+    Deterministic for a given ``seed``. With ``cache_dir`` the decomposition is kept there, one file per
+    body, parameters and CoACD release, and read back the next time (:func:`default_cache_dir`); a cache
+    that cannot be written is skipped.
 
     A convex body wound inside out gives its hull (the same solid, wound outwards). An open body (a scan
     with holes) is closed by filling its holes first; one that stays open bounds no solid to cut, and
@@ -166,6 +177,16 @@ def convex_pieces(
             "coacd package is not installed: pip install 'graspsearch[bench]'"
         ) from None
     v, f = np.asarray(body.vertices, dtype=np.float64), np.asarray(body.faces, dtype=np.int64)
+    cached = None
+    if cache_dir is not None:
+        from importlib.metadata import version
+
+        key = hashlib.sha256(np.ascontiguousarray(v).tobytes() + np.ascontiguousarray(f).tobytes())
+        key.update(f"pieces 1|{threshold!r}|{int(seed)}|{int(max_faces)}|{version('coacd')}".encode())
+        cached = Path(cache_dir) / f"{key.hexdigest()}.npz"
+        if cached.is_file():
+            with np.load(cached) as z:
+                return _hull_pieces([z[name] for name in sorted(z.files, key=lambda n: int(n[1:]))])
     if len(f) > max_faces:
         from graspsearch.meshfile import _decimate
 
@@ -182,9 +203,24 @@ def convex_pieces(
         mcts_iterations=60,
         mcts_max_depth=2,
     )
+    points = [np.asarray(pv, dtype=np.float64) for pv, _ in out]
+    pieces = _hull_pieces(points)
+    if cached is not None:
+        try:  # written whole, then renamed: a reader never sees half a file
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_suffix(f".{os.getpid()}.tmp")
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **{f"p{i}": pv for i, pv in enumerate(points)})
+            os.replace(tmp, cached)
+        except OSError:
+            pass
+    return pieces
+
+
+def _hull_pieces(points: list[np.ndarray]) -> tuple[trimesh.Trimesh, ...]:
+    """The convex hulls of the decomposition's point sets that have volume."""
     pieces = []
-    for pv, _ in out:  # one step per piece
-        pv = np.asarray(pv, dtype=np.float64)
+    for pv in points:  # one step per piece
         if len(pv) >= 4 and np.linalg.matrix_rank(pv - pv.mean(axis=0), tol=1e-9) == 3:
             pieces.append(trimesh.convex.convex_hull(pv))
     if not pieces:
@@ -192,8 +228,15 @@ def convex_pieces(
     return tuple(pieces)
 
 
+def default_cache_dir() -> Path:
+    """Where the commands keep decompositions: ``$XDG_CACHE_HOME/graspsearch/pieces`` (``~/.cache`` when
+    the variable is not set)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "graspsearch" / "pieces"
+
+
 def physical_pieces(
-    bodies, *, threshold: float = 0.02, seed: int = 0
+    bodies, *, threshold: float = 0.02, seed: int = 0, cache_dir: str | Path | None = None
 ) -> tuple[tuple[trimesh.Trimesh, ...], trimesh.Trimesh | None]:
     """What :func:`settle` needs of an object made of ``bodies`` (meshes, metres): ``(pieces, surface)``.
 
@@ -201,7 +244,7 @@ def physical_pieces(
     ``surface`` is None when every body is convex (the pieces are then the object, as a part stored as
     overlapping convex bodies is), else all the bodies concatenated: the object's true surface, which the
     pieces only approximate (render and judge that; the engine collides the pieces). A closed body wound
-    inside out is turned outwards first."""
+    inside out is turned outwards first. ``cache_dir``: see :func:`convex_pieces`."""
     bodies = (bodies,) if isinstance(bodies, trimesh.Trimesh) else tuple(bodies)
     if not bodies or not all(isinstance(b, trimesh.Trimesh) and len(b.faces) for b in bodies):
         raise ValueError("physical_pieces: bodies must be non-empty trimesh.Trimesh meshes")
@@ -212,7 +255,7 @@ def physical_pieces(
         if b.is_watertight and b.volume < 0:
             b = b.copy()
             b.invert()
-        cut = convex_pieces(b, threshold=threshold, seed=seed)
+        cut = convex_pieces(b, threshold=threshold, seed=seed, cache_dir=cache_dir)
         exact &= cut[0] is b
         pieces.extend(cut)
         outward.append(b)

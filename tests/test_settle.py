@@ -293,3 +293,25 @@ def test_simulated_views_of_a_heap_of_parts_are_of_a_settled_heap_of_them():
     again, _ = simulated_views(4, 3, parts)
     pairs = zip(heap.objects, again.objects, strict=True)
     assert all(np.array_equal(a.mesh.vertices, b.mesh.vertices) for a, b in pairs)  # deterministic
+
+
+def test_a_decomposition_is_kept_in_the_cache_and_read_back(tmp_path, monkeypatch):
+    import coacd
+
+    from graspsearch.settle import convex_pieces
+
+    ell = trimesh.boolean.union(
+        [_box((0.06, 0.02, 0.015), (0, 0, 0)), _box((0.02, 0.05, 0.015), (0.02, 0.015, 0))]
+    )
+    first = convex_pieces(ell, cache_dir=tmp_path / "pieces")
+    assert len(list((tmp_path / "pieces").glob("*.npz"))) == 1
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("the cached decomposition was not used")
+
+    monkeypatch.setattr(coacd, "run_coacd", no_run)
+    again = convex_pieces(ell, cache_dir=tmp_path / "pieces")
+    assert len(again) == len(first)
+    assert all(np.array_equal(a.vertices, b.vertices) for a, b in zip(first, again, strict=True))
+    with pytest.raises(AssertionError, match="not used"):  # other parameters: another entry
+        convex_pieces(ell, cache_dir=tmp_path / "pieces", threshold=0.03)

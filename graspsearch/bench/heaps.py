@@ -44,6 +44,7 @@ from ..heap import Heap, make_heap_of, settle_report, support_pairs
 from ..merge import merge_views
 from ..pipeline import Planner
 from ..sensors import simulate_views
+from ..settle import default_cache_dir
 from ._report import add_object_arguments, print_values, write_json
 from .scene import segmentation_scores, truth_labels
 
@@ -124,16 +125,19 @@ class HeapsBenchParams:
             raise ValueError("k, min_visible, oracle_points and oracle_approach must be >= 1")
 
 
-def object_set(objects_dir: str | Path | None = None, *, units: str = "m", builtin: bool = True) -> tuple:
+def object_set(
+    objects_dir: str | Path | None = None, *, units: str = "m", builtin: bool = True, cache_dir=None
+) -> tuple:
     """The parts heaps are drawn from: the built-in kinds (unless ``builtin`` is False) and every mesh
     file of ``objects_dir`` (the default shared directory when None and present;
-    :func:`graspsearch.bench.objectset.load_parts`, the files in ``units``)."""
+    :func:`graspsearch.bench.objectset.load_parts`, the files in ``units``, decompositions kept in
+    ``cache_dir``)."""
     from .objectset import builtin_parts, default_objects_dir, load_parts
 
     d = Path(objects_dir) if objects_dir is not None else default_objects_dir()
     if objects_dir is not None and not Path(objects_dir).is_dir():
         raise ValueError(f"objects directory {str(objects_dir)!r} does not exist")
-    shared = load_parts(d, units=units) if d is not None else ()
+    shared = load_parts(d, units=units, cache_dir=cache_dir) if d is not None else ()
     return (tuple(builtin_parts()) if builtin else ()) + tuple(shared)
 
 
@@ -386,7 +390,9 @@ def run(args: argparse.Namespace) -> int:
         res = measure(
             args.heaps,
             params=params,
-            parts=object_set(args.objects, units=args.units, builtin=not args.no_builtin),
+            parts=object_set(
+                args.objects, units=args.units, builtin=not args.no_builtin, cache_dir=default_cache_dir()
+            ),
             progress=lambda it: tqdm(it, desc="heaps", unit="heap"),
         )
     except ValueError as e:

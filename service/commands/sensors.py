@@ -70,8 +70,9 @@ def run(args: argparse.Namespace) -> int:
         parts = None
         if args.parts:
             from graspsearch.partset import load_parts
+            from graspsearch.settle import default_cache_dir
 
-            parts = load_parts(args.parts, units=args.units)
+            parts = load_parts(args.parts, units=args.units, cache_dir=default_cache_dir())
         _, views = simulated_views(args.seed, args.objects, parts)
     except (ValueError, OSError) as e:
         print(f"graspsearch sensors: {e}", file=sys.stderr)
