@@ -228,10 +228,15 @@ def _hull_pieces(points: list[np.ndarray]) -> tuple[trimesh.Trimesh, ...]:
     return tuple(pieces)
 
 
-def default_cache_dir() -> Path:
+def default_cache_dir() -> Path | None:
     """Where the commands keep decompositions: ``$XDG_CACHE_HOME/graspsearch/pieces`` (``~/.cache`` when
-    the variable is not set)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    the variable is not set); None when there is no home directory either (then nothing is kept)."""
+    base = os.environ.get("XDG_CACHE_HOME")
+    if not base:
+        try:
+            base = str(Path.home() / ".cache")
+        except (KeyError, RuntimeError):  # no HOME and no password entry
+            return None
     return Path(base) / "graspsearch" / "pieces"
 
 
