@@ -307,9 +307,8 @@ def make_heap_of(
     if not replace and n_objects > len(parts):
         raise ValueError(f"n_objects {n_objects} is more than the {len(parts)} parts (use replace=True)")
     chosen = rng.choice(len(parts), size=int(n_objects), replace=replace)
-    described_of: dict[int, tuple] = {}  # a part drawn twice (replace=True) is cut once
-    for c in dict.fromkeys(int(c) for c in chosen):
-        described_of[c] = _part_pieces(parts[c], c)
+    # a part drawn twice (replace=True) is described, and cut, once
+    described_of = {c: _part_pieces(parts[c], c) for c in dict.fromkeys(map(int, chosen))}
     described = [described_of[int(c)] for c in chosen]
     res = settle([d[0] for d in described], rng, p)
     objects = tuple(

@@ -49,15 +49,14 @@ def add_heap_arguments(parser) -> None:
 def add_object_arguments(parser, no_builtin_help: str) -> None:
     """The options that name the object set of the benchmarks over real parts: a directory of mesh files,
     their unit, and whether our own kinds join them (``no_builtin_help`` says what leaving them out does)."""
-    from ..meshfile import UNITS
+    from ..commands.options import add_mesh_dir_arguments
 
-    parser.add_argument(
+    add_mesh_dir_arguments(
+        parser,
         "--objects",
-        metavar="DIR",
-        help="directory of mesh files, any type `grasp` reads; bodies that are not convex are cut into "
-        "convex pieces for the physics engine (default: ../shared/objects beside the repo, when present)",
+        "directory of mesh files, any type `grasp` reads; bodies that are not convex are cut into convex "
+        "pieces for the physics engine (default: ../shared/objects beside the repo, when present)",
     )
-    parser.add_argument("--units", choices=UNITS, default="m", help="the unit of the mesh files (default m)")
     parser.add_argument("--no-builtin", action="store_true", help=no_builtin_help)
 
 

@@ -1,4 +1,5 @@
-"""The options the local planning commands share (``grasp``, ``plan-files``)."""
+"""The options commands share: of the local planning commands (``grasp``, ``plan-files``), and of those that
+read a directory of mesh files (``bench parts``, ``bench heaps``, ``sensors``)."""
 
 from __future__ import annotations
 
@@ -14,3 +15,13 @@ def add_local_plan_arguments(parser, drawn: str) -> None:
     parser.add_argument("--out", metavar="FILE", help="save the plan (.json or .msgpack)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the search's random start (default 0)")
     parser.add_argument("--no-arm", action="store_true", help="skip the arm reachability check")
+
+
+def add_mesh_dir_arguments(parser, flag: str, help: str) -> None:
+    """A directory of mesh files (``flag DIR``; ``help`` says what is made of them) and their unit
+    (``--units``, one of :data:`graspsearch.meshfile.UNITS`, default metres)."""
+    from graspsearch.meshfile import UNITS
+
+    parser.add_argument(flag, metavar="DIR", help=help)
+    units_help = f"the unit of the {flag} files (default m)"
+    parser.add_argument("--units", choices=UNITS, default="m", help=units_help)

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from graspsearch.commands.exit import BAD_INPUT, OK, SERVICE_ERROR
+from graspsearch.commands.options import add_mesh_dir_arguments
 from service.commands._net import add_connection_arguments, endpoints, exit_code, no_subscriber
 
 
@@ -30,15 +31,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", required=True, help="scene name")
     parser.add_argument("--seed", type=int, default=0, help="seed of the heap and the sensor noise")
     parser.add_argument("--objects", type=int, default=5, help="objects in the heap (default 5)")
-    parser.add_argument(
+    add_mesh_dir_arguments(
+        parser,
         "--parts",
-        metavar="DIR",
-        help="a heap of the mesh files of DIR (any type `grasp` reads), dropped and settled by the physics "
-        "engine (the bench extra), instead of random convex objects",
+        "a heap of the mesh files of DIR (any type `grasp` reads), dropped and settled by the physics engine "
+        "(the bench extra), instead of random convex objects",
     )
-    from graspsearch.meshfile import UNITS
-
-    parser.add_argument("--units", choices=UNITS, default="m", help="unit of the --parts files (default m)")
     add_connection_arguments(parser)
     parser.add_argument("--repeat", type=int, default=1, help="publish the views this many times")
     parser.add_argument("--period", type=float, default=1.0, help="seconds between repeats")
