@@ -103,9 +103,9 @@ def load_shared_parts(directory: str | Path) -> tuple[Part, ...]:
 def load_parts(
     directory: str | Path, *, units: str = "m", cut: bool = True, cache_dir: str | Path | None = None
 ) -> tuple[Part, ...]:
-    """Every mesh file of ``directory`` (the types ``graspsearch grasp`` reads,
-    :data:`graspsearch.meshfile.MESH_SUFFIXES`) as a part, sorted by name: the object set of a benchmark
-    run on meshes of your own (``--objects DIR``).
+    """Every mesh file in ``directory`` and its subdirectories (the types ``graspsearch grasp`` reads,
+    :data:`graspsearch.meshfile.MESH_SUFFIXES`; names starting with a dot skipped) as a part, sorted by
+    name: the object set of a benchmark run on meshes of your own (``--objects DIR``).
 
     Each file's separate bodies (``trimesh`` split, ``only_watertight=False``; corners the file stores
     more than once, as an STL or the texture seams of an OBJ do, are first joined) are the part's pieces
@@ -113,7 +113,8 @@ def load_parts(
     :func:`load_shared_parts` loads them); a body that is not convex is cut into convex pieces for the
     physics engine, and the part keeps its bodies as its true ``surface``
     (:func:`graspsearch.settle.physical_pieces`: about 2 s a body, and the ``coacd`` package). Names are
-    the file stems; the kind is ``"blob"`` for ``blob*`` files, else ``"mesh"``. ``units``: the files'
+    the files' paths below ``directory`` without the suffix (the stem for a file at its top, ``"mug/model"``
+    for ``mug/model.obj``); the kind is ``"blob"`` for ``blob*`` files, else ``"mesh"``. ``units``: the files'
     unit, one of :data:`graspsearch.meshfile.UNITS` (the parts are in metres). With ``cut=False`` the
     bodies are the pieces as they are, convex or not: for what needs no physics engine (``bench parts``
     lays each part on its hull's most stable face), which then skips the decompositions; such parts are
@@ -134,19 +135,36 @@ def load_parts(
     d = Path(directory)
     if not d.is_dir():
         raise ValueError(f"object directory not found: {str(d)!r}")
-    files = sorted(f for f in d.iterdir() if f.is_file() and f.suffix.lower() in MESH_SUFFIXES)
+    files = sorted(
+        f
+        for f in d.rglob("*")
+        if f.suffix.lower() in MESH_SUFFIXES
+        and not any(x.startswith(".") for x in f.relative_to(d).parts)
+        and f.is_file()
+    )
     if not files:
-        raise ValueError(f"{d}: no mesh files ({' '.join(MESH_SUFFIXES)}) in the object directory")
-    stems = [f.stem for f in files]
-    twice = sorted({s for s in stems if stems.count(s) > 1})
+        raise ValueError(
+            f"{d}: no mesh files ({' '.join(MESH_SUFFIXES)}) in the object directory or its subdirectories"
+        )
+    names = [_part_name(f, d) for f in files]
+    twice = sorted({s for s in names if names.count(s) > 1})
     if twice:
         raise ValueError(f"{d}: two files each for the parts {', '.join(twice)}: part names must be unique")
-    parts = (_file_part(f, UNITS[units], cut, cache_dir) for f in files)
+    parts = (_file_part(f, UNITS[units], cut, cache_dir, name) for f, name in zip(files, names, strict=True))
     return tuple(sorted(parts, key=lambda p: p.name))
 
 
-def _file_part(f: Path, scale: float, cut: bool = True, cache_dir: str | Path | None = None) -> Part:
-    """One mesh file as a :class:`Part` (see :func:`load_parts`), scaled by ``scale`` to metres."""
+def _part_name(f: Path, top: Path) -> str:
+    """A part's name: its file's path below ``top`` without the suffix, ``/``-separated (``"blob505"``,
+    ``"mug/meshes/model"``)."""
+    return f.relative_to(top).with_suffix("").as_posix()
+
+
+def _file_part(
+    f: Path, scale: float, cut: bool = True, cache_dir: str | Path | None = None, name: str | None = None
+) -> Part:
+    """One mesh file as a :class:`Part` named ``name`` (default: the file's stem; see :func:`load_parts`),
+    scaled by ``scale`` to metres."""
     from graspsearch.settle import physical_pieces
 
     try:
@@ -173,7 +191,7 @@ def _file_part(f: Path, scale: float, cut: bool = True, cache_dir: str | Path | 
         pieces, surface = physical_pieces(bodies, cache_dir=cache_dir) if cut else (bodies, None)
     except ValueError as e:
         raise ValueError(f"{f}: {e}") from None
-    return Part(f.stem, kind, pieces, surface)
+    return Part(name or f.stem, kind, pieces, surface)
 
 
 def shared_manifest(directory: str | Path) -> dict[str, dict]:

@@ -280,6 +280,24 @@ def test_load_parts_reads_any_mesh_file_in_its_unit_and_cuts_bodies_that_are_not
     assert np.allclose(whole.mesh.vertices, cut.mesh.vertices)
 
 
+def test_load_parts_reads_a_tree_of_mesh_files_named_by_their_paths(tmp_path):
+    # a scanned-object set stores each object in a folder of its own, all with the same file name
+    for name, size in (("mug", 20), ("can", 30)):
+        (tmp_path / name / "meshes").mkdir(parents=True)
+        trimesh.creation.box(extents=(size, 10, 10)).export(tmp_path / name / "meshes" / "model.obj")
+    trimesh.creation.box(extents=(40, 10, 10)).export(tmp_path / "top.stl")
+    (tmp_path / ".cache").mkdir()  # hidden folders are not searched
+    trimesh.creation.box(extents=(50, 10, 10)).export(tmp_path / ".cache" / "old.obj")
+    parts = load_parts(tmp_path, units="mm")
+    assert [p.name for p in parts] == ["can/meshes/model", "mug/meshes/model", "top"]
+    assert [round(float(p.mesh.extents[0]) / MM) for p in parts] == [30, 20, 40]
+    assert all(p.kind == "mesh" and len(p.pieces) == 1 for p in parts)
+    # a stem repeated in different folders is two parts; a path repeated with another suffix is refused
+    trimesh.creation.box(extents=(20, 10, 10)).export(tmp_path / "mug" / "meshes" / "model.ply")
+    with pytest.raises(ValueError, match="two files each for the parts mug/meshes/model"):
+        load_parts(tmp_path, units="mm")
+
+
 @pytest.mark.skipif(SHARED is None, reason="the shared object set ../shared/objects is not beside the repo")
 def test_load_parts_loads_a_shared_part_exactly_as_load_shared_parts(tmp_path):
     import shutil

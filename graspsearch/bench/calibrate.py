@@ -72,7 +72,7 @@ def pairs_of_part(
     mesh = part.mesh.copy()
     mesh.apply_transform(rest_stable(mesh, rng))
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / f"{part.name}.obj"
+        path = Path(tmp) / "part.obj"  # part names may hold folders ("mug/model")
         mesh.export(path)
         loaded = load_part(path, units="m")
     m = loaded.mesh

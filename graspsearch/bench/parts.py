@@ -344,7 +344,7 @@ def measure(
     with tempfile.TemporaryDirectory(prefix="bench-parts-") as tmp:
         items = enumerate(parts)
         for i, part in progress(items) if progress is not None else items:
-            path = Path(tmp) / f"{part.name}.obj"
+            path = Path(tmp) / f"{i:04d}.obj"  # part names may hold folders ("mug/model")
             rec = _one_part(part, path, planner, judge_api)
             if i in cli:
                 ms, code, last = _time_cli(str(path))
