@@ -385,12 +385,26 @@ def _target_spacing(vertices: np.ndarray, faces: np.ndarray, n_target: int) -> f
     return math.sqrt(2.0 * area / (math.sqrt(3.0) * max(n_target, 1)))
 
 
+#: faces above which :func:`_decimate` clusters vertices first, and the coarsest cell it clusters on (m)
+_CLUSTER_ABOVE = 50_000
+_CLUSTER_CELL = 0.001
+
+
 def _decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """The surface decimated to about ``n_faces`` faces by quadric error (vertices in metres).
+
+    A surface of more than :data:`_CLUSTER_ABOVE` faces is first clustered on a grid a third of the final
+    spacing fine, but never coarser than :data:`_CLUSTER_CELL` (walls thinner than that may close):
+    quadric decimation alone takes 3.9 s from 300 000 faces to 800, clustering first 0.45 s, and the
+    result lies 0.18 mm from the surface at most, against 0.15 mm."""
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh(
         o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces.astype(np.int32))
     )
+    if len(faces) > max(_CLUSTER_ABOVE, 8 * n_faces):
+        cell = min(_target_spacing(vertices, faces, max(n_faces // 2, 1)) / 3.0, _CLUSTER_CELL)
+        m = m.simplify_vertex_clustering(cell, o3d.geometry.SimplificationContraction.Quadric)
     m = m.simplify_quadric_decimation(int(n_faces))
     m.remove_degenerate_triangles()
     m.remove_unreferenced_vertices()

@@ -84,6 +84,24 @@ def test_dense_mesh_is_decimated_and_says_so(tmp_path):
     assert r.max() < 0.0303 and r.min() > 0.029  # the sphere: decimation moves vertices, splits lie on chords
 
 
+def test_a_very_dense_thin_walled_mesh_is_decimated_with_both_walls_kept(tmp_path):
+    # a tube of 2 mm walls in 120 000 faces (a scan's density): clustered on a 1 mm grid, then decimated
+    tube = trimesh.creation.annulus(r_min=0.018, r_max=0.020, height=0.05, sections=200)
+    tube = tube.subdivide().subdivide().subdivide()
+    assert len(tube.faces) > 100_000
+    tube.export(tmp_path / "tube.ply")
+    part = load_part(tmp_path / "tube.ply")
+    assert part.mesh.n_vertices < MeshFileParams().max_vertices
+    assert any("denser than the search needs" in n for n in part.notes)
+    v = (part.mesh.vertices - part.offset) / part.scale  # in the file's frame: the tube's axis is z
+    _, dist, _ = trimesh.proximity.closest_point(tube, v)
+    assert dist.max() < 0.0004  # every vertex on the file's surface, to 0.4 mm
+    r = np.linalg.norm(v[:, :2], axis=1)
+    side = np.abs(v[:, 2]) < 0.023  # off the rims
+    assert (np.abs(r[side] - 0.018) < 0.0004).sum() > 50  # the inner wall is there ...
+    assert (np.abs(r[side] - 0.020) < 0.0004).sum() > 50  # ... and the outer: not one sheet between
+
+
 def test_split_long_edges_is_conforming_and_bounded():
     b = trimesh.creation.box((0.1, 0.02, 0.03))
     v, f = split_long_edges(b.vertices, b.faces, 0.004)
