@@ -249,7 +249,9 @@ def physical_pieces(
     ``surface`` is None when every body is convex (the pieces are then the object, as a part stored as
     overlapping convex bodies is), else all the bodies concatenated: the object's true surface, which the
     pieces only approximate (render and judge that; the engine collides the pieces). A closed body wound
-    inside out is turned outwards first. ``cache_dir``: see :func:`convex_pieces`."""
+    inside out is turned outwards first. A body with no volume (flat, or fewer than 4 corners: a sliver or
+    a speck a scan holds) is part of the surface but of no piece; a ValueError when no body has volume.
+    ``cache_dir``: see :func:`convex_pieces`."""
     bodies = (bodies,) if isinstance(bodies, trimesh.Trimesh) else tuple(bodies)
     if not bodies or not all(isinstance(b, trimesh.Trimesh) and len(b.faces) for b in bodies):
         raise ValueError("physical_pieces: bodies must be non-empty trimesh.Trimesh meshes")
@@ -260,12 +262,28 @@ def physical_pieces(
         if b.is_watertight and b.volume < 0:
             b = b.copy()
             b.invert()
+        outward.append(b)
+        if not _has_volume(b):  # a sliver or a speck of a scan: rendered with the rest, collides as nothing
+            exact = False
+            continue
         cut = convex_pieces(b, threshold=threshold, seed=seed, cache_dir=cache_dir)
         exact &= cut[0] is b
         pieces.extend(cut)
-        outward.append(b)
+    if not pieces:
+        raise ValueError(
+            f"no body of the {len(bodies)} has volume (each is flat, or has fewer than 4 corners): a "
+            "sheet cannot be simulated"
+        )
     surface = None if exact else trimesh.util.concatenate([b.copy() for b in outward])
     return tuple(pieces), surface
+
+
+def _has_volume(body: trimesh.Trimesh) -> bool:
+    """Whether ``body``'s corners span a solid: at least 4 of them, not all within 1 um of one plane."""
+    v = np.unique(np.asarray(body.vertices, dtype=np.float64), axis=0)
+    if len(v) < 4:
+        return False
+    return float(np.linalg.svd(v - v.mean(axis=0), compute_uv=False)[2]) > 1e-6 * math.sqrt(len(v))
 
 
 def _check_objects(objects) -> list[tuple[trimesh.Trimesh, ...]]:
@@ -316,8 +334,11 @@ def _mjcf(local: list[tuple[np.ndarray, ...]], starts: np.ndarray, p: SettlePara
             f'<body name="o{i}" pos="{_fmt(pos)}" quat="{_fmt(quat)}">'
             f'<joint type="free" damping="{p.damping}"/>{"".join(geoms)}</body>'
         )
+    # the solver's arena: MuJoCo's default ran out on a heap of 8 nuts (329 contacts among 100 pieces)
+    memory = min(max(64, 2 * len(assets)), 1024)
     return (
         '<mujoco model="heap">'
+        f'<size memory="{memory}M"/>'
         f'<option timestep="{p.timestep}" integrator="implicitfast" cone="elliptic" noslip_iterations="3"/>'
         f'<default><geom density="{p.density}" friction="{p.friction} 0.005 0.0001" condim="4"'
         ' solref="0.004 1" solimp="0.95 0.99 0.0005"/></default>'

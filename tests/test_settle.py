@@ -235,6 +235,19 @@ def test_an_open_body_is_closed_or_taken_as_its_hull():
     assert piece.is_watertight and piece.volume == pytest.approx(box.volume)
 
 
+def test_bodies_without_volume_are_shown_but_not_collided_and_a_sheet_is_refused():
+    from graspsearch.settle import physical_pieces
+
+    box = trimesh.creation.box(extents=(0.02, 0.03, 0.04))
+    sliver = trimesh.Trimesh([[0.03, 0, 0], [0.031, 0, 0], [0.03, 0.001, 0]], [[0, 1, 2]])  # a scan's debris
+    sheet = trimesh.Trimesh(box.vertices * [1, 1, 0], box.faces)  # the box pressed flat: one plane
+    (piece,), surface = physical_pieces([box, sliver])
+    assert piece is box  # the engine collides the box alone
+    assert surface is not None and len(surface.faces) == len(box.faces) + 1  # the heap shows both
+    with pytest.raises(ValueError, match="no body of the 2 has volume.*sheet"):
+        physical_pieces([sliver, sheet])
+
+
 def test_a_ball_dropped_into_a_bowl_comes_to_rest_on_its_floor(bowl_cut):
     """With the bowl's hull as its shape the ball would stop at the rim's height (or roll off to the table),
     40 mm up; with its convex pieces it falls inside, onto the 6 mm floor."""
