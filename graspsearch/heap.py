@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from .mesh import Memo
 
@@ -366,18 +367,25 @@ def support_pairs(heap: Heap, *, tol: float = 0.002, n_samples: int = 3000, seed
     out: set = set()
     objs = heap.objects
     samples = [
-        np.vstack([np.asarray(o.mesh.vertices), sample_surface(*_vf(o.mesh), n_samples, rng)]) for o in objs
+        np.vstack([_some_vertices(o.mesh, rng), sample_surface(*_vf(o.mesh), n_samples, rng)]) for o in objs
     ]
     for b in objs:  # one step per pair of objects, all points at once
         q = trimesh.proximity.ProximityQuery(b.mesh)
         lo, hi = b.mesh.bounds
+        corners = cKDTree(np.asarray(b.mesh.vertices))
+        # a point within tol of b's surface is within tol plus b's longest edge of one of its corners
+        reach = tol + float(np.asarray(b.mesh.edges_unique_length).max())
         for a, pts in zip(objs, samples, strict=True):
             if a is b:
                 continue
             near = pts[((pts >= lo - tol) & (pts <= hi + tol)).all(axis=1)]
+            if len(near):
+                near = near[np.isfinite(corners.query(near, distance_upper_bound=reach)[0])]
             if len(near) == 0:
                 continue
-            closest, dist, tri = q.on_surface(near)
+            # in chunks: trimesh refuses a query whose candidate faces are too many at once (a dense scan)
+            found = [q.on_surface(near[i : i + _QUERY_CHUNK]) for i in range(0, len(near), _QUERY_CHUNK)]
+            closest, dist, tri = (np.concatenate(x) for x in zip(*found, strict=True))
             ok = dist < tol
             if not ok.any():
                 continue
@@ -386,6 +394,17 @@ def support_pairs(heap: Heap, *, tol: float = 0.002, n_samples: int = 3000, seed
             if ((up > 0.3) & above).sum() >= 3 and a.mesh.bounds[0, 2] >= b.mesh.bounds[0, 2] - tol:
                 out.add((a.id, b.id))
     return {(a, b) for a, b in out if (b, a) not in out}
+
+
+#: points of one proximity query in :func:`support_pairs`, and the most vertices of a mesh it samples
+_QUERY_CHUNK = 4000
+_MAX_VERTICES = 20000
+
+
+def _some_vertices(m: trimesh.Trimesh, rng: np.random.Generator) -> np.ndarray:
+    """The mesh's vertices, or :data:`_MAX_VERTICES` of them drawn at random from a denser mesh."""
+    v = np.asarray(m.vertices)
+    return v if len(v) <= _MAX_VERTICES else v[np.sort(rng.choice(len(v), _MAX_VERTICES, replace=False))]
 
 
 def _vf(m: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
