@@ -99,6 +99,17 @@ def test_bench_heaps_on_two_heaps_returns_every_key():
     json.dumps(res)  # all plain values
 
 
+def test_a_set_of_fewer_parts_than_a_heap_holds_is_drawn_with_replacement():
+    # a bin of one kind of part: every heap holds copies of it
+    bp = HeapsBenchParams(n_min=3, n_max=3, oracle_points=200, oracle_approach=8)
+    block = [p for p in _parts() if p.name == "block"]
+    res = measure(1, params=bp, parts=block)
+    (row,) = res["per_heap"]
+    assert row["parts"] == ["block"] * 3 and row["n_objects"] == 3
+    with pytest.raises(ValueError, match="holds no parts"):
+        measure(1, params=bp, parts=[])
+
+
 def test_wilson_intervals_and_goals_at_their_bounds():
     assert wilson_interval(29, 30) == pytest.approx((0.8333, 0.9941), abs=1e-4)
     assert wilson_interval(284, 300) == pytest.approx((0.9151, 0.9669), abs=1e-4)

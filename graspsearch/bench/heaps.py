@@ -192,8 +192,10 @@ def measure(
     if isinstance(heaps, bool) or not isinstance(heaps, int) or heaps < 1:
         raise ValueError(f"heaps must be an integer >= 1, got {heaps!r}")
     parts = tuple(parts) if parts is not None else object_set(objects_dir)
-    if len(parts) < bp.n_max:
-        raise ValueError(f"the object set has {len(parts)} parts, fewer than n_max = {bp.n_max}")
+    if not parts:
+        raise ValueError("the object set holds no parts")
+    # a set of fewer parts than a heap holds (a bin of one kind of part) is drawn with replacement
+    replace = len(parts) < bp.n_max
     planner = planner if planner is not None else Planner()
     # Every heap is planned before any is judged. Judged in between, the same plans took 1.4 times as
     # long (median heap, 30 heaps): the judge's and the oracle's work slows the next plan, which a
@@ -203,7 +205,7 @@ def measure(
     it = range(heaps) if progress is None else progress(range(heaps))
     for h in it:  # one step per heap: build, render, plan, score the segmentation
         rng = np.random.default_rng([bp.seed, h])
-        heap, res = make_heap_of(parts, int(rng.integers(bp.n_min, bp.n_max + 1)), rng)
+        heap, res = make_heap_of(parts, int(rng.integers(bp.n_min, bp.n_max + 1)), rng, replace=replace)
         rendered = simulate_views(heap, rng)
         views = [v for v, _ in rendered]
         sp = planner.plan_scene(views, k=bp.k, rng=rng)
