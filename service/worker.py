@@ -25,8 +25,9 @@ the planner stops trying further objects after ``budget_s``.
 In a worker there is one :class:`_WorkerState` (the base planner, a bounded cache of planners with
 per-request overrides that share the base planner's arm model, a bounded cache of loaded views).
 
-This module imports only the standard library at import time: the library is imported in the service
-by :func:`build_config` and in the workers by :func:`init_worker`.
+This module imports only the standard library (and :mod:`graspsearch.stages`, which does too) at import
+time: the library is imported in the service by :func:`build_config` and in the workers by
+:func:`init_worker`.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
+
+from graspsearch.stages import PLANNER_STAGES, planner_overrides, stage_class, stage_params
 
 __all__ = [
     "THREAD_ENV",
@@ -72,16 +75,7 @@ THREAD_ENV: dict[str, str] = {
 }
 
 #: Stage name (a table of ``ServiceConfig.planner`` and a keyword of ``Planner``) -> "module:class".
-STAGES: dict[str, str] = {
-    "quality": "graspsearch.features:QualityParams",
-    "tabu": "graspsearch.search:TabuParams",
-    "constraints": "graspsearch.constraints:ConstraintParams",
-    "collision": "graspsearch.collision:CollisionParams",
-    "ik": "graspsearch.kinematics:IKParams",
-    "resample": "graspsearch.pipeline:ResampleParams",
-    "merge": "graspsearch.merge:MergeParams",
-    "segment": "graspsearch.segment:SegmentParams",
-}
+STAGES: dict[str, str] = PLANNER_STAGES
 
 
 @dataclass(frozen=True)
@@ -225,37 +219,8 @@ class Ready:
 
 
 # ------------------------------------------------------------------------------ service-side checks
-def _stage_class(stage: str) -> type:
-    import importlib
-
-    module, name = STAGES[stage].split(":")
-    return getattr(importlib.import_module(module), name)
-
-
-def _stage_params(stage: str, values: object) -> Any:
-    """The frozen parameters of one stage from a table of overrides; ``ValueError`` naming the field."""
-    if not isinstance(values, dict):
-        raise ValueError(f"planner.{stage} must be a table of parameters, got {values!r}")
-    cls = _stage_class(stage)
-    known = {f.name for f in fields(cls)}
-    kw = {}
-    for name, v in values.items():
-        if name not in known:
-            raise ValueError(f"planner.{stage}.{name} is not a parameter of {stage} (known: {sorted(known)})")
-        default = getattr(cls(), name)
-        if isinstance(default, int) and not isinstance(default, bool) and isinstance(v, float):
-            if not v.is_integer():
-                raise ValueError(f"planner.{stage}.{name} must be an integer, got {v!r}")
-            v = int(v)
-        if isinstance(default, tuple) and isinstance(v, list):
-            v = tuple(v)
-        kw[name] = v
-    try:
-        return cls(**kw)
-    except (TypeError, ValueError) as e:
-        text = str(e)  # the library names the field as "stage.field" or "field"
-        named = text if text.startswith(f"{stage}.") else f"{stage}: {text}"
-        raise ValueError(f"planner.{named}") from None
+_stage_class = stage_class
+_stage_params = stage_params
 
 
 def build_config(cfg) -> WorkerConfig:
@@ -270,12 +235,7 @@ def build_config(cfg) -> WorkerConfig:
     from graspsearch.gripper import load_gripper
     from graspsearch.pipeline import Planner, PlannerConfig
 
-    if not isinstance(cfg.planner, dict):
-        raise ValueError("planner must map stage names to tables of parameter overrides")
-    unknown = sorted(set(cfg.planner) - set(STAGES))
-    if unknown:
-        raise ValueError(f"planner.{unknown[0]} is not a stage (known: {list(STAGES)})")
-    stages = tuple((stage, _stage_params(stage, v)) for stage, v in sorted(cfg.planner.items()))
+    stages = tuple(planner_overrides(cfg.planner).items())
     try:
         gripper = load_gripper(cfg.gripper)
     except (OSError, TypeError, ValueError) as e:

@@ -379,6 +379,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_object_arguments(parser, "heaps of the --objects files alone, without our own kinds")
     parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
     parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
+    parser.add_argument(
+        "--planner",
+        metavar="FILE",
+        help="planner settings to measure: a TOML or JSON file of {stage: {field: value}}, or a service "
+        "config whose [planner] table is used (default: the planner's defaults)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -389,9 +395,16 @@ def run(args: argparse.Namespace) -> int:
         return BAD_INPUT
     params = HeapsBenchParams(n_min=args.min_objects, n_max=args.max_objects, seed=args.seed)
     try:
+        planner = None
+        if args.planner:
+            from graspsearch.pipeline import Planner
+            from graspsearch.stages import load_planner_overrides
+
+            planner = Planner(**load_planner_overrides(args.planner))
         res = measure(
             args.heaps,
             params=params,
+            planner=planner,
             parts=object_set(
                 args.objects, units=args.units, builtin=not args.no_builtin, cache_dir=default_cache_dir()
             ),
