@@ -786,17 +786,48 @@ def _read_mesh(p: Path):
     return read if read is not None else _read_trimesh(p)
 
 
+def load_geometry(path: str | Path):
+    """The triangles of a mesh file of any type trimesh reads, geometry only, unprocessed (each body keeps
+    its own vertices): a ``trimesh.Trimesh`` of vertices and faces, or what else the file held (a point
+    cloud, an empty scene) for the caller to refuse. Materials and textures are not read (a textured OBJ,
+    as scanned-object sets store them, needs no image library); a scene's meshes are placed by their
+    transforms and joined. A parser's own error propagates."""
+    import trimesh
+
+    loaded = trimesh.load(str(path), process=False, skip_materials=True)
+    if isinstance(loaded, list):
+        loaded = [g for g in loaded if isinstance(g, trimesh.Trimesh)]
+        loaded = trimesh.Scene(loaded) if loaded else trimesh.Scene()
+    if isinstance(loaded, trimesh.Scene):
+        vs, fs, n = [], [], 0
+        for node in loaded.graph.nodes_geometry:  # one step per placed mesh
+            transform, name = loaded.graph[node]
+            g = loaded.geometry.get(name)
+            if isinstance(g, trimesh.Trimesh) and len(g.faces):
+                vs.append(trimesh.transform_points(np.asarray(g.vertices, dtype=np.float64), transform))
+                fs.append(np.asarray(g.faces, dtype=np.int64) + n)
+                n += len(g.vertices)
+        out = trimesh.Trimesh(np.vstack(vs), np.vstack(fs), process=False) if fs else None
+    elif isinstance(loaded, trimesh.Trimesh):
+        out = trimesh.Trimesh(np.asarray(loaded.vertices), np.asarray(loaded.faces), process=False)
+    else:
+        return loaded
+    if out is None:
+        return loaded
+    if loaded.units is not None:  # what the file says of its unit (see file_units)
+        out.units = loaded.units
+    out.metadata.update(loaded.metadata)
+    return out
+
+
 def _read_trimesh(p: Path):
     import trimesh
 
     try:
-        # unprocessed: the bodies of the file keep their own vertices (see _file_bodies)
-        loaded = trimesh.load(str(p), force="mesh", process=False)
+        loaded = load_geometry(p)
     except Exception as e:  # noqa: BLE001 - any parser failure on user data becomes one clear error
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ValueError(f"{p}: cannot read the mesh file ({type(e).__name__}: {reason[:200]})") from None
-    if isinstance(loaded, list):
-        loaded = trimesh.util.concatenate([g for g in loaded if isinstance(g, trimesh.Trimesh)] or [])
     if not isinstance(loaded, trimesh.Trimesh):
         kind = type(loaded).__name__
         raise ValueError(f"{p}: the file holds no triangle mesh (got {kind}: a point cloud or empty scene?)")

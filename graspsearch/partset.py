@@ -165,10 +165,11 @@ def _file_part(
 ) -> Part:
     """One mesh file as a :class:`Part` named ``name`` (default: the file's stem; see :func:`load_parts`),
     scaled by ``scale`` to metres."""
+    from graspsearch.meshfile import load_geometry
     from graspsearch.settle import physical_pieces
 
     try:
-        m = trimesh.load(f, force="mesh", process=False)
+        m = load_geometry(f)
     except Exception as e:  # a parser's own error, whatever its type: name the file, not a traceback
         raise ValueError(f"{f}: cannot be read as a mesh ({type(e).__name__}: {e})") from None
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:

@@ -266,6 +266,36 @@ def test_units_auto_reads_the_unit_the_file_declares(tmp_path):
     assert load_part(tmp_path / "plate_mm.stl", units="auto").units == "m"
 
 
+def _textured_obj(path, mesh: trimesh.Trimesh, library: bool) -> None:
+    """``mesh`` as a scanned object's OBJ: texture coordinates and a material library with its image
+    (``library``), or only the OBJ, copied without them."""
+    lines = ["mtllib model.mtl", "usemtl skin"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
+    lines += [f"vt {u:.3f} {w:.3f}" for u, w in np.random.default_rng(0).random((len(mesh.vertices), 2))]
+    lines += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in mesh.faces]
+    path.write_text("\n".join(lines) + "\n")
+    if library:
+        (path.parent / "model.mtl").write_text("newmtl skin\nKd 1 1 1\nmap_Kd texture.png\n")
+        (path.parent / "texture.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(64))  # never opened
+
+
+@pytest.mark.parametrize("library", [True, False])
+def test_a_textured_obj_loads_as_its_geometry_without_reading_its_materials(tmp_path, library):
+    # without its material library beside it, trimesh gave the part a default texture that needs an image
+    # library to copy: ModuleNotFoundError: No module named 'PIL'
+    from graspsearch.partset import load_parts
+
+    b = _box()
+    (tmp_path / "mug").mkdir()
+    _textured_obj(tmp_path / "mug" / "model.obj", b, library)
+    want = load_part(_write(b, tmp_path / "plain.stl"))
+    got = load_part(tmp_path / "mug" / "model.obj")
+    np.testing.assert_allclose(got.mesh.vertices, want.mesh.vertices, atol=1e-6)
+    np.testing.assert_array_equal(got.mesh.faces, want.mesh.faces)
+    (part,) = [p for p in load_parts(tmp_path) if p.name == "mug/model"]  # the benchmarks' loader too
+    assert np.allclose(part.mesh.extents, b.extents)
+
+
 def _write(mesh: trimesh.Trimesh, path):
     mesh.export(path)
     return path
