@@ -399,8 +399,10 @@ def _decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np
     result lies 0.18 mm from the surface at most, against 0.15 mm."""
     import open3d as o3d
 
+    # Open3D takes only writeable arrays: a binary STL's vertices are a read-only view of the file
+    v = np.require(vertices, dtype=np.float64, requirements=["C", "W"])
     m = o3d.geometry.TriangleMesh(
-        o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces.astype(np.int32))
+        o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(faces.astype(np.int32))
     )
     if len(faces) > max(_CLUSTER_ABOVE, 8 * n_faces):
         cell = min(_target_spacing(vertices, faces, max(n_faces // 2, 1)) / 3.0, _CLUSTER_CELL)

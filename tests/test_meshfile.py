@@ -102,6 +102,18 @@ def test_a_very_dense_thin_walled_mesh_is_decimated_with_both_walls_kept(tmp_pat
     assert (np.abs(r[side] - 0.020) < 0.0004).sum() > 50  # ... and the outer: not one sheet between
 
 
+def test_dense_overlapping_bodies_are_united_then_decimated(tmp_path):
+    # the union's vertices come back read-only, which Open3D refused: "array is not writeable"
+    a = trimesh.creation.icosphere(subdivisions=6, radius=0.02)  # 81 920 faces each
+    b = a.copy().apply_translation([0.025, 0.0, 0.0])
+    trimesh.util.concatenate([a, b]).export(tmp_path / "two.stl")
+    part = load_part(tmp_path / "two.stl")
+    assert any("united into their outer surface" in n for n in part.notes)
+    assert any("denser than the search needs" in n for n in part.notes)
+    assert part.mesh.n_vertices < MeshFileParams().max_vertices
+    assert np.allclose(np.ptp(part.mesh.vertices, axis=0), (0.065, 0.04, 0.04), atol=0.0005)
+
+
 def test_split_long_edges_is_conforming_and_bounded():
     b = trimesh.creation.box((0.1, 0.02, 0.03))
     v, f = split_long_edges(b.vertices, b.faces, 0.004)
