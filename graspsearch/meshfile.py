@@ -940,6 +940,14 @@ def guess_units(extent: float) -> tuple[str, str]:
     return "mm", f"{size}, over {AUTO_UNIT_LIMIT:g}, so millimetres"
 
 
+def _our_failure(p: Path, what: str, err: Exception) -> str:
+    """The message of a failure of the project's own processing of a file that was read."""
+    return (
+        f"{p}: graspsearch could not {what} ({type(err).__name__}: {err}); this is a failure of "
+        "graspsearch's own processing, not necessarily of the file"
+    )
+
+
 def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = MeshFileParams()) -> LoadedMesh:
     """Load a mesh file as a part for the grasp search (see the module doc for every step).
 
@@ -1055,7 +1063,10 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
             f"warning: the surface is open ({int((counts == 1).sum())} boundary edges); its centre of "
             "gravity is estimated from the surface and the base plane"
         )
-    v2, f2, msg, same = _resample(v, f, params)
+    try:
+        v2, f2, msg, same = _resample(v, f, params)
+    except (ValueError, RuntimeError) as err:  # Open3D's and numpy's own errors: ours, not the file's
+        raise ValueError(_our_failure(p, "resample the part's surface", err)) from None
     if msg:
         notes.append(msg)
     offset_z = -float(v2[:, 2].min())
@@ -1082,10 +1093,7 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
         cone = contact_cones(v2, f2, nrm, params.contact_radius)
         mesh = Mesh.from_arrays(v2, f2, nrm, base_z=0.0, normal_cone=cone)
     except ValueError as err:
-        raise ValueError(
-            f"{p}: graspsearch could not prepare the part's surface for the search ({err}); this is a "
-            "failure of graspsearch's own processing, not necessarily of the file"
-        ) from None
+        raise ValueError(_our_failure(p, "prepare the part's surface for the search", err)) from None
     return LoadedMesh(
         mesh=mesh,
         path=str(p),

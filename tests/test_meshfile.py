@@ -256,6 +256,22 @@ def test_a_failing_union_is_our_failure_and_the_part_still_loads(tmp_path, monke
     assert part.mesh.n_vertices > 0
 
 
+def test_a_failing_resampling_is_said_to_be_our_failure_not_the_files(tmp_path, monkeypatch):
+    import graspsearch.meshfile as meshfile
+
+    def broken(*args, **kwargs):
+        raise ValueError("array is not writeable")  # what Open3D said of a read-only array
+
+    monkeypatch.setattr(meshfile, "_decimate", broken)
+    trimesh.creation.icosphere(subdivisions=5, radius=0.03).export(tmp_path / "s.off")  # dense: decimated
+    with pytest.raises(
+        ValueError,
+        match=r"s\.off: graspsearch could not resample .*ValueError: array is not "
+        r"writeable.*graspsearch's own processing, not necessarily of the file",
+    ):
+        load_part(tmp_path / "s.off")
+
+
 def test_units_auto_reads_the_unit_the_file_declares(tmp_path):
     from graspsearch.meshfile import file_units
 
