@@ -1,6 +1,6 @@
 """`graspsearch sensors --scene NAME --seed N`: simulate the three sensors of a heap and publish their views.
 
-The heap is made from the seed (``make_heap``; with ``--parts DIR``, the mesh files of DIR dropped and
+The heap is made from the seed (``make_heap``; with ``--parts DIR``, the mesh files in DIR dropped and
 settled by the physics engine, ``make_heap_of``), the views are ray-cast by the library's simulated range
 sensors and published through the client's ``ViewPublisher`` (congestion control BLOCK).
 
@@ -34,8 +34,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_mesh_dir_arguments(
         parser,
         "--parts",
-        "a heap of the mesh files of DIR (any type `grasp` reads), dropped and settled by the physics engine "
-        "(the bench extra), instead of random convex objects",
+        "a heap of the mesh files in DIR and its subfolders (any type `grasp` reads), dropped and settled by "
+        "the physics engine (the bench extra), instead of random convex objects",
     )
     add_connection_arguments(parser)
     parser.add_argument("--repeat", type=int, default=1, help="publish the views this many times")
