@@ -115,7 +115,9 @@ def load_parts(
     (:func:`graspsearch.settle.physical_pieces`: about 2 s a body, and the ``coacd`` package). Names are
     the files' paths below ``directory`` without the suffix (the stem for a file at its top, ``"mug/model"``
     for ``mug/model.obj``); the kind is ``"blob"`` for ``blob*`` files, else ``"mesh"``. ``units``: the files'
-    unit, one of :data:`graspsearch.meshfile.UNITS` (the parts are in metres). With ``cut=False`` the
+    unit, one of :data:`graspsearch.meshfile.UNITS` (the parts are in metres), or ``"auto"``: each file's
+    own, as ``graspsearch grasp`` reads it (the unit it declares, else metres for a part at most 1 unit
+    across and millimetres above: for a directory of mixed units). With ``cut=False`` the
     bodies are the pieces as they are, convex or not: for what needs no physics engine (``bench parts``
     lays each part on its hull's most stable face), which then skips the decompositions; such parts are
     refused by :func:`graspsearch.settle.settle`. ``cache_dir`` keeps the decompositions for the next load
@@ -130,8 +132,8 @@ def load_parts(
     """
     from graspsearch.meshfile import MESH_SUFFIXES, UNITS
 
-    if units not in UNITS:
-        raise ValueError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
+    if units not in UNITS and units != "auto":
+        raise ValueError(f"units must be one of {', '.join(UNITS)} or auto, got {units!r}")
     d = Path(directory)
     if not d.is_dir():
         raise ValueError(f"object directory not found: {str(d)!r}")
@@ -150,7 +152,8 @@ def load_parts(
     twice = sorted({s for s in names if names.count(s) > 1})
     if twice:
         raise ValueError(f"{d}: two files each for the parts {', '.join(twice)}: part names must be unique")
-    parts = (_file_part(f, UNITS[units], cut, cache_dir, name) for f, name in zip(files, names, strict=True))
+    scale = None if units == "auto" else UNITS[units]
+    parts = (_file_part(f, scale, cut, cache_dir, name) for f, name in zip(files, names, strict=True))
     return tuple(sorted(parts, key=lambda p: p.name))
 
 
@@ -161,11 +164,16 @@ def _part_name(f: Path, top: Path) -> str:
 
 
 def _file_part(
-    f: Path, scale: float, cut: bool = True, cache_dir: str | Path | None = None, name: str | None = None
+    f: Path,
+    scale: float | None,
+    cut: bool = True,
+    cache_dir: str | Path | None = None,
+    name: str | None = None,
 ) -> Part:
     """One mesh file as a :class:`Part` named ``name`` (default: the file's stem; see :func:`load_parts`),
-    scaled by ``scale`` to metres."""
-    from graspsearch.meshfile import load_geometry
+    scaled by ``scale`` to metres (None: by the unit the file declares, else the one its size suggests,
+    as ``graspsearch grasp --units auto`` reads it)."""
+    from graspsearch.meshfile import UNITS, file_units, guess_units, load_geometry
     from graspsearch.settle import physical_pieces
 
     try:
@@ -178,13 +186,18 @@ def _file_part(
         # corners stored more than once (an STL's triangle soup, an OBJ's texture seams): joined again, else
         # a body falls apart into open sheets; the shared blobNNN.obj files store each corner once
         m.merge_vertices(merge_tex=True, merge_norm=True)
+    read_as = ""
+    if scale is None:
+        ascii_stl = f.suffix.lower() == ".stl" and "header" not in (m.metadata or {})
+        unit, why = file_units(m, name_is_content=ascii_stl) or guess_units(float(np.max(m.extents)))
+        scale, read_as = UNITS[unit], f" (read in {unit}: {why})"
     if scale != 1.0:
         m.apply_scale(scale)
     size = float(np.max(m.extents))
     if not 0.002 <= size <= 1.0:  # a part for a two-finger hand, in metres: a wrong --units, most likely
         raise ValueError(
-            f"{f}: {size:.4g} m across, outside the 0.002-1 m a part for a two-finger hand spans: give the "
-            "files' unit (--units m|cm|mm|in)"
+            f"{f}: {size:.4g} m across{read_as}, outside the 0.002-1 m a part for a two-finger hand spans: "
+            "give the files' unit (--units m|cm|mm|in|auto)"
         )
     kind = "blob" if f.stem.startswith("blob") else "mesh"
     try:

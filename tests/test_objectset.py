@@ -280,6 +280,25 @@ def test_load_parts_reads_any_mesh_file_in_its_unit_and_cuts_bodies_that_are_not
     assert np.allclose(whole.mesh.vertices, cut.mesh.vertices)
 
 
+def test_load_parts_reads_a_directory_of_mixed_units_with_units_auto(tmp_path):
+    box = trimesh.creation.box(extents=(0.04, 0.03, 0.02))
+    box.export(tmp_path / "metres.obj")  # no unit said, 0.04 across: metres
+    mm = box.copy().apply_scale(1000.0)
+    mm.export(tmp_path / "millimetres.stl")  # no unit said, 40 across: millimetres
+    declared = mm.copy()
+    declared.units = "mm"
+    declared.export(tmp_path / "declared.glb")  # glTF says its unit
+    parts = load_parts(tmp_path, units="auto")
+    assert [p.name for p in parts] == ["declared", "metres", "millimetres"]
+    for p in parts:
+        assert np.allclose(np.sort(p.mesh.extents), (0.02, 0.03, 0.04)), p.name
+    with pytest.raises(ValueError, match=r"declared\.glb: 40 m across.*--units m\|cm\|mm\|in\|auto"):
+        load_parts(tmp_path)  # every file in metres, as the default says, whatever a file declares
+    mm.export(tmp_path / "wrong.glb")  # millimetre numbers in a glTF, whose unit is the metre
+    with pytest.raises(ValueError, match=r"wrong\.glb: 40 m across \(read in m: the file's unit metadata"):
+        load_parts(tmp_path, units="auto")
+
+
 def test_load_parts_reads_a_tree_of_mesh_files_named_by_their_paths(tmp_path):
     # a scanned-object set stores each object in a folder of its own, all with the same file name
     for name, size in (("mug", 20), ("can", 30)):

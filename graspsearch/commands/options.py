@@ -19,9 +19,12 @@ def add_local_plan_arguments(parser, drawn: str) -> None:
 
 def add_mesh_dir_arguments(parser, flag: str, help: str) -> None:
     """A directory of mesh files (``flag DIR``; ``help`` says what is made of them) and their unit
-    (``--units``, one of :data:`graspsearch.meshfile.UNITS`, default metres)."""
+    (``--units``, one of :data:`graspsearch.meshfile.UNITS` or ``auto``, default metres)."""
     from graspsearch.meshfile import UNITS
 
     parser.add_argument(flag, metavar="DIR", help=help)
-    units_help = f"the unit of the {flag} files (default m)"
-    parser.add_argument("--units", choices=UNITS, default="m", help=units_help)
+    units_help = (
+        f"the unit of the {flag} files (default m; auto: each file's own, the unit it declares, else m for a "
+        "part at most 1 unit across and mm above)"
+    )
+    parser.add_argument("--units", choices=(*UNITS, "auto"), default="m", help=units_help)
