@@ -25,6 +25,7 @@ import collections
 import hashlib
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -136,6 +137,7 @@ def convex_pieces(
     seed: int = 0,
     max_faces: int = 8000,
     cache_dir: str | Path | None = None,
+    timeout: float = 60.0,
 ) -> tuple[trimesh.Trimesh, ...]:
     """Convex closed pieces whose union approximates ``body``, for the engine to collide: ``(body,)``
     when it is convex already, else an approximate convex decomposition (CoACD, the ``coacd`` package:
@@ -148,7 +150,9 @@ def convex_pieces(
     at most 0.60 mm outside it, against 64 in 28 s and the same 0.60 mm from 20 000; from 4 000, 4 mm).
     Deterministic for a given ``seed``. With ``cache_dir`` the decomposition is kept there, one file per
     body, parameters and CoACD release, and read back the next time (:func:`default_cache_dir`); a cache
-    that cannot be written is skipped.
+    that cannot be written is skipped. CoACD runs in a process of its own (:mod:`graspsearch._cut`),
+    stopped after ``timeout`` seconds: the body is then its convex hull, with a warning (kept in the
+    cache under that timeout), where CoACD had taken more than 5 minutes on a CAD part of 3 878 triangles.
 
     A convex body wound inside out gives its hull (the same solid, wound outwards). An open body (a scan
     with holes) is closed by filling its holes first; one that stays open bounds no solid to cut, and
@@ -169,13 +173,13 @@ def convex_pieces(
         body = closed
         if body.is_convex and body.volume > 0:
             return (body,)
-    try:
-        import coacd
-    except ImportError:
+    from importlib.util import find_spec
+
+    if find_spec("coacd") is None:  # the decomposition runs in a process of its own (graspsearch._cut)
         raise ValueError(
             "a non-convex body needs an approximate convex decomposition for the physics engine, and the "
             "coacd package is not installed: pip install 'graspsearch[bench]'"
-        ) from None
+        )
     v, f = np.asarray(body.vertices, dtype=np.float64), np.asarray(body.faces, dtype=np.int64)
     cached = None
     if cache_dir is not None:
@@ -184,26 +188,23 @@ def convex_pieces(
         key = hashlib.sha256(np.ascontiguousarray(v).tobytes() + np.ascontiguousarray(f).tobytes())
         key.update(f"pieces 1|{threshold!r}|{int(seed)}|{int(max_faces)}|{version('coacd')}".encode())
         cached = Path(cache_dir) / f"{key.hexdigest()}.npz"
-        if cached.is_file():
-            with np.load(cached) as z:
-                return _hull_pieces([z[name] for name in sorted(z.files, key=lambda n: int(n[1:]))])
+        for kept in (cached, cached.with_name(f"{cached.stem}-hull-{timeout:g}s.npz")):
+            if kept.is_file():
+                with np.load(kept) as z:
+                    return _hull_pieces([z[name] for name in sorted(z.files, key=lambda n: int(n[1:]))])
     if len(f) > max_faces:
         from graspsearch.meshfile import _decimate
 
         v, f = _decimate(v, f, max_faces)
-    coacd.set_log_level("error")
-    # CoACD's faster settings (1 000 samples, 60 tree-search iterations two deep): at its threshold 0.05,
-    # 1.5-1.9 s for the bowl and the torus (400 and 2 000 triangles) against 3.7-4.0 s with its defaults,
-    # and pieces as close to the body (at most 1.9-2.2 mm outside it, against 1.7-1.9 mm)
-    out = coacd.run_coacd(
-        coacd.Mesh(v, f),
-        threshold=threshold,
-        seed=int(seed),
-        resolution=1000,
-        mcts_iterations=60,
-        mcts_max_depth=2,
-    )
-    points = [np.asarray(pv, dtype=np.float64) for pv, _ in out]
+    points = _cut_in_time(v, f, threshold, seed, timeout)
+    if points is None:  # CoACD ran out of time: the engine collides the body's hull
+        warnings.warn(
+            f"convex_pieces: the decomposition of a body of {len(f)} triangles took more than {timeout:g} s "
+            "and was stopped; the physics engine collides its convex hull instead",
+            stacklevel=2,
+        )
+        points = [np.asarray(body.convex_hull.vertices, dtype=np.float64)]
+        cached = None if cached is None else cached.with_name(f"{cached.stem}-hull-{timeout:g}s.npz")
     pieces = _hull_pieces(points)
     if cached is not None:
         try:  # written whole, then renamed: a reader never sees half a file
@@ -215,6 +216,39 @@ def convex_pieces(
         except OSError:
             pass
     return pieces
+
+
+def _cut_in_time(v: np.ndarray, f: np.ndarray, threshold: float, seed: int, timeout: float):
+    """CoACD's pieces (their points) of the body ``v``, ``f`` by ``python -m graspsearch._cut``, or None
+    when it did not finish within ``timeout`` seconds (the process is killed); ValueError when it failed."""
+    import io
+    import subprocess
+    import sys
+
+    buf = io.BytesIO()
+    np.savez(buf, v=v, f=f, threshold=np.float64(threshold), seed=np.int64(seed))
+    env = dict(os.environ)  # the child imports this very package, wherever it was imported from here
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "graspsearch._cut"],
+            input=buf.getvalue(),
+            capture_output=True,
+            timeout=timeout,
+            env=env,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        return None
+    if done.returncode != 0:
+        last = (done.stderr.decode("utf-8", "replace").strip().splitlines() or ["no message"])[-1]
+        raise ValueError(
+            f"convex_pieces: the decomposition failed (exit {done.returncode}: {last[:300]}); this is a "
+            "failure of graspsearch's own processing, not necessarily of the file"
+        )
+    with np.load(io.BytesIO(done.stdout)) as z:
+        return [z[name] for name in sorted(z.files, key=lambda n: int(n[1:]))]
 
 
 def _hull_pieces(points: list[np.ndarray]) -> tuple[trimesh.Trimesh, ...]:

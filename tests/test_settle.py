@@ -216,6 +216,49 @@ def test_a_body_that_is_not_convex_is_cut_into_convex_pieces_that_cover_it_close
     assert convex_pieces(inside_out)[0].volume == pytest.approx(box.volume)
 
 
+def test_a_decomposition_that_takes_too_long_is_stopped_and_the_body_is_its_hull(tmp_path, monkeypatch):
+    import subprocess
+    import time
+    import warnings
+
+    import graspsearch.settle as settle
+
+    bowl = _bowl()
+    started = []
+
+    def slow(*args, **kwargs):  # a CoACD that never ends: the child is stopped at the time limit
+        started.append(time.perf_counter())
+        raise subprocess.TimeoutExpired(args[0], kwargs["timeout"])
+
+    monkeypatch.setattr(subprocess, "run", slow)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        (piece,) = settle.convex_pieces(bowl, timeout=0.5, cache_dir=tmp_path)
+    assert len(started) == 1
+    assert piece.is_convex and piece.volume == pytest.approx(bowl.convex_hull.volume)
+    assert any("took more than 0.5 s and was stopped" in str(w.message) for w in caught)
+    # kept under that time limit: the next load asks CoACD nothing
+    (again,) = settle.convex_pieces(bowl, timeout=0.5, cache_dir=tmp_path)
+    assert len(started) == 1 and again.volume == pytest.approx(piece.volume)
+
+
+def test_a_real_decomposition_runs_in_a_process_of_its_own_and_is_stopped_in_time(bowl_cut):
+    import time
+    import warnings
+
+    from graspsearch.settle import convex_pieces
+
+    bowl, (pieces, _) = bowl_cut  # cut by the child process, within the default time limit
+    assert len(pieces) >= 8 and all(p.is_convex for p in pieces)
+    t = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        (hull,) = convex_pieces(bowl, timeout=0.05)  # far less than the 2 s it needs: killed
+    assert time.perf_counter() - t < 2.0
+    assert hull.volume == pytest.approx(bowl.convex_hull.volume)
+    assert any("was stopped" in str(w.message) for w in caught)
+
+
 def test_an_open_body_is_closed_or_taken_as_its_hull():
     from graspsearch.settle import convex_pieces, physical_pieces
 
@@ -309,8 +352,7 @@ def test_simulated_views_of_a_heap_of_parts_are_of_a_settled_heap_of_them():
 
 
 def test_a_decomposition_is_kept_in_the_cache_and_read_back(tmp_path, monkeypatch):
-    import coacd
-
+    import graspsearch.settle as settle
     from graspsearch.settle import convex_pieces
 
     ell = trimesh.boolean.union(
@@ -322,7 +364,7 @@ def test_a_decomposition_is_kept_in_the_cache_and_read_back(tmp_path, monkeypatc
     def no_run(*args, **kwargs):
         raise AssertionError("the cached decomposition was not used")
 
-    monkeypatch.setattr(coacd, "run_coacd", no_run)
+    monkeypatch.setattr(settle, "_cut_in_time", no_run)  # the decomposition's own process
     again = convex_pieces(ell, cache_dir=tmp_path / "pieces")
     assert len(again) == len(first)
     assert all(np.array_equal(a.vertices, b.vertices) for a, b in zip(first, again, strict=True))
