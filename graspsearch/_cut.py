@@ -2,7 +2,8 @@
 (``python -m graspsearch._cut``) so that :func:`graspsearch.settle.convex_pieces` can stop it after a
 time limit: CoACD has none, and took more than 5 minutes on a closed CAD part of 3 878 triangles.
 
-Reads an ``.npz`` from standard input (``v`` (n, 3) float64, ``f`` (m, 3) int64, ``threshold``, ``seed``)
+Reads an ``.npz`` from standard input (``v`` (n, 3) float64, ``f`` (m, 3) int64, ``threshold``, ``seed``,
+``max_pieces``)
 and writes one to standard output: the pieces' points, ``p0``, ``p1``, ... Imports only numpy and coacd.
 """
 
@@ -14,8 +15,9 @@ import sys
 import numpy as np
 
 
-def cut(v: np.ndarray, f: np.ndarray, threshold: float, seed: int) -> list[np.ndarray]:
-    """CoACD's pieces of the body (their points, float64), with the project's settings."""
+def cut(v: np.ndarray, f: np.ndarray, threshold: float, seed: int, max_pieces: int = -1) -> list[np.ndarray]:
+    """CoACD's pieces of the body (their points, float64), with the project's settings; at most
+    ``max_pieces`` (CoACD merges the closest beyond that; -1: no limit)."""
     import coacd
 
     coacd.set_log_level("error")
@@ -29,13 +31,14 @@ def cut(v: np.ndarray, f: np.ndarray, threshold: float, seed: int) -> list[np.nd
         resolution=1000,
         mcts_iterations=60,
         mcts_max_depth=2,
+        max_convex_hull=int(max_pieces),
     )
     return [np.asarray(pv, dtype=np.float64) for pv, _ in out]
 
 
 def main() -> int:
     with np.load(io.BytesIO(sys.stdin.buffer.read())) as z:
-        points = cut(z["v"], z["f"], float(z["threshold"]), int(z["seed"]))
+        points = cut(z["v"], z["f"], float(z["threshold"]), int(z["seed"]), int(z["max_pieces"]))
     buf = io.BytesIO()
     np.savez(buf, **{f"p{i}": pv for i, pv in enumerate(points)})
     sys.stdout.buffer.write(buf.getvalue())

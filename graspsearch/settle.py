@@ -138,6 +138,7 @@ def convex_pieces(
     max_faces: int = 8000,
     cache_dir: str | Path | None = None,
     timeout: float = 60.0,
+    max_pieces: int = 64,
 ) -> tuple[trimesh.Trimesh, ...]:
     """Convex closed pieces whose union approximates ``body``, for the engine to collide: ``(body,)``
     when it is convex already, else an approximate convex decomposition (CoACD, the ``coacd`` package:
@@ -150,7 +151,10 @@ def convex_pieces(
     at most 0.60 mm outside it, against 64 in 28 s and the same 0.60 mm from 20 000; from 4 000, 4 mm).
     Deterministic for a given ``seed``. With ``cache_dir`` the decomposition is kept there, one file per
     body, parameters and CoACD release, and read back the next time (:func:`default_cache_dir`); a cache
-    that cannot be written is skipped. CoACD runs in a process of its own (:mod:`graspsearch._cut`),
+    that cannot be written is skipped. At most ``max_pieces`` pieces (CoACD merges the closest beyond
+    that; -1: no limit): a public CAD part of 7 436 triangles gave 490, a 20 mm cube engraved with
+    letters 189, and a heap of such parts held MuJoCo for minutes; the meshes of our own stay below 64
+    (a mug 59, a bowl 43, pieces identical). CoACD runs in a process of its own (:mod:`graspsearch._cut`),
     stopped after ``timeout`` seconds: the body is then its convex hull, with a warning (kept in the
     cache under that timeout), where CoACD had taken more than 5 minutes on a CAD part of 3 878 triangles.
 
@@ -187,6 +191,7 @@ def convex_pieces(
 
         key = hashlib.sha256(np.ascontiguousarray(v).tobytes() + np.ascontiguousarray(f).tobytes())
         key.update(f"pieces 1|{threshold!r}|{int(seed)}|{int(max_faces)}|{version('coacd')}".encode())
+        key.update(f"|at most {int(max_pieces)}".encode())
         cached = Path(cache_dir) / f"{key.hexdigest()}.npz"
         for kept in (cached, cached.with_name(f"{cached.stem}-hull-{timeout:g}s.npz")):
             if kept.is_file():
@@ -196,7 +201,7 @@ def convex_pieces(
         from graspsearch.meshfile import _decimate
 
         v, f = _decimate(v, f, max_faces)
-    points = _cut_in_time(v, f, threshold, seed, timeout)
+    points = _cut_in_time(v, f, threshold, seed, max_pieces, timeout)
     if points is None:  # CoACD ran out of time: the engine collides the body's hull
         warnings.warn(
             f"convex_pieces: the decomposition of a body of {len(f)} triangles took more than {timeout:g} s "
@@ -218,7 +223,7 @@ def convex_pieces(
     return pieces
 
 
-def _cut_in_time(v: np.ndarray, f: np.ndarray, threshold: float, seed: int, timeout: float):
+def _cut_in_time(v: np.ndarray, f: np.ndarray, threshold: float, seed: int, max_pieces: int, timeout: float):
     """CoACD's pieces (their points) of the body ``v``, ``f`` by ``python -m graspsearch._cut``, or None
     when it did not finish within ``timeout`` seconds (the process is killed); ValueError when it failed."""
     import io
@@ -226,7 +231,9 @@ def _cut_in_time(v: np.ndarray, f: np.ndarray, threshold: float, seed: int, time
     import sys
 
     buf = io.BytesIO()
-    np.savez(buf, v=v, f=f, threshold=np.float64(threshold), seed=np.int64(seed))
+    np.savez(
+        buf, v=v, f=f, threshold=np.float64(threshold), seed=np.int64(seed), max_pieces=np.int64(max_pieces)
+    )
     env = dict(os.environ)  # the child imports this very package, wherever it was imported from here
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
