@@ -14,6 +14,7 @@ Frames and units: metres; each part in its own frame.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -202,9 +203,13 @@ def _file_part(
     kind = "blob" if f.stem.startswith("blob") else "mesh"
     try:
         bodies = tuple(m.split(only_watertight=False))
-        pieces, surface = physical_pieces(bodies, cache_dir=cache_dir) if cut else (bodies, None)
+        with warnings.catch_warnings(record=True) as said:  # said again below, naming the file
+            warnings.simplefilter("always")
+            pieces, surface = physical_pieces(bodies, cache_dir=cache_dir) if cut else (bodies, None)
     except ValueError as e:
         raise ValueError(f"{f}: {e}") from None
+    for w in said:
+        warnings.warn(f"{f}: {w.message}", w.category, stacklevel=3)
     return Part(name or f.stem, kind, pieces, surface)
 
 

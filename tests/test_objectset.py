@@ -280,6 +280,17 @@ def test_load_parts_reads_any_mesh_file_in_its_unit_and_cuts_bodies_that_are_not
     assert np.allclose(whole.mesh.vertices, cut.mesh.vertices)
 
 
+def test_a_part_whose_cut_was_stopped_is_named_in_the_warning(tmp_path, monkeypatch):
+    import graspsearch.settle as settle
+
+    monkeypatch.setattr(settle, "_cut_in_time", lambda *args: None)  # CoACD out of time
+    _bowl_mm().export(tmp_path / "bowl.ply")
+    with pytest.warns(UserWarning, match=r"bowl\.ply: convex_pieces: the decomposition .* was stopped"):
+        (part,) = load_parts(tmp_path, units="mm")
+    assert len(part.pieces) == 1 and part.pieces[0].is_convex  # its hull
+    assert part.surface is not None  # the bowl itself is still what the heap shows and judges
+
+
 def test_load_parts_reads_a_directory_of_mixed_units_with_units_auto(tmp_path):
     box = trimesh.creation.box(extents=(0.04, 0.03, 0.02))
     box.export(tmp_path / "metres.obj")  # no unit said, 0.04 across: metres
