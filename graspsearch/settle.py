@@ -167,6 +167,10 @@ def convex_pieces(
     the decomposition gives no piece with volume."""
     if not isinstance(body, trimesh.Trimesh) or len(body.faces) == 0:
         raise ValueError("convex_pieces: body must be a trimesh.Trimesh with triangles")
+    if not (isinstance(timeout, int | float) and timeout > 0) or not (max_pieces == -1 or max_pieces >= 1):
+        raise ValueError(
+            f"convex_pieces: need timeout > 0 and max_pieces -1 or >= 1, got {timeout!r}, {max_pieces!r}"
+        )
     if body.is_convex:
         return (body,) if body.volume > 0 else (trimesh.convex.convex_hull(np.asarray(body.vertices)),)
     if not body.is_watertight:

@@ -240,6 +240,9 @@ def test_a_decomposition_that_takes_too_long_is_stopped_and_the_body_is_its_hull
     # kept under that time limit: the next load asks CoACD nothing
     (again,) = settle.convex_pieces(bowl, timeout=0.5, cache_dir=tmp_path)
     assert len(started) == 1 and again.volume == pytest.approx(piece.volume)
+    for bad in ({"timeout": 0}, {"max_pieces": 0}):
+        with pytest.raises(ValueError, match="need timeout > 0 and max_pieces -1 or >= 1"):
+            settle.convex_pieces(bowl, **bad)
 
 
 def test_a_real_decomposition_runs_in_a_process_of_its_own_and_is_stopped_in_time(bowl_cut):
