@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -102,7 +103,12 @@ def load_shared_parts(directory: str | Path) -> tuple[Part, ...]:
 
 
 def load_parts(
-    directory: str | Path, *, units: str = "m", cut: bool = True, cache_dir: str | Path | None = None
+    directory: str | Path,
+    *,
+    units: str = "m",
+    cut: bool = True,
+    cache_dir: str | Path | None = None,
+    progress: Callable | None = None,
 ) -> tuple[Part, ...]:
     """Every mesh file in ``directory`` and its subdirectories (the types ``graspsearch grasp`` reads,
     :data:`graspsearch.meshfile.MESH_SUFFIXES`; names starting with a dot skipped) as a part, sorted by
@@ -122,7 +128,8 @@ def load_parts(
     bodies are the pieces as they are, convex or not: for what needs no physics engine (``bench parts``
     lays each part on its hull's most stable face), which then skips the decompositions; such parts are
     refused by :func:`graspsearch.settle.settle`. ``cache_dir`` keeps the decompositions for the next load
-    (:func:`graspsearch.settle.convex_pieces`).
+    (:func:`graspsearch.settle.convex_pieces`). ``progress`` wraps the iterator over the files (e.g.
+    ``tqdm``: the first load of bodies to cut takes seconds each).
 
     Raises
     ------
@@ -154,7 +161,8 @@ def load_parts(
     if twice:
         raise ValueError(f"{d}: two files each for the parts {', '.join(twice)}: part names must be unique")
     scale = None if units == "auto" else UNITS[units]
-    parts = (_file_part(f, scale, cut, cache_dir, name) for f, name in zip(files, names, strict=True))
+    todo = list(zip(files, names, strict=True))
+    parts = [_file_part(f, scale, cut, cache_dir, name) for f, name in (progress(todo) if progress else todo)]
     return tuple(sorted(parts, key=lambda p: p.name))
 
 

@@ -318,7 +318,9 @@ def test_load_parts_reads_a_tree_of_mesh_files_named_by_their_paths(tmp_path):
     trimesh.creation.box(extents=(40, 10, 10)).export(tmp_path / "top.stl")
     (tmp_path / ".cache").mkdir()  # hidden folders are not searched
     trimesh.creation.box(extents=(50, 10, 10)).export(tmp_path / ".cache" / "old.obj")
-    parts = load_parts(tmp_path, units="mm")
+    wrapped = []
+    parts = load_parts(tmp_path, units="mm", progress=lambda files: wrapped.append(len(files)) or files)
+    assert wrapped == [3]  # one progress over the three files
     assert [p.name for p in parts] == ["can/meshes/model", "mug/meshes/model", "top"]
     assert [round(float(p.mesh.extents[0]) / MM) for p in parts] == [30, 20, 40]
     assert all(p.kind == "mesh" and len(p.pieces) == 1 for p in parts)

@@ -126,18 +126,23 @@ class HeapsBenchParams:
 
 
 def object_set(
-    objects_dir: str | Path | None = None, *, units: str = "m", builtin: bool = True, cache_dir=None
+    objects_dir: str | Path | None = None,
+    *,
+    units: str = "m",
+    builtin: bool = True,
+    cache_dir=None,
+    progress: Callable | None = None,
 ) -> tuple:
     """The parts heaps are drawn from: the built-in kinds (unless ``builtin`` is False) and every mesh
     file of ``objects_dir`` (the default shared directory when None and present;
     :func:`graspsearch.bench.objectset.load_parts`, the files in ``units``, decompositions kept in
-    ``cache_dir``)."""
+    ``cache_dir``; ``progress`` wraps the iterator over its files)."""
     from .objectset import builtin_parts, default_objects_dir, load_parts
 
     d = Path(objects_dir) if objects_dir is not None else default_objects_dir()
     if objects_dir is not None and not Path(objects_dir).is_dir():
         raise ValueError(f"objects directory {str(objects_dir)!r} does not exist")
-    shared = load_parts(d, units=units, cache_dir=cache_dir) if d is not None else ()
+    shared = load_parts(d, units=units, cache_dir=cache_dir, progress=progress) if d is not None else ()
     return (tuple(builtin_parts()) if builtin else ()) + tuple(shared)
 
 
@@ -406,7 +411,11 @@ def run(args: argparse.Namespace) -> int:
             params=params,
             planner=planner,
             parts=object_set(
-                args.objects, units=args.units, builtin=not args.no_builtin, cache_dir=default_cache_dir()
+                args.objects,
+                units=args.units,
+                builtin=not args.no_builtin,
+                cache_dir=default_cache_dir(),
+                progress=lambda it: tqdm(it, desc="parts", unit="part"),
             ),
             progress=lambda it: tqdm(it, desc="heaps", unit="heap"),
         )
