@@ -17,7 +17,14 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PLANNER_STAGES", "stage_class", "stage_params", "planner_overrides", "load_planner_overrides"]
+__all__ = [
+    "PLANNER_STAGES",
+    "DERIVED",
+    "stage_class",
+    "stage_params",
+    "planner_overrides",
+    "load_planner_overrides",
+]
 
 #: Stage name (a table of ``[planner]`` and a keyword of ``Planner``) -> "module:class".
 PLANNER_STAGES: dict[str, str] = {
@@ -29,6 +36,18 @@ PLANNER_STAGES: dict[str, str] = {
     "resample": "graspsearch.pipeline:ResampleParams",
     "merge": "graspsearch.merge:MergeParams",
     "segment": "graspsearch.segment:SegmentParams",
+}
+
+
+#: fields of a stage the planner sets from elsewhere, and from where: an override of them would be ignored
+DERIVED: dict[str, dict[str, str]] = {
+    "quality": {
+        "min_opening": "the gripper's min_opening",
+        "max_opening": "the gripper's max_contact_distance",
+        "clear_tip": "the gripper's pad_from_tip",
+        "clear_side": "the gripper's finger_thickness and clearance",
+        "clear_margin": "collision.plane_margin + collision.inflate",
+    },
 }
 
 
@@ -48,6 +67,10 @@ def stage_params(stage: str, values: object) -> Any:
     for name, v in values.items():
         if name not in known:
             raise ValueError(f"planner.{stage}.{name} is not a parameter of {stage} (known: {sorted(known)})")
+        if name in DERIVED.get(stage, {}):
+            raise ValueError(
+                f"planner.{stage}.{name} is set by the planner from {DERIVED[stage][name]}: set that instead"
+            )
         default = getattr(cls(), name)
         if isinstance(default, int) and not isinstance(default, bool) and isinstance(v, float):
             if not v.is_integer():

@@ -219,3 +219,30 @@ def test_grasp_loads_only_what_it_plans_with(box_file):
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert p.returncode == 0, p.stderr
     assert p.stdout.splitlines()[-3:] == ["0 []", str(sorted(used)), "1"]
+
+
+def test_grasp_and_plan_files_take_planner_settings_from_a_file(box_file, tmp_path, capsys, monkeypatch):
+    import graspsearch.pipeline as pipeline
+    from graspsearch.segment import SegmentParams
+
+    built = []
+
+    class Recording(pipeline.Planner):
+        def __init__(self, *args, **kwargs):
+            built.append(kwargs)
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "Planner", Recording)
+    settings = tmp_path / "small.toml"
+    settings.write_text("[planner]\nsegment = { min_object_vertices = 60 }\n")  # a service config's table
+    assert main(["grasp", str(box_file), "--no-arm", "--planner", str(settings)]) == 0
+    assert built[-1]["segment"] == SegmentParams(min_object_vertices=60)
+    capsys.readouterr()
+    bad = tmp_path / "bad.toml"
+    bad.write_text("quality = { max_opening = 0.02 }\n")
+    assert main(["grasp", str(box_file), "--planner", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml: planner.quality.max_opening is set by the planner from the gripper" in err
+    depth, camera = tmp_path / "none.npy", tmp_path / "none.json"
+    code = main(["plan-files", "--depth", str(depth), "--camera", str(camera), "--planner", str(bad)])
+    assert code == 2 and "bad.toml: planner.quality" in capsys.readouterr().err  # before reading views

@@ -41,6 +41,8 @@ def test_a_table_becomes_each_stages_parameters_with_integers_and_tuples_as_decl
         ({"segment": {"colour": 1}}, r"planner\.segment\.colour is not a parameter of segment"),
         ({"segment": {"min_object_vertices": 6.5}}, r"segment\.min_object_vertices must be an integer"),
         ({"segment": {"angle_deg": 200.0}}, r"planner\.segment: angle_deg must be in \(0, 180\)"),
+        # the planner sets these from the gripper: an override would be ignored, silently
+        ({"quality": {"max_opening": 0.02}}, r"quality\.max_opening is set by the planner from the gripper"),
     ],
 )
 def test_a_bad_table_is_refused_naming_the_setting(table, message):

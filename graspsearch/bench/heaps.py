@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..commands.exit import BAD_INPUT, CHECK_FAILED, OK
+from ..commands.options import add_planner_file_argument, planner_settings
 from ..heap import Heap, make_heap_of, settle_report, support_pairs
 from ..merge import merge_views
 from ..pipeline import Planner
@@ -384,12 +385,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_object_arguments(parser, "heaps of the --objects files alone, without our own kinds")
     parser.add_argument("--min-objects", type=int, default=4, help="fewest objects per heap (default 4)")
     parser.add_argument("--max-objects", type=int, default=8, help="most objects per heap (default 8)")
-    parser.add_argument(
-        "--planner",
-        metavar="FILE",
-        help="planner settings to measure: a TOML or JSON file of {stage: {field: value}}, or a service "
-        "config whose [planner] table is used (default: the planner's defaults)",
-    )
+    add_planner_file_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -402,10 +398,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         planner = None
         if args.planner:
-            from graspsearch.pipeline import Planner
-            from graspsearch.stages import load_planner_overrides
-
-            planner = Planner(**load_planner_overrides(args.planner))
+            planner = Planner(**planner_settings(args))
         res = measure(
             args.heaps,
             params=params,

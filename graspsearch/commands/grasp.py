@@ -16,7 +16,7 @@ import json
 import sys
 
 from graspsearch.commands.exit import BAD_INPUT, for_plan_status
-from graspsearch.commands.options import add_local_plan_arguments
+from graspsearch.commands.options import add_local_plan_arguments, planner_settings
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         part = load_part(args.part, units=args.units)
         load_ms = 1e3 * (time.perf_counter() - t0)
-        planner = Planner(args.gripper, arm=not args.no_arm)
+        planner = Planner(args.gripper, arm=not args.no_arm, **planner_settings(args))
         rng = np.random.default_rng(args.seed)
         plan = planner.plan_mesh(part.mesh, k=args.k, rng=rng, surface=part.surface)
     except ValueError as e:

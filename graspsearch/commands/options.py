@@ -1,5 +1,6 @@
-"""The options commands share: of the local planning commands (``grasp``, ``plan-files``), and of those that
-read a directory of mesh files (``bench parts``, ``bench heaps``, ``sensors``)."""
+"""The options commands share: of the local planning commands (``grasp``, ``plan-files``), of those that
+read a directory of mesh files (``bench parts``, ``bench heaps``, ``sensors``), and the planner settings
+file (``--planner``: ``grasp``, ``plan-files``, ``bench heaps``)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,24 @@ def add_local_plan_arguments(parser, drawn: str) -> None:
     parser.add_argument("--out", metavar="FILE", help="save the plan (.json or .msgpack)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the search's random start (default 0)")
     parser.add_argument("--no-arm", action="store_true", help="skip the arm reachability check")
+    add_planner_file_argument(parser)
+
+
+def add_planner_file_argument(parser) -> None:
+    """``--planner FILE``: planner settings (:func:`graspsearch.stages.load_planner_overrides`)."""
+    parser.add_argument(
+        "--planner",
+        metavar="FILE",
+        help="planner settings: a TOML or JSON file of {stage: {field: value}}, or a service config whose "
+        "[planner] table is used (default: the planner's defaults)",
+    )
+
+
+def planner_settings(args) -> dict:
+    """The ``Planner`` keywords of ``args.planner`` (none without it); ValueError naming the file."""
+    from graspsearch.stages import load_planner_overrides
+
+    return load_planner_overrides(args.planner) if getattr(args, "planner", None) else {}
 
 
 def add_mesh_dir_arguments(parser, flag: str, help: str) -> None:

@@ -16,7 +16,7 @@ import sys
 from dataclasses import replace
 
 from graspsearch.commands.exit import BAD_INPUT, for_plan_status
-from graspsearch.commands.options import add_local_plan_arguments
+from graspsearch.commands.options import add_local_plan_arguments, planner_settings
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -46,12 +46,12 @@ def run(args: argparse.Namespace) -> int:
     if args.k < 1:
         return fail("--k must be >= 1")
     try:
+        planner = Planner(args.gripper, arm=not args.no_arm, **planner_settings(args))
         views = [read_view(d, c) for d, c in zip(args.depth, args.camera, strict=True)]
         ids = [v.sensor_id for v in views]
         if len(set(ids)) != len(ids):
             # files recorded without sensor ids: tell the views apart by their position on the command line
             views = [replace(v, sensor_id=f"view{i}") for i, v in enumerate(views)]
-        planner = Planner(args.gripper, arm=not args.no_arm)
         # the plan with the merged surface and its labels it was made on, for the picture and the file
         result = planner.plan_scene(views, k=args.k, target=args.target, rng=np.random.default_rng(args.seed))
         plan, seg = result.plan, result.segmentation
@@ -80,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(plan_json(reply, vertices=int(seg.scene.n_vertices))))
     else:
-        print(f"{len(views)} views, {seg.scene.n_vertices} merged vertices, {len(plan.objects)} objects; "
-              f"target object {plan.target}")
+        print(
+            f"{len(views)} views, {seg.scene.n_vertices} merged vertices, {len(plan.objects)} objects; "
+            f"target object {plan.target}"
+        )
         print(format_reply(reply))
     return for_plan_status(plan.status)
