@@ -36,11 +36,22 @@ def cut(v: np.ndarray, f: np.ndarray, threshold: float, seed: int, max_pieces: i
     return [np.asarray(pv, dtype=np.float64) for pv, _ in out]
 
 
+def save_points(fh, points: list[np.ndarray]) -> None:
+    """The pieces' points to ``fh`` as an ``.npz`` (``p0``, ``p1``, ...): the child's reply and the cache."""
+    np.savez(fh, **{f"p{i}": pv for i, pv in enumerate(points)})
+
+
+def load_points(fh) -> list[np.ndarray]:
+    """The pieces' points :func:`save_points` wrote, in their order."""
+    with np.load(fh) as z:
+        return [z[name] for name in sorted(z.files, key=lambda n: int(n[1:]))]
+
+
 def main() -> int:
     with np.load(io.BytesIO(sys.stdin.buffer.read())) as z:
         points = cut(z["v"], z["f"], float(z["threshold"]), int(z["seed"]), int(z["max_pieces"]))
     buf = io.BytesIO()
-    np.savez(buf, **{f"p{i}": pv for i, pv in enumerate(points)})
+    save_points(buf, points)
     sys.stdout.buffer.write(buf.getvalue())
     return 0
 

@@ -809,12 +809,12 @@ def load_geometry(path: str | Path):
                 vs.append(trimesh.transform_points(np.asarray(g.vertices, dtype=np.float64), transform))
                 fs.append(np.asarray(g.faces, dtype=np.int64) + n)
                 n += len(g.vertices)
-        out = trimesh.Trimesh(np.vstack(vs), np.vstack(fs), process=False) if fs else None
+        if not fs:
+            return loaded
+        out = trimesh.Trimesh(np.vstack(vs), np.vstack(fs), process=False)
     elif isinstance(loaded, trimesh.Trimesh):
         out = trimesh.Trimesh(np.asarray(loaded.vertices), np.asarray(loaded.faces), process=False)
     else:
-        return loaded
-    if out is None:
         return loaded
     if loaded.units is not None:  # what the file says of its unit (see file_units)
         out.units = loaded.units
@@ -931,6 +931,14 @@ def file_units(tm, *, name_is_content: bool = False) -> tuple[str, str] | None:
     return None
 
 
+def auto_units(tm, path: Path, extent: float) -> tuple[str, str]:
+    """``(unit, why)`` of ``units="auto"`` for the parsed file ``tm`` of ``path``: the unit it declares
+    (:func:`file_units`; an ASCII STL's solid name counts), else the one its ``extent`` (file units across)
+    suggests (:func:`guess_units`)."""
+    ascii_stl = path.suffix.lower() == ".stl" and "header" not in (tm.metadata or {})
+    return file_units(tm, name_is_content=ascii_stl) or guess_units(extent)
+
+
 def guess_units(extent: float) -> tuple[str, str]:
     """``(unit, why)`` for a file without unit metadata whose part is ``extent`` file units across (its
     largest bounding-box side): metres up to :data:`AUTO_UNIT_LIMIT`, millimetres above."""
@@ -994,9 +1002,7 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
         bad = int((~np.isfinite(v).all(axis=1)).sum())
         raise ValueError(f"{p}: {bad} vertices have non-finite coordinates (NaN or inf)")
     if units == "auto":
-        ascii_stl = p.suffix.lower() == ".stl" and "header" not in (tm.metadata or {})
-        found = file_units(tm, name_is_content=ascii_stl)
-        units, why = found if found is not None else guess_units(float((v.max(axis=0) - v.min(axis=0)).max()))
+        units, why = auto_units(tm, p, float((v.max(axis=0) - v.min(axis=0)).max()))
         notes.append(f"units: {units} ({why}; give the unit to override)")
     scale = UNITS[units]
     v = np.round(v / _PER_METRE[units] / params.snap) * params.snap  # division: exact for decimal files

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -157,7 +158,7 @@ def load_parts(
             f"{d}: no mesh files ({' '.join(MESH_SUFFIXES)}) in the object directory or its subdirectories"
         )
     names = [_part_name(f, d) for f in files]
-    twice = sorted({s for s in names if names.count(s) > 1})
+    twice = sorted(s for s, n in Counter(names).items() if n > 1)
     if twice:
         raise ValueError(f"{d}: two files each for the parts {', '.join(twice)}: part names must be unique")
     scale = None if units == "auto" else UNITS[units]
@@ -182,7 +183,7 @@ def _file_part(
     """One mesh file as a :class:`Part` named ``name`` (default: the file's stem; see :func:`load_parts`),
     scaled by ``scale`` to metres (None: by the unit the file declares, else the one its size suggests,
     as ``graspsearch grasp --units auto`` reads it)."""
-    from graspsearch.meshfile import UNITS, file_units, guess_units, load_geometry
+    from graspsearch.meshfile import UNITS, auto_units, load_geometry
     from graspsearch.settle import physical_pieces
 
     try:
@@ -197,8 +198,7 @@ def _file_part(
         m.merge_vertices(merge_tex=True, merge_norm=True)
     read_as = ""
     if scale is None:
-        ascii_stl = f.suffix.lower() == ".stl" and "header" not in (m.metadata or {})
-        unit, why = file_units(m, name_is_content=ascii_stl) or guess_units(float(np.max(m.extents)))
+        unit, why = auto_units(m, f, float(np.max(m.extents)))
         scale, read_as = UNITS[unit], f" (read in {unit}: {why})"
     if scale != 1.0:
         m.apply_scale(scale)

@@ -33,6 +33,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from ._cut import load_points, save_points
+
 __all__ = [
     "SettleParams",
     "SettleResult",
@@ -197,10 +199,10 @@ def convex_pieces(
         key.update(f"pieces 1|{threshold!r}|{int(seed)}|{int(max_faces)}|{version('coacd')}".encode())
         key.update(f"|at most {int(max_pieces)}".encode())
         cached = Path(cache_dir) / f"{key.hexdigest()}.npz"
-        for kept in (cached, cached.with_name(f"{cached.stem}-hull-{timeout:g}s.npz")):
+        hull_kept = cached.with_name(f"{cached.stem}-hull-{timeout:g}s.npz")  # stopped under this timeout
+        for kept in (cached, hull_kept):
             if kept.is_file():
-                with np.load(kept) as z:
-                    return _hull_pieces([z[name] for name in sorted(z.files, key=lambda n: int(n[1:]))])
+                return _hull_pieces(load_points(kept))
     if len(f) > max_faces:
         from graspsearch.meshfile import _decimate
 
@@ -213,14 +215,14 @@ def convex_pieces(
             stacklevel=2,
         )
         points = [np.asarray(body.convex_hull.vertices, dtype=np.float64)]
-        cached = None if cached is None else cached.with_name(f"{cached.stem}-hull-{timeout:g}s.npz")
+        cached = None if cached is None else hull_kept
     pieces = _hull_pieces(points)
     if cached is not None:
         try:  # written whole, then renamed: a reader never sees half a file
             cached.parent.mkdir(parents=True, exist_ok=True)
             tmp = cached.with_suffix(f".{os.getpid()}.tmp")
             with open(tmp, "wb") as fh:
-                np.savez(fh, **{f"p{i}": pv for i, pv in enumerate(points)})
+                save_points(fh, points)
             os.replace(tmp, cached)
         except OSError:
             pass
@@ -258,15 +260,20 @@ def _cut_in_time(v: np.ndarray, f: np.ndarray, threshold: float, seed: int, max_
             f"convex_pieces: the decomposition failed (exit {done.returncode}: {last[:300]}); this is a "
             "failure of graspsearch's own processing, not necessarily of the file"
         )
-    with np.load(io.BytesIO(done.stdout)) as z:
-        return [z[name] for name in sorted(z.files, key=lambda n: int(n[1:]))]
+    return load_points(io.BytesIO(done.stdout))
+
+
+def _spans_solid(points: np.ndarray, tol: float) -> bool:
+    """Whether ``points`` (k, 3) span a solid: at least 4, and their spread along each principal axis, the
+    singular values of the centred points, above ``tol``."""
+    return len(points) >= 4 and np.linalg.matrix_rank(points - points.mean(axis=0), tol=tol) == 3
 
 
 def _hull_pieces(points: list[np.ndarray]) -> tuple[trimesh.Trimesh, ...]:
     """The convex hulls of the decomposition's point sets that have volume."""
     pieces = []
     for pv in points:  # one step per piece
-        if len(pv) >= 4 and np.linalg.matrix_rank(pv - pv.mean(axis=0), tol=1e-9) == 3:
+        if _spans_solid(pv, 1e-9):
             pieces.append(trimesh.convex.convex_hull(pv))
     if not pieces:
         raise ValueError("convex_pieces: the decomposition gave no piece with volume (graspsearch's failure)")
@@ -326,9 +333,7 @@ def physical_pieces(
 def _has_volume(body: trimesh.Trimesh) -> bool:
     """Whether ``body``'s corners span a solid: at least 4 of them, not all within 1 um of one plane."""
     v = np.unique(np.asarray(body.vertices, dtype=np.float64), axis=0)
-    if len(v) < 4:
-        return False
-    return float(np.linalg.svd(v - v.mean(axis=0), compute_uv=False)[2]) > 1e-6 * math.sqrt(len(v))
+    return _spans_solid(v, 1e-6 * math.sqrt(len(v)))  # an RMS distance of 1 um from the best plane
 
 
 def _check_objects(objects) -> list[tuple[trimesh.Trimesh, ...]]:
@@ -350,7 +355,7 @@ def _check_objects(objects) -> list[tuple[trimesh.Trimesh, ...]]:
             v = np.asarray(p.vertices)
             if len(v) < 4 or not np.isfinite(v).all():
                 raise ValueError(f"objects[{i}][{j}] needs at least 4 finite vertices")
-            if np.linalg.matrix_rank(v - v.mean(axis=0), tol=1e-6) < 3:
+            if not _spans_solid(v, 1e-6):
                 raise ValueError(f"objects[{i}][{j}] is flat: a piece must have volume")
             if not p.is_convex:  # the engine would collide its convex hull, silently
                 raise ValueError(
