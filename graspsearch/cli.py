@@ -139,7 +139,7 @@ def _configure(parser: argparse.ArgumentParser, module: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Parse ``argv`` (``sys.argv[1:]`` when None), run the chosen command; its exit code
     (:mod:`graspsearch.commands.exit`)."""
-    from graspsearch.commands.exit import BAD_INPUT, INTERRUPTED
+    from graspsearch.commands.exit import BAD_INPUT, INTERNAL_ERROR, INTERRUPTED
 
     argv = list(sys.argv[1:] if argv is None else argv)
     # before numpy, Open3D or OpenBLAS load: spinning OpenMP threads make every stage slow and noisy
@@ -162,6 +162,17 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return INTERRUPTED
+    except Exception as e:  # noqa: BLE001 - a failure of our own: said so, with its traceback, exit 4
+        import traceback
+
+        name = " ".join(argv[:2]) if argv[:1] == ["bench"] else argv[0]
+        traceback.print_exc(file=sys.stderr)
+        print(
+            f"graspsearch {name}: internal error: {type(e).__name__}: {e} (a failure of graspsearch itself, "
+            "not of the input; please report it with the command line and the traceback above)",
+            file=sys.stderr,
+        )
+        return INTERNAL_ERROR
 
 
 if __name__ == "__main__":

@@ -52,6 +52,7 @@ from .mesh import Mesh, edge_counts, face_normals, normal_cones, vertex_adjacenc
 
 __all__ = [
     "MeshFileParams",
+    "ProcessingError",
     "LoadedMesh",
     "Surface",
     "UNITS",
@@ -948,9 +949,15 @@ def guess_units(extent: float) -> tuple[str, str]:
     return "mm", f"{size}, over {AUTO_UNIT_LIMIT:g}, so millimetres"
 
 
-def _our_failure(p: Path, what: str, err: Exception) -> str:
-    """The message of a failure of the project's own processing of a file that was read."""
-    return (
+class ProcessingError(ValueError):
+    """graspsearch's own processing failed on a file it had read (a ValueError, as every refusal of a
+    file is, so that callers that skip unreadable files skip it too; the command line tells it apart:
+    exit code 4, not 2)."""
+
+
+def _our_failure(p: Path, what: str, err: Exception) -> ProcessingError:
+    """The error of a failure of the project's own processing of a file that was read."""
+    return ProcessingError(
         f"{p}: graspsearch could not {what} ({type(err).__name__}: {err}); this is a failure of "
         "graspsearch's own processing, not necessarily of the file"
     )
@@ -1072,7 +1079,7 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
     try:
         v2, f2, msg, same = _resample(v, f, params)
     except (ValueError, RuntimeError) as err:  # Open3D's and numpy's own errors: ours, not the file's
-        raise ValueError(_our_failure(p, "resample the part's surface", err)) from None
+        raise _our_failure(p, "resample the part's surface", err) from None
     if msg:
         notes.append(msg)
     offset_z = -float(v2[:, 2].min())
@@ -1099,7 +1106,7 @@ def load_part(path: str | Path, *, units: str = "m", params: MeshFileParams = Me
         cone = contact_cones(v2, f2, nrm, params.contact_radius)
         mesh = Mesh.from_arrays(v2, f2, nrm, base_z=0.0, normal_cone=cone)
     except ValueError as err:
-        raise ValueError(_our_failure(p, "prepare the part's surface for the search", err)) from None
+        raise _our_failure(p, "prepare the part's surface for the search", err) from None
     return LoadedMesh(
         mesh=mesh,
         path=str(p),

@@ -1,6 +1,6 @@
 """One set of exit codes for every command (graspsearch.commands.exit): each command's failure paths.
 
-0 ok, 1 not graspable, 2 bad input, 3 service or network error.  The commands run in this process through
+0 ok, 1 not graspable, 2 bad input, 3 service or network error, 4 graspsearch's own failure.  The commands run in this process through
 ``graspsearch.cli.main`` (as the console script does); a service, where one is needed, runs here on a
 free loopback port with scouting off.
 """
@@ -20,6 +20,7 @@ from graspsearch.rangeview import RangeView
 
 def test_the_codes_are_the_documented_ones():
     assert (codes.OK, codes.NOT_GRASPABLE, codes.BAD_INPUT, codes.SERVICE_ERROR) == (0, 1, 2, 3)
+    assert codes.INTERNAL_ERROR == 4
     assert codes.for_plan_status("ok") == 0
     assert codes.for_plan_status("not_graspable") == codes.for_plan_status("no_objects") == 1
     from service.commands import router
@@ -68,6 +69,38 @@ def test_plan_files_and_render_and_objects_refuse_bad_input_with_2(tmp_path, cap
     assert main(["bench", "table1", "--samples", "0"]) == 2
     err = capsys.readouterr().err
     assert "graspsearch plan-files:" in err and "graspsearch render:" in err and "Traceback" not in err
+
+
+def test_a_failure_of_graspsearch_itself_is_4_and_says_so_not_1_or_2(tmp_path, capsys, monkeypatch, view_files):
+    """A crash after the input was accepted is neither "no grasp" (1) nor the input's fault (2)."""
+    import graspsearch.meshfile as meshfile
+    from graspsearch.pipeline import Planner
+
+    box = tmp_path / "box.stl"
+    trimesh.creation.box((0.04, 0.03, 0.02)).export(box)
+
+    def boom(*args, **kwargs):
+        raise IndexError("index 7 is out of bounds")
+
+    with monkeypatch.context() as m:  # the search fails on a part that loaded
+        m.setattr(Planner, "plan_mesh", boom)
+        assert main(["grasp", str(box), "--no-arm"]) == codes.INTERNAL_ERROR
+    err = capsys.readouterr().err
+    assert "graspsearch grasp: internal error: IndexError: index 7 is out of bounds" in err
+    assert "not of the input" in err and "Traceback" in err
+    with monkeypatch.context() as m:  # preparing a file that was read fails: ours, said with the file's name
+        m.setattr(meshfile, "_resample", lambda *a: (_ for _ in ()).throw(RuntimeError("no convergence")))
+        assert main(["grasp", str(box), "--no-arm"]) == codes.INTERNAL_ERROR
+    err = capsys.readouterr().err
+    assert f"{box}: graspsearch could not resample the part's surface (RuntimeError: no convergence)" in err
+    assert "Traceback" not in err
+    d, c = view_files
+    with monkeypatch.context() as m:  # the scene's planning fails on views that were read
+        m.setattr(Planner, "plan_scene", boom)
+        assert main(["plan-files", "--depth", str(d), "--camera", str(c), "--no-arm"]) == codes.INTERNAL_ERROR
+    assert "graspsearch plan-files: internal error: IndexError" in capsys.readouterr().err
+    # and the same part, unpatched, plans: the codes above came from the failures alone
+    assert main(["grasp", str(box), "--no-arm"]) == codes.OK
 
 
 def test_an_unknown_command_or_flag_is_2():

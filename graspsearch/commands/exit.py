@@ -10,6 +10,8 @@ code    name                 meaning
                              names it), or a command not installed in this build
 3       ``SERVICE_ERROR``    the service or the network failed: no service reachable, no reply within the
                              deadline, a zenoh session that could not open, an error reply of the service
+4       ``INTERNAL_ERROR``   graspsearch's own processing failed on input it had accepted (a bug: the
+                             message names the failure, the traceback above it where; report both)
 130     ``INTERRUPTED``      stopped with Ctrl-C
 ======  ===================  =========================================================================
 """
@@ -17,7 +19,14 @@ code    name                 meaning
 from __future__ import annotations
 
 __all__ = [
-    "OK", "NOT_GRASPABLE", "CHECK_FAILED", "BAD_INPUT", "SERVICE_ERROR", "INTERRUPTED", "for_plan_status"
+    "OK",
+    "NOT_GRASPABLE",
+    "CHECK_FAILED",
+    "BAD_INPUT",
+    "SERVICE_ERROR",
+    "INTERNAL_ERROR",
+    "INTERRUPTED",
+    "for_plan_status",
 ]
 
 OK = 0
@@ -25,6 +34,8 @@ NOT_GRASPABLE = 1
 CHECK_FAILED = NOT_GRASPABLE  #: a benchmark whose printed checks do not all hold (or that lost plans)
 BAD_INPUT = 2
 SERVICE_ERROR = 3
+#: not 1: a script reading 1 as "no grasp" must not take a crash for an answer
+INTERNAL_ERROR = 4
 INTERRUPTED = 130
 
 

@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from graspsearch.commands.exit import BAD_INPUT, for_plan_status
+from graspsearch.commands.exit import BAD_INPUT, INTERNAL_ERROR, for_plan_status
 from graspsearch.commands.options import add_local_plan_arguments, planner_settings
 
 
@@ -39,23 +39,26 @@ def run(args: argparse.Namespace) -> int:
 
     from client.planfile import plan_json, save_plan, scene_name
     from graspsearch.commands.text import format_reply
-    from graspsearch.meshfile import load_part
+    from graspsearch.meshfile import ProcessingError, load_part
     from graspsearch.pipeline import Planner
     from service.convert import plan_to_reply, surface_to_msg
 
     if args.k < 1:
         print("graspsearch grasp: --k must be >= 1", file=sys.stderr)
         return BAD_INPUT
-    try:
+    try:  # the input: the file, the gripper, the planner settings
         t0 = time.perf_counter()
         part = load_part(args.part, units=args.units)
         load_ms = 1e3 * (time.perf_counter() - t0)
         planner = Planner(args.gripper, arm=not args.no_arm, **planner_settings(args))
-        rng = np.random.default_rng(args.seed)
-        plan = planner.plan_mesh(part.mesh, k=args.k, rng=rng, surface=part.surface)
+    except ProcessingError as e:  # the file was read; preparing its surface failed: ours
+        print(f"graspsearch grasp: {e}", file=sys.stderr)
+        return INTERNAL_ERROR
     except ValueError as e:
         print(f"graspsearch grasp: {e}", file=sys.stderr)
         return BAD_INPUT
+    # the input is accepted: a failure of the search is graspsearch's own (exit 4, graspsearch.cli.main)
+    plan = planner.plan_mesh(part.mesh, k=args.k, rng=np.random.default_rng(args.seed), surface=part.surface)
     plan.timings_ms["load"] = load_ms
     mesh = part.mesh
     labels = np.ones(mesh.n_vertices, np.int32)
