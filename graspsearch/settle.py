@@ -55,7 +55,13 @@ class SettleParams:
     drop_radius: float = 0.04  #: objects start above a disc of this radius around ``center``
     drop_gap: float = 0.005  #: an object is released this far above the heap's highest point
     timestep: float = 0.002  #: simulation step
-    max_time: float = 8.0  #: simulated time limit of the whole heap
+    #: simulated seconds after which a heap at rest on average (:func:`net_motion_at_rest`: bodies the
+    #: contacts keep vibrating in place) is taken as it is
+    max_time: float = 8.0
+    #: simulated time limit of a heap still moving at ``max_time``: it runs on until it is at rest (the
+    #: last of 8 public CAD and scan models dropped onto a heap rocked at 17-33 mm/s at 8 s and lay still
+    #: by 9.5 s); a heap still moving then is returned as it is, ``at_rest`` False
+    max_time_moving: float = 20.0
     max_time_each: float = 1.0  #: the next object is dropped after this long even if the heap still moves
     min_time: float = 0.3  #: never stop sooner than this after the last drop
     rest_linear: float = 0.005  #: m/s: a body is at rest below this speed ...
@@ -78,6 +84,9 @@ class SettleParams:
                 raise ValueError(f"settle.{name} must be a finite number > 0, got {v!r}")
         if not (0 <= self.min_time <= self.max_time):
             raise ValueError(f"settle.min_time must be in [0, max_time], got {self.min_time}")
+        t = self.max_time_moving
+        if isinstance(t, bool) or not (isinstance(t, int | float) and math.isfinite(t)) or t < self.max_time:
+            raise ValueError(f"settle.max_time_moving must be a finite number >= max_time, got {t!r}")
         if not (self.density > 0 and self.damping >= 0):
             raise ValueError(f"settle.density must be > 0, damping >= 0: {self.density}, {self.damping}")
         if not (self.friction > 0 and self.drop_gap >= 0 and self.rest_time >= 0):
@@ -311,7 +320,9 @@ def physical_pieces(
     outward: list[trimesh.Trimesh] = []
     exact = True
     for b in bodies:  # one step per body
-        if b.is_watertight and b.volume < 0:
+        with np.errstate(invalid="ignore", divide="ignore"):  # trimesh's centre of mass of a closed speck
+            inside_out = b.is_watertight and b.volume < 0  # of no volume is 0 / 0: not the file's fault
+        if inside_out:
             b = b.copy()
             b.invert()
         outward.append(b)
@@ -479,6 +490,7 @@ def settle(
     all_verts = [np.vstack(pieces) for pieces in local]
     steps_rest = max(int(round(p.rest_time / p.timestep)), 1)
     n_max = int(round(p.max_time / p.timestep))
+    n_moving = max(int(round(p.max_time_moving / p.timestep)), n_max)
     n_min = int(round(p.min_time / p.timestep))
     n_obj = int(round(p.max_time_each / p.timestep))
     chunk = 10
@@ -490,7 +502,9 @@ def settle(
     speed = np.zeros(k)
     spin = np.zeros(k)
     n = 0
-    while n < n_max:  # one step per chunk of simulation steps (the engine integrates all bodies at once)
+    while n < n_moving:  # one step per chunk of simulation steps (the engine integrates all bodies at once)
+        if n >= n_max and released == k and (still >= steps_rest or _rested(window, p)):
+            break  # at rest (on average) by max_time: as it is
         if released < k and (released == 0 or still >= steps_rest or since >= n_obj):
             i = released
             top = p.base_z
@@ -534,19 +548,18 @@ def settle(
         poses=poses,
         pieces=pieces,
         meshes=meshes,
-        at_rest=bool(
-            released == k
-            and (
-                still >= steps_rest
-                or (len(window) == window.maxlen and net_motion_at_rest(list(window), p.rest_time, p))
-            )
-        ),
+        at_rest=bool(released == k and (still >= steps_rest or _rested(window, p))),
         sim_time=n * p.timestep,
         max_speed=speed.copy(),
         max_penetration=float(depth.max()) if depth.size else 0.0,
         min_height=low,
         max_spin=spin.copy(),
     )
+
+
+def _rested(window: collections.deque, p: SettleParams) -> bool:
+    """A full window of poses (spanning ``rest_time``) in which every body stayed in place on average."""
+    return len(window) == window.maxlen and net_motion_at_rest(list(window), p.rest_time, p)
 
 
 def net_motion_at_rest(window: Sequence[np.ndarray], dt: float, params: SettleParams) -> bool:

@@ -1,6 +1,7 @@
 """Settling by physics: objects of convex pieces come to rest on the plane, stacked, without overlapping."""
 
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -137,6 +138,20 @@ def test_net_motion_over_the_window_is_judged_by_the_rest_speeds():
     assert not net_motion_at_rest([first, _turned(first, 0, 0.012), first], dt, p)
 
 
+def test_a_heap_still_moving_at_max_time_runs_on_until_it_is_at_rest():
+    """Past ``max_time`` a heap that still moves is simulated on (to ``max_time_moving``), not cut off in
+    motion; one at rest by then ends there, as before."""
+    objs = letters()[:3]
+    free = settle(objs, np.random.default_rng(6))  # at rest after about 1.3 s
+    assert free.at_rest and 1.0 < free.sim_time < SettleParams().max_time
+    late = settle(objs, np.random.default_rng(6), SettleParams(max_time=0.4))
+    assert late.at_rest and 1.0 < late.sim_time < 1.5
+    assert np.abs(late.poses - free.poses).max() < 1e-6  # the same rest, not a heap stopped in flight
+    cut = settle(objs, np.random.default_rng(6), SettleParams(max_time=0.4, max_time_moving=0.4))
+    assert not cut.at_rest and cut.sim_time == pytest.approx(0.4)
+    assert cut.max_speed.max() > 10 * SettleParams().rest_linear
+
+
 SHARED = default_objects_dir()
 
 
@@ -169,6 +184,8 @@ def test_bad_input_is_named():
         settle(letters()[:1], 3)
     with pytest.raises(ValueError, match="settle.timestep"):
         SettleParams(timestep=0.0)
+    with pytest.raises(ValueError, match="settle.max_time_moving must be a finite number >= max_time, got 5.0"):
+        SettleParams(max_time_moving=5.0)
 
 
 def _bowl() -> trimesh.Trimesh:
@@ -292,6 +309,13 @@ def test_bodies_without_volume_are_shown_but_not_collided_and_a_sheet_is_refused
     assert surface is not None and len(surface.faces) == len(box.faces) + 1  # the heap shows both
     with pytest.raises(ValueError, match="no body of the 2 has volume.*sheet"):
         physical_pieces([sliver, sheet])
+    # a closed speck (a triangle and its back: watertight, no volume) passes without numpy's 0 / 0 warning
+    speck = trimesh.Trimesh(sliver.vertices, [[0, 1, 2], [0, 2, 1]], process=False)
+    assert speck.is_watertight
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        (piece,), surface = physical_pieces([box, speck])
+    assert piece is box and len(surface.faces) == len(box.faces) + 2
 
 
 def test_a_ball_dropped_into_a_bowl_comes_to_rest_on_its_floor(bowl_cut):
