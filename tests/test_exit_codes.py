@@ -1,8 +1,8 @@
 """One set of exit codes for every command (graspsearch.commands.exit): each command's failure paths.
 
-0 ok, 1 not graspable, 2 bad input, 3 service or network error, 4 graspsearch's own failure.  The commands run in this process through
-``graspsearch.cli.main`` (as the console script does); a service, where one is needed, runs here on a
-free loopback port with scouting off.
+0 ok, 1 not graspable, 2 bad input, 3 service or network error, 4 graspsearch's own failure.  The commands
+run in this process through ``graspsearch.cli.main`` (as the console script does); a service, where one is
+needed, runs here on a free loopback port with scouting off.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def test_plan_files_and_render_and_objects_refuse_bad_input_with_2(tmp_path, cap
     assert "graspsearch plan-files:" in err and "graspsearch render:" in err and "Traceback" not in err
 
 
-def test_a_failure_of_graspsearch_itself_is_4_and_says_so_not_1_or_2(tmp_path, capsys, monkeypatch, view_files):
+def test_a_failure_of_graspsearch_itself_is_4_not_1_or_2(tmp_path, capsys, monkeypatch, view_files):
     """A crash after the input was accepted is neither "no grasp" (1) nor the input's fault (2)."""
     import graspsearch.meshfile as meshfile
     from graspsearch.pipeline import Planner

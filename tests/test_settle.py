@@ -184,7 +184,7 @@ def test_bad_input_is_named():
         settle(letters()[:1], 3)
     with pytest.raises(ValueError, match="settle.timestep"):
         SettleParams(timestep=0.0)
-    with pytest.raises(ValueError, match="settle.max_time_moving must be a finite number >= max_time, got 5.0"):
+    with pytest.raises(ValueError, match="max_time_moving must be a finite number >= max_time, got 5.0"):
         SettleParams(max_time_moving=5.0)
 
 
