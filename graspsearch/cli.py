@@ -11,6 +11,7 @@ part of this build is reported as such (exit code 2), never as a crash.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import sys
@@ -161,6 +162,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
+        return INTERRUPTED
+    except BrokenPipeError:  # the reader of the output went away (``| head``): stopped, not failed
+        with contextlib.suppress(OSError):  # nothing more reaches it, the interpreter's last flush included
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return INTERRUPTED
     except Exception as e:  # noqa: BLE001 - a failure of our own: said so, with its traceback, exit 4
         import traceback

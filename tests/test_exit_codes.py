@@ -99,6 +99,10 @@ def test_a_failure_of_graspsearch_itself_is_4_not_1_or_2(tmp_path, capsys, monke
         m.setattr(Planner, "plan_scene", boom)
         assert main(["plan-files", "--depth", str(d), "--camera", str(c), "--no-arm"]) == codes.INTERNAL_ERROR
     assert "graspsearch plan-files: internal error: IndexError" in capsys.readouterr().err
+    with monkeypatch.context() as m:  # the reader of the output went away: stopped, not failed, no message
+        m.setattr(Planner, "plan_mesh", lambda *a, **k: (_ for _ in ()).throw(BrokenPipeError(32, "pipe")))
+        assert main(["grasp", str(box), "--no-arm"]) == codes.INTERRUPTED
+    assert "internal error" not in capsys.readouterr().err
     # and the same part, unpatched, plans: the codes above came from the failures alone
     assert main(["grasp", str(box), "--no-arm"]) == codes.OK
 

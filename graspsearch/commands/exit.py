@@ -12,7 +12,7 @@ code    name                 meaning
                              deadline, a zenoh session that could not open, an error reply of the service
 4       ``INTERNAL_ERROR``   graspsearch's own processing failed on input it had accepted (a bug: the
                              message names the failure, the traceback above it where; report both)
-130     ``INTERRUPTED``      stopped with Ctrl-C
+130     ``INTERRUPTED``      stopped with Ctrl-C, or by the reader of its output going away (``| head``)
 ======  ===================  =========================================================================
 """
 
