@@ -40,7 +40,7 @@ import heapq
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -86,6 +86,13 @@ class SegmentParams:
     convex_frac: float = 0.5  #: adjacent patches merge when this fraction of their crease is convex
     min_crease_edges: int = 4  #: ... and the crease has at least this many edges
     min_object_vertices: int = 150  #: smaller segments join neighbours or are dropped
+    #: a heap of small parts: when the scene's largest group of patches (after the crease step) is smaller
+    #: than ``min_object_vertices`` / this fraction, the smallest object is this fraction of it instead,
+    #: down to ``min_object_floor`` (0: always ``min_object_vertices``). Hand-sized parts never reach it
+    #: (the largest group of each of 180 heaps of the development set and of our own parts: 310 vertices
+    #: or more, so 150 stands); a bin of 19 mm nuts, whose largest group is 75-209, keeps its nuts
+    min_object_fraction: float = 0.5
+    min_object_floor: int = 50  #: vertices: the smallest object a heap of small parts keeps
     #: a group of fragments still too small joins the neighbour it shares most edges with, counting edges
     #: across depth jumps up to this long (metres; 0 drops it instead)
     gap_join_edge: float = 0.006
@@ -122,6 +129,11 @@ class SegmentParams:
             raise ValueError(
                 f"need 0 <= convex_frac <= 1, gap_join_edge >= 0 and join_hull_rel >= 0, "
                 f"got {self.convex_frac}, {self.gap_join_edge}, {self.join_hull_rel}"
+            )
+        fr, fl = self.min_object_fraction, self.min_object_floor
+        if not (isinstance(fr, int | float) and 0 <= fr <= 1) or isinstance(fl, bool) or not 1 <= fl:
+            raise ValueError(
+                f"need 0 <= min_object_fraction <= 1 and min_object_floor >= 1, got {fr!r}, {fl!r}"
             )
         if self.ransac_iters < 1 or self.ransac_points < 3:
             raise ValueError("ransac_iters must be >= 1 and ransac_points >= 3")
@@ -586,6 +598,7 @@ def segment(
     group = _components(n_patch, ga, gb)
     seg = group[patch]
     n_seg = int(seg.max()) + 1
+    p = _scene_scaled(p, int(np.bincount(seg).max()))
     # fragments too small to be objects join neighbours, strongest border first (a border across a depth
     # jump is no reason to join), or are dropped
     size = np.bincount(seg, minlength=n_seg)
@@ -620,6 +633,15 @@ def segment(
     tm["select"] = 1e3 * (time.perf_counter() - t3)
     tm["total"] = 1e3 * (time.perf_counter() - t0)
     return Segmentation(objects, _base_height(plane), plane, labels, mesh, tm)
+
+
+def _scene_scaled(p: SegmentParams, largest: int) -> SegmentParams:
+    """``p`` with the smallest object scaled to the scene (``min_object_fraction`` of its ``largest``
+    group of patches, between ``min_object_floor`` and ``min_object_vertices``)."""
+    if p.min_object_fraction <= 0:
+        return p
+    low = max(int(round(p.min_object_fraction * largest)), min(p.min_object_floor, p.min_object_vertices))
+    return replace(p, min_object_vertices=low) if low < p.min_object_vertices else p
 
 
 def _base_height(plane: np.ndarray) -> float:

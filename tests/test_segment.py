@@ -427,3 +427,30 @@ def test_segments_join_where_the_views_see_their_border_without_a_depth_jump():
         assert (cont[0], jump[0]) == ((120.0, 0.0) if joined else (0.0, 120.0))
         out = _join_seen_continuous(seg, pts, [view], p)
         assert (len(np.unique(out)) == 1) == joined
+
+
+def test_a_scene_of_small_parts_keeps_them_and_a_large_part_beside_them_does_not():
+    """The smallest object follows the scene (``min_object_fraction``): three 14 mm cubes show about 130
+    vertices each, fewer than the 150 a heap of hand-sized parts needs; alone they are three objects (none
+    with the fixed floor), beside a 60 mm box the floor is 150 again and only the box is one."""
+    e = 0.014
+    cubes = [
+        _box((e, e, e), (x, y, e / 2), i + 1)
+        for i, (x, y) in enumerate(((-0.04, 0), (0, 0.03), (0.04, -0.01)))
+    ]
+    heap = Heap(objects=tuple(cubes))
+    _, merged, truth = _run(heap, np.random.default_rng(4))
+    assert (np.bincount(truth[truth > 0])[1:] < SegmentParams().min_object_vertices).all()
+    seg = segment(merged.mesh, base_z=0.0, views=merged.surfaces)
+    assert len(seg.objects) == 3
+    assert sorted(int(np.bincount(truth[o.vertex_ids]).argmax()) for o in seg.objects) == [1, 2, 3]
+    sc = segmentation_scores(seg.labels, truth)
+    assert sc["purity"] > 0.98 and sc["coverage"] > 0.9
+    fixed = segment(merged.mesh, SegmentParams(min_object_fraction=0.0), base_z=0.0, views=merged.surfaces)
+    assert len(fixed.objects) == 0
+    heap = Heap(objects=(*cubes, _box((0.06, 0.05, 0.04), (0.0, -0.06, 0.02), 4)))
+    _, merged, truth = _run(heap, np.random.default_rng(4))
+    seg = segment(merged.mesh, base_z=0.0, views=merged.surfaces)
+    assert len(seg.objects) == 1 and np.bincount(truth[seg.objects[0].vertex_ids]).argmax() == 4
+    with pytest.raises(ValueError, match="min_object_fraction"):
+        SegmentParams(min_object_fraction=1.5)
