@@ -22,6 +22,9 @@
    long convex or concave border alone is no such evidence (the pieces of an irregular part meet at
    concave creases as deep as two such parts touching; on heaps of settled parts, joining across long
    convex borders joined more pairs of objects than pieces of one).
+   An object has at least ``min_object_vertices`` vertices, or, in a scene of small parts only (its
+   largest group of patches smaller than ``min_object_vertices / min_object_fraction``), that fraction of
+   the group's (at least ``min_object_floor``).
 4. Centre of gravity: each object's is estimated from its visible surface (:func:`graspsearch.mesh.
    estimate_cog`) as the solid between that surface and the object's OWN lowest point, not the base
    plane: an object resting on others would otherwise get prisms down to the floor and a centre of
