@@ -149,9 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         # one part's arrays are small: OpenBLAS's threads only slow numpy's import by about 50 ms
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = build_parser(argv).parse_args(argv)
+    name = " ".join(argv[:2]) if argv[:1] == ["bench"] else argv[0]  # as the messages name the command
     missing = getattr(args, "_missing", None)
     if missing is not None:
-        name = " ".join(argv[:2]) if argv[:1] == ["bench"] else argv[0]
         print(f"graspsearch {name}: not installed in this build (no module {missing})", file=sys.stderr)
         return BAD_INPUT
     try:
@@ -165,12 +165,13 @@ def main(argv: list[str] | None = None) -> int:
         return INTERRUPTED
     except BrokenPipeError:  # the reader of the output went away (``| head``): stopped, not failed
         with contextlib.suppress(OSError):  # nothing more reaches it, the interpreter's last flush included
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
         return INTERRUPTED
     except Exception as e:  # noqa: BLE001 - a failure of our own: said so, with its traceback, exit 4
         import traceback
 
-        name = " ".join(argv[:2]) if argv[:1] == ["bench"] else argv[0]
         traceback.print_exc(file=sys.stderr)
         print(
             f"graspsearch {name}: internal error: {type(e).__name__}: {e} (a failure of graspsearch itself, "

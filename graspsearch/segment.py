@@ -601,10 +601,10 @@ def segment(
     group = _components(n_patch, ga, gb)
     seg = group[patch]
     n_seg = int(seg.max()) + 1
-    p = _scene_scaled(p, int(np.bincount(seg).max()))
+    size = np.bincount(seg, minlength=n_seg)
+    p = _scene_scaled(p, int(size.max()))
     # fragments too small to be objects join neighbours, strongest border first (a border across a depth
     # jump is no reason to join), or are dropped
-    size = np.bincount(seg, minlength=n_seg)
     short = ~smooth & (elen <= p.max_edge)
     sp_, scnt, _ = _pair_table(seg[ea[short]], seg[eb[short]], np.zeros(int(short.sum())), n_seg)
     inner = sp_[:, 0] != sp_[:, 1]

@@ -42,11 +42,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
-from graspsearch.stages import PLANNER_STAGES, planner_overrides, stage_class, stage_params
+from graspsearch.stages import planner_overrides, stage_class
 
 __all__ = [
     "THREAD_ENV",
-    "STAGES",
     "OVERRIDES",
     "Bound",
     "OverrideError",
@@ -73,9 +72,6 @@ THREAD_ENV: dict[str, str] = {
     "MKL_NUM_THREADS": "1",
     "NUMEXPR_NUM_THREADS": "1",
 }
-
-#: Stage name (a table of ``ServiceConfig.planner`` and a keyword of ``Planner``) -> "module:class".
-STAGES: dict[str, str] = PLANNER_STAGES
 
 
 @dataclass(frozen=True)
@@ -219,8 +215,6 @@ class Ready:
 
 
 # ------------------------------------------------------------------------------ service-side checks
-_stage_class = stage_class
-_stage_params = stage_params
 
 
 def build_config(cfg) -> WorkerConfig:
@@ -318,7 +312,7 @@ def _override_stages(config: WorkerConfig, constraints: tuple[tuple[str, Any], .
     stages = dict(config.stages)
     for stage in {OVERRIDES["constraints"][n].stage for n, _ in constraints}:
         over = {n: v for n, v in constraints if OVERRIDES["constraints"][n].stage == stage}
-        base = stages.get(stage) or _stage_class(stage)()
+        base = stages.get(stage) or stage_class(stage)()
         stages[stage] = replace(base, **over)
     return stages
 

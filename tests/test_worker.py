@@ -12,6 +12,7 @@ from dataclasses import fields
 
 import pytest
 
+from graspsearch.stages import stage_class
 from service import worker
 from service.config import ServiceConfig
 
@@ -81,7 +82,7 @@ def test_every_override_is_bounded_and_refused_by_its_field_name():
     gripper_fields = {f.name for f in fields(Gripper)}
     assert set(worker.OVERRIDES["gripper"]) <= gripper_fields
     for name, b in worker.OVERRIDES["constraints"].items():
-        assert name in {f.name for f in fields(worker._stage_class(b.stage))}, name
+        assert name in {f.name for f in fields(stage_class(b.stage))}, name
 
 
 def test_overrides_share_the_base_planners_arm_model_and_are_cached_with_a_bound():

@@ -396,9 +396,7 @@ def run(args: argparse.Namespace) -> int:
         return BAD_INPUT
     params = HeapsBenchParams(n_min=args.min_objects, n_max=args.max_objects, seed=args.seed)
     try:
-        planner = None
-        if args.planner:
-            planner = Planner(**planner_settings(args))
+        planner = Planner(**planner_settings(args))  # the defaults without --planner
         res = measure(
             args.heaps,
             params=params,
